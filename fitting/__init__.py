@@ -1,0 +1,1 @@
+"""Fitting materials and lights to images with optimistix (builds on jaxphong)."""

@@ -1,0 +1,64 @@
+"""The camera: gluLookAt and gluPerspective, as matrices."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._math import safe_normalize
+
+
+class Camera(eqx.Module):
+    """A pinhole camera, as gluLookAt(eye, target, up) and gluPerspective(fovy, aspect, near, far).
+
+    Fields:
+        eye: (3,) world-space position of the camera.
+        target: (3,) world-space point the camera looks at.
+        up: (3,) world-space up direction (need not be unit or orthogonal to the view).
+        fovy_deg: () vertical field of view, degrees.
+        near, far: () distances to the clipping planes, world units, 0 < near < far.
+
+    The aspect ratio is not stored: it is width / height of the image being rendered.
+    """
+
+    eye: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    fovy_deg: Float[Array, ""]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+
+    def __init__(self, eye=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
+                 fovy_deg=45.0, near=0.1, far=100.0):
+        self.eye = jnp.asarray(eye, dtype=float)
+        self.target = jnp.asarray(target, dtype=float)
+        self.up = jnp.asarray(up, dtype=float)
+        self.fovy_deg = jnp.asarray(fovy_deg, dtype=float)
+        self.near = jnp.asarray(near, dtype=float)
+        self.far = jnp.asarray(far, dtype=float)
+        for name in ("eye", "target", "up"):
+            if getattr(self, name).shape != (3,):
+                raise ValueError(f"Camera.{name} must have shape (3,), got {getattr(self, name).shape}")
+
+    def view_matrix(self) -> Float[Array, "4 4"]:
+        """World -> eye coordinates (gluLookAt): the camera at the origin looking down -z."""
+        f = safe_normalize(self.target - self.eye)
+        s = safe_normalize(jnp.cross(f, self.up))
+        u = jnp.cross(s, f)
+        rot = jnp.stack([s, u, -f])
+        return jnp.concatenate(
+            [jnp.concatenate([rot, -(rot @ self.eye)[:, None]], axis=1),
+             jnp.array([[0.0, 0.0, 0.0, 1.0]], dtype=rot.dtype)], axis=0)
+
+    def projection_matrix(self, aspect: float) -> Float[Array, "4 4"]:
+        """Eye -> clip coordinates (gluPerspective) for the given aspect = width / height."""
+        f = 1.0 / jnp.tan(jnp.deg2rad(self.fovy_deg) / 2)
+        n, fa = self.near, self.far
+        zero = jnp.zeros_like(f)
+        return jnp.stack([
+            jnp.stack([f / aspect, zero, zero, zero]),
+            jnp.stack([zero, f, zero, zero]),
+            jnp.stack([zero, zero, (fa + n) / (n - fa), 2 * fa * n / (n - fa)]),
+            jnp.stack([zero, zero, -jnp.ones_like(f), zero]),
+        ])

@@ -1,0 +1,135 @@
+"""The OpenGL fixed-function lighting equation (OpenGL 2.1, section 2.14.1), in eye space.
+
+    c = e_cm + a_cm * a_cs
+        + sum_i att_i * spot_i * (a_cm * a_cli + (n.L_i)+ d_cm * d_cli
+                                  + f_i ((n.h_i)+)^s_rm s_cm * s_cli)
+
+Where the derivative is defined (this is what a fitting residual sees):
+
+- emission, material ambient, global ambient, light ambient: linear, smooth everywhere.
+- material and light diffuse: smooth; multiplied by (n.L)+, so zero where n.L <= 0.
+- material and light specular: smooth; zero where n.L <= 0 (f_i = 0) or n.h <= 0
+  (except at shininess 0, where the term is 1 wherever n.L > 0).
+- shininess: d/ds (n.h)^s = log(n.h) (n.h)^s for n.h > 0; zero where n.h <= 0 or n.L <= 0.
+- light position and direction: smooth where n.L != 0 and n.h != 0; at n.L = 0 the
+  diffuse term has a kink (one-sided derivatives 0 and n.dL) and the specular term jumps
+  (f_i switches), so the derivative there is taken from the unlit side, which is zero for
+  the specular term. A light exactly at a surface point has L = 0 and gives zero
+  diffuse and specular (and finite gradients), not NaN.
+- attenuation k0, k1, k2: smooth, d att / d k_j = -d^j att^2 for positional lights; zero
+  for directional lights, where attenuation does not apply.
+- spot exponent: log(x) x^e inside the cone, zero outside. Spot direction: smooth inside
+  the cone, zero outside.
+- spot cutoff: with the hard cone (OpenGL's), the derivative is zero almost everywhere
+  (the cone edge is a step). Pass `spot_edge_deg > 0` for a smoothstep ramp of that
+  angular width just inside the cone edge, which makes the cutoff fittable; 0 (the
+  default) is exactly OpenGL.
+- everything: the final clamp to [0, 1] is applied by the shading functions, not here;
+  its derivative is zero for a saturated channel.
+
+As in Mesa, spot and attenuation apply only to positional lights (w != 0).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._lights import Light, Material
+from ._math import gl_pow, safe_norm, safe_normalize
+
+# Smallest attenuation denominator: a light sitting on a surface point with k0 = 0 would
+# divide by zero; this caps its attenuation at 1e6 (then clamped by the colour clamp).
+_MIN_ATTENUATION_DENOMINATOR = 1e-6
+
+SPECULAR_MODELS = ("blinn", "phong")
+
+
+def _smoothstep(t):
+    t = jnp.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
+                       material: Material, light: Light, *, local_viewer: bool,
+                       specular_model: str, spot_edge_deg: float = 0.0) -> Float[Array, "3"]:
+    """One light's term att * spot * (ambient + diffuse + specular) at one point, RGB.
+
+    Args:
+        point: (3,) eye-space position of the lit point.
+        normal: (3,) eye-space unit normal (zero is allowed: no diffuse or specular).
+        material: the material of the face being lit (unbatched `Material`).
+        light: one light in eye coordinates (a `Light` whose fields have no L axis).
+        local_viewer, specular_model, spot_edge_deg: see `lighting`.
+    """
+    pos = light.position
+    directional = pos[3] == 0
+    w = jnp.where(directional, 1.0, pos[3])
+    to_light = jnp.where(directional, pos[:3], pos[:3] / w - point)
+    L = safe_normalize(to_light)
+    d = safe_norm(to_light)
+
+    denom = (light.constant_attenuation + light.linear_attenuation * d
+             + light.quadratic_attenuation * d * d)
+    att = jnp.where(directional, 1.0,
+                    1.0 / jnp.maximum(denom, _MIN_ATTENUATION_DENOMINATOR))
+
+    x = jnp.dot(-L, safe_normalize(light.spot_direction))
+    cos_cut = jnp.cos(jnp.deg2rad(light.spot_cutoff))
+    inside = x >= cos_cut
+    spot = jnp.where(inside, gl_pow(x, light.spot_exponent), 0.0)
+    if spot_edge_deg > 0:
+        cos_in = jnp.cos(jnp.deg2rad(jnp.maximum(light.spot_cutoff - spot_edge_deg, 0.0)))
+        ramp_width = jnp.maximum(cos_in - cos_cut, 1e-12)
+        spot = spot * _smoothstep((x - cos_cut) / ramp_width)
+    no_spot = (light.spot_cutoff == 180) | directional
+    spot = jnp.where(no_spot, 1.0, spot)
+
+    n_dot_l = jnp.dot(normal, L)
+    lit = n_dot_l > 0
+    if local_viewer:
+        E = safe_normalize(-point)
+    else:
+        E = jnp.array([0.0, 0.0, 1.0], dtype=point.dtype)
+    if specular_model == "blinn":
+        cos_spec = jnp.dot(normal, safe_normalize(L + E))
+    elif specular_model == "phong":
+        reflected = 2.0 * n_dot_l * normal - L
+        cos_spec = jnp.dot(E, reflected)
+    else:
+        raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
+    spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
+
+    ambient = material.ambient[:3] * light.ambient[:3]
+    diffuse = jnp.maximum(n_dot_l, 0.0) * material.diffuse[:3] * light.diffuse[:3]
+    specular = spec * material.specular[:3] * light.specular[:3]
+    return att * spot * (ambient + diffuse + specular)
+
+
+def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Material,
+             lights: Light, global_ambient: Float[Array, "4"], *, local_viewer: bool,
+             specular_model: str = "blinn", spot_edge_deg: float = 0.0) -> Float[Array, "4"]:
+    """The unclamped OpenGL colour of one point lit by all `lights` (eye coordinates).
+
+    Args:
+        point: (3,) eye-space position.
+        normal: (3,) eye-space unit normal, already reversed for a back face under
+            two-sided lighting.
+        material: the face's material.
+        lights: (L,)-stacked lights, already in eye coordinates (`Light.to_eye`).
+        global_ambient: (4,) the light model's ambient a_cs.
+        local_viewer: glLightModel's GL_LIGHT_MODEL_LOCAL_VIEWER.
+        specular_model: "blinn" (OpenGL's half vector) or "phong" (reflection vector).
+        spot_edge_deg: width in degrees of an optional smooth spot edge; 0 is OpenGL.
+
+    Returns:
+        (4,) RGBA, not clamped; alpha is the material's diffuse alpha.
+    """
+    per_light = jax.vmap(
+        lambda light: light_contribution(point, normal, material, light,
+                                         local_viewer=local_viewer,
+                                         specular_model=specular_model,
+                                         spot_edge_deg=spot_edge_deg))(lights)
+    rgb = material.emission[:3] + material.ambient[:3] * global_ambient[:3] + per_light.sum(0)
+    return jnp.concatenate([rgb, material.diffuse[3:4]])

@@ -1,0 +1,145 @@
+"""Lights, the light model and materials: the glLight / glLightModel / glMaterial state."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def _rgba(x, name: str, lead: tuple[int, ...] = ()) -> Array:
+    x = jnp.asarray(x, dtype=float)
+    if x.shape[-1:] == (3,):
+        x = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
+    if x.shape[-1:] != (4,):
+        raise ValueError(f"{name} must have 3 or 4 colour channels, got shape {x.shape}")
+    return x
+
+
+class Light(eqx.Module):
+    """One or more OpenGL lights (glLight), stacked along a leading axis of length L.
+
+    All vectors are given in **world** coordinates; rendering moves them to eye space with
+    the camera's view matrix, as OpenGL does for a light set while the modelview holds
+    the view.
+
+    Fields (L = number of lights):
+        ambient, diffuse, specular: (L, 4) RGBA.
+        position: (L, 4) homogeneous; w = 0 makes a directional light whose xyz points
+            *towards* the light.
+        spot_direction: (L, 3) axis of the spot cone (need not be unit).
+        spot_exponent: (L,) concentration within the cone, >= 0.
+        spot_cutoff: (L,) half-angle of the cone in degrees: [0, 90], or 180 for no spot.
+        constant_attenuation, linear_attenuation, quadratic_attenuation: (L,) k0, k1, k2
+            >= 0, with attenuation 1 / (k0 + k1 d + k2 d^2) at distance d (world units);
+            ignored for directional lights.
+    """
+
+    ambient: Float[Array, "L 4"]
+    diffuse: Float[Array, "L 4"]
+    specular: Float[Array, "L 4"]
+    position: Float[Array, "L 4"]
+    spot_direction: Float[Array, "L 3"]
+    spot_exponent: Float[Array, " L"]
+    spot_cutoff: Float[Array, " L"]
+    constant_attenuation: Float[Array, " L"]
+    linear_attenuation: Float[Array, " L"]
+    quadratic_attenuation: Float[Array, " L"]
+
+    def __init__(self, ambient=(0, 0, 0, 1), diffuse=(1, 1, 1, 1), specular=(1, 1, 1, 1),
+                 position=(0, 0, 1, 0), spot_direction=(0, 0, -1), spot_exponent=0.0,
+                 spot_cutoff=180.0, constant_attenuation=1.0, linear_attenuation=0.0,
+                 quadratic_attenuation=0.0):
+        # The number of lights L comes from `position`; every other field broadcasts to it,
+        # so `Light(position=[[...], [...]])` gives two default-coloured lights.
+        position = jnp.asarray(position, dtype=float)
+        if position.ndim not in (1, 2) or position.shape[-1] != 4:
+            raise ValueError(f"Light.position must have shape (4,) or (L, 4), got {position.shape}")
+        position = jnp.atleast_2d(position)
+        n_lights = position.shape[0]
+
+        def vec(x, name, n):
+            x = jnp.asarray(x, dtype=float)
+            if n == 4:
+                x = _rgba(x, f"Light.{name}")
+            if x.shape[-1:] != (n,) or x.ndim > 2:
+                raise ValueError(f"Light.{name} must have shape ({n},) or (L, {n}), got {x.shape}")
+            return jnp.broadcast_to(x, (n_lights, n))
+
+        def scalar(x, name):
+            x = jnp.asarray(x, dtype=float)
+            if x.ndim > 1 or (x.ndim == 1 and x.shape[0] not in (1, n_lights)):
+                raise ValueError(f"Light.{name} must be a number or have shape (L,), got {x.shape}")
+            return jnp.broadcast_to(x, (n_lights,))
+
+        self.position = position
+        self.ambient = vec(ambient, "ambient", 4)
+        self.diffuse = vec(diffuse, "diffuse", 4)
+        self.specular = vec(specular, "specular", 4)
+        self.spot_direction = vec(spot_direction, "spot_direction", 3)
+        self.spot_exponent = scalar(spot_exponent, "spot_exponent")
+        self.spot_cutoff = scalar(spot_cutoff, "spot_cutoff")
+        self.constant_attenuation = scalar(constant_attenuation, "constant_attenuation")
+        self.linear_attenuation = scalar(linear_attenuation, "linear_attenuation")
+        self.quadratic_attenuation = scalar(quadratic_attenuation, "quadratic_attenuation")
+
+    @property
+    def count(self) -> int:
+        return self.position.shape[0]
+
+    def to_eye(self, view: Float[Array, "4 4"]) -> "Light":
+        """These lights with position and spot direction moved into eye coordinates."""
+        position = self.position @ view.T
+        spot_direction = self.spot_direction @ view[:3, :3].T
+        return eqx.tree_at(lambda l: (l.position, l.spot_direction), self,
+                           (position, spot_direction))
+
+    @staticmethod
+    def stack(lights: "list[Light]") -> "Light":
+        """Concatenate several `Light`s along the light axis."""
+        import jax
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *lights)
+
+
+class LightModel(eqx.Module):
+    """glLightModel state.
+
+    Fields:
+        ambient: (4,) global ambient RGBA, a_cs.
+        local_viewer: static bool; True uses the true direction to the eye in the
+            specular term, False the direction (0, 0, 1) (an infinitely distant viewer).
+        two_side: static bool; True lights back-facing polygons with the back material
+            and the reversed normal.
+    """
+
+    ambient: Float[Array, "4"]
+    local_viewer: bool = eqx.field(static=True)
+    two_side: bool = eqx.field(static=True)
+
+    def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), local_viewer=False, two_side=False):
+        self.ambient = _rgba(ambient, "LightModel.ambient")
+        self.local_viewer = bool(local_viewer)
+        self.two_side = bool(two_side)
+
+
+class Material(eqx.Module):
+    """One glMaterial face state.
+
+    Fields:
+        ambient, diffuse, specular, emission: (4,) RGBA; the result's alpha is diffuse's.
+        shininess: () specular exponent, OpenGL accepts [0, 128].
+    """
+
+    ambient: Float[Array, "4"]
+    diffuse: Float[Array, "4"]
+    specular: Float[Array, "4"]
+    emission: Float[Array, "4"]
+    shininess: Float[Array, ""]
+
+    def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), diffuse=(0.8, 0.8, 0.8, 1.0),
+                 specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0), shininess=0.0):
+        self.ambient = _rgba(ambient, "Material.ambient")
+        self.diffuse = _rgba(diffuse, "Material.diffuse")
+        self.specular = _rgba(specular, "Material.specular")
+        self.emission = _rgba(emission, "Material.emission")
+        self.shininess = jnp.asarray(shininess, dtype=float)

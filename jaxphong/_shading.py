@@ -1,0 +1,159 @@
+"""Shading: `Fragments` + lights + material -> colour, without re-rasterising.
+
+`surface` gathers, once per geometry and camera, the eye-space points and normals at
+which the lighting equation is evaluated; `shade_surface` evaluates it. A fit that only
+changes materials and lights calls `shade_surface` per step, so a step never rasterises;
+in "phong" and "flat" shading its cost does not depend on the triangle count at all.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._camera import Camera
+from ._lighting import SPECULAR_MODELS, lighting
+from ._lights import Light, LightModel, Material
+from ._math import safe_normalize
+from ._mesh import Mesh
+from ._raster import Fragments
+
+SHADINGS = ("flat", "gouraud", "phong")
+
+
+class Surface(eqx.Module):
+    """The geometry that lighting needs, in eye coordinates.
+
+    For "flat" and "phong" shading the equation is evaluated per pixel (N = H * W); for
+    "gouraud" per vertex (N = V) and the clamped colours are then interpolated.
+
+    Fields:
+        points: (N, 3) eye-space positions where lighting is evaluated.
+        normals: (N, 3) eye-space unit normals there (zero where undefined).
+        pixel_vertices: (H, W, 3) int vertex indices of each pixel's triangle (gouraud).
+        pixel_weights: (H, W, 3) perspective-correct barycentrics (gouraud).
+        front_facing: (H, W) bool.
+        coverage: (H, W) bool.
+        view: (4, 4) the world -> eye matrix, to move lights into eye space.
+        shading: static, one of "flat", "gouraud", "phong".
+    """
+
+    points: Float[Array, "N 3"]
+    normals: Float[Array, "N 3"]
+    pixel_vertices: Int[Array, "H W 3"]
+    pixel_weights: Float[Array, "H W 3"]
+    front_facing: Bool[Array, "H W"]
+    coverage: Bool[Array, "H W"]
+    view: Float[Array, "4 4"]
+    shading: str = eqx.field(static=True)
+
+
+def _check_shading(shading: str) -> None:
+    if shading not in SHADINGS:
+        raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
+
+
+def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "gouraud") -> Surface:
+    """Eye-space points and normals for `shade_surface`, from rasterised `fragments`."""
+    _check_shading(shading)
+    view = camera.view_matrix()
+    rot = view[:3, :3]
+    points = mesh.vertices @ rot.T + view[:3, 3]
+    # Normals go to eye space with the inverse transpose of the modelview.
+    normals = safe_normalize(mesh.normals @ jnp.linalg.inv(rot))
+    covered = fragments.coverage
+    face = jnp.where(covered, fragments.triangle, 0)
+    corners = mesh.faces[face]  # (H, W, 3)
+    weights = fragments.barycentric
+    if shading == "gouraud":
+        return Surface(points, normals, corners, weights, fragments.front_facing, covered,
+                       view, shading)
+    h, w = face.shape
+    if shading == "phong":
+        p = jnp.einsum("hwk,hwkc->hwc", weights, points[corners])
+        n = safe_normalize(jnp.einsum("hwk,hwkc->hwc", weights, normals[corners]))
+    else:  # flat: the geometric face normal, lit at the provoking (last) vertex
+        tri = points[corners]
+        n = safe_normalize(jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]))
+        p = tri[..., 2, :]
+    zeros = jnp.zeros_like(corners)
+    return Surface(p.reshape(h * w, 3), n.reshape(h * w, 3), zeros, jnp.zeros_like(weights),
+                   fragments.front_facing, covered, view, shading)
+
+
+def _light_points(points, normals, front, material, back_material, lights, light_model,
+                  specular_model, spot_edge_deg):
+    """Unclamped RGBA (N, 4) at N points; `front` (N,) chooses material and normal side."""
+    def one(p, n, is_front):
+        if light_model.two_side:
+            mat = jax.tree.map(lambda f, b: jnp.where(is_front, f, b), material, back_material)
+            n = jnp.where(is_front, n, -n)
+        else:
+            mat = material
+        return lighting(p, n, mat, lights, light_model.ambient,
+                        local_viewer=light_model.local_viewer,
+                        specular_model=specular_model, spot_edge_deg=spot_edge_deg)
+    return jax.vmap(one)(points, normals, front)
+
+
+def shade_surface(surf: Surface, lights: Light, material: Material, light_model: LightModel,
+                  *, back_material: Material | None = None, specular_model: str = "blinn",
+                  background=(0.0, 0.0, 0.0, 0.0), clamp: bool = True,
+                  spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
+    """Evaluate OpenGL lighting over a `Surface` and return the RGBA image.
+
+    Args:
+        surf: from `surface`.
+        lights: (L,)-stacked lights in world coordinates.
+        material: the front material (and the back one, unless `back_material` is given
+            and two-sided lighting is on).
+        light_model: global ambient, local viewer, two-sided lighting.
+        back_material: material for back faces under two-sided lighting.
+        specular_model: "blinn" (OpenGL) or "phong".
+        background: (4,) RGBA where nothing is drawn.
+        clamp: clamp colours to [0, 1] as OpenGL does (per vertex before interpolation
+            in gouraud shading). `clamp=False` returns the unclamped colour, whose
+            gradient survives in saturated pixels; use it in fitting residuals that treat
+            saturated target pixels as censored.
+        spot_edge_deg: optional smooth spot-cone edge width, degrees; 0 is OpenGL.
+
+    Returns:
+        (H, W, 4) float image, row 0 at the top.
+
+    The clamp's derivative is zero in a saturated channel; background pixels have zero
+    derivative with respect to every lighting parameter.
+    """
+    if specular_model not in SPECULAR_MODELS:
+        raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
+    back_material = material if back_material is None else back_material
+    eye_lights = lights.to_eye(surf.view)
+    background = jnp.asarray(background, dtype=surf.points.dtype)
+    finish = (lambda c: jnp.clip(c, 0.0, 1.0)) if clamp else (lambda c: c)
+    h, w = surf.coverage.shape
+    if surf.shading == "gouraud":
+        n_vert = surf.points.shape[0]
+        front = finish(_light_points(surf.points, surf.normals, jnp.ones(n_vert, bool),
+                                     material, back_material, eye_lights, light_model,
+                                     specular_model, spot_edge_deg))
+        pix = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, front[surf.pixel_vertices])
+        if light_model.two_side:
+            back = finish(_light_points(surf.points, surf.normals, jnp.zeros(n_vert, bool),
+                                        material, back_material, eye_lights, light_model,
+                                        specular_model, spot_edge_deg))
+            pix_back = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, back[surf.pixel_vertices])
+            pix = jnp.where(surf.front_facing[..., None], pix, pix_back)
+    else:
+        colour = _light_points(surf.points, surf.normals, surf.front_facing.reshape(-1),
+                               material, back_material, eye_lights, light_model,
+                               specular_model, spot_edge_deg)
+        pix = finish(colour).reshape(h, w, 4)
+    return jnp.where(surf.coverage[..., None], pix, background)
+
+
+def shade(fragments: Fragments, mesh: Mesh, camera: Camera, lights: Light, material: Material,
+          light_model: LightModel, *, shading: str = "gouraud", **kwargs) -> Float[Array, "H W 4"]:
+    """`shade_surface(surface(fragments, mesh, camera, shading), ...)`: see there."""
+    return shade_surface(surface(fragments, mesh, camera, shading), lights, material,
+                         light_model, **kwargs)
