@@ -30,7 +30,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._mesh import Mesh
 
-_SUBPIXEL = 256.0  # llvmpipe's FIXED_ORDER 8
+_SUBPIXEL = 256.0  # llvmpipe snaps window coordinates to 1/256 pixel (FIXED_ORDER 8)
 
 
 class Fragments(eqx.Module):
@@ -63,61 +63,118 @@ def clip_matrix(camera: Camera, width: int, height: int) -> Float[Array, "4 4"]:
     return camera.projection_matrix(width / height) @ camera.view_matrix()
 
 
-def _clip_near(tri: Float[Array, "F 3 4"]) -> tuple[Float[Array, "F 2 3 4"], Bool[Array, "F 2"]]:
-    """Clip triangles (clip coordinates) to the near plane z + w >= 0 (Sutherland-Hodgman).
+def _clip_near(cx, cy, cz, cw):
+    """Clip triangles to the near plane z + w >= 0 (Sutherland-Hodgman), in clip space.
 
-    Each triangle gives up to two triangles, with the input's winding kept.
+    Args: per-corner lists of three (F,) arrays of clip coordinates.
+    Returns: the clipped polygon's (at most 4) vertices as a list of (x, y, z, w) tuples
+    of (F,) arrays, and its vertex count (F,). Triangle (0, 1, 2) and, for a quad,
+    (0, 2, 3) cover it with the input's winding kept.
     """
-    d = tri[..., 2] + tri[..., 3]  # (F, 3), >= 0 inside
-    inside = d >= 0
-    nxt = jnp.array([1, 2, 0])
-    d_next = d[:, nxt]
-    v_next = tri[:, nxt]
-    crosses = inside != inside[:, nxt]
-    denom = jnp.where(crosses, d - d_next, 1.0)
-    t = jnp.where(crosses, d / denom, 0.0)[..., None]
-    cut = tri + t * (v_next - tri)
-    # Slots per edge i: [vertex i if inside, crossing of edge (i, i+1) if any] -> 6 slots.
-    slots = jnp.stack([tri, cut], axis=2).reshape(tri.shape[0], 6, 4)
-    keep = jnp.stack([inside, crosses], axis=2).reshape(tri.shape[0], 6)
-    order = jnp.argsort(~keep, axis=1, stable=True)
-    poly = jnp.take_along_axis(slots, order[..., None], axis=1)[:, :4]
-    count = keep.sum(axis=1)
-    first = poly[:, jnp.array([0, 1, 2])]
-    second = poly[:, jnp.array([0, 2, 3])]
-    return jnp.stack([first, second], axis=1), jnp.stack([count >= 3, count == 4], axis=1)
+    d = [cz[i] + cw[i] for i in range(3)]
+    inside = [di >= 0 for di in d]
+    slots, keep = [], []
+    for i in range(3):
+        j = (i + 1) % 3
+        crosses = inside[i] != inside[j]
+        t = jnp.where(crosses, d[i] / jnp.where(crosses, d[i] - d[j], 1.0), 0.0)
+        vi = (cx[i], cy[i], cz[i], cw[i])
+        vj = (cx[j], cy[j], cz[j], cw[j])
+        slots += [vi, tuple(a + t * (b - a) for a, b in zip(vi, vj))]
+        keep += [inside[i], crosses]
+    # Compact the kept slots in order; elementwise selects (not a sort) keep this one fused
+    # loop over triangles.
+    position, running = [], 0
+    for k in keep:
+        running = running + k.astype(jnp.int32)
+        position.append(running - 1)
+    poly = []
+    for p in range(4):
+        chosen = [keep[j] & (position[j] == p) for j in range(6)]
+        poly.append(tuple(sum(jnp.where(chosen[j], slots[j][c], 0.0) for j in range(6))
+                          for c in range(4)))
+    return poly, running
 
 
-def _edge_setup(xy: Float[Array, "T 3 2"]):
-    """Per-triangle edge data for the coverage test, after orienting each triangle CCW."""
-    e01 = xy[:, 1] - xy[:, 0]
-    e02 = xy[:, 2] - xy[:, 0]
-    area2 = e01[:, 0] * e02[:, 1] - e01[:, 1] * e02[:, 0]
+def _setup(xs, ys, zs, ok, width, height):
+    """Per-triangle data for the coverage test, from snapped window coordinates.
+
+    Args: per-corner lists of three (T,) arrays of window x, y (snapped) and z; ok (T,).
+    Returns: a float table (T, 17) [origin x, y, direction x, y, sign per edge; depth
+    coefficient per edge; 1 / (2 area)], an int table (T, 5) [x0, y0, x1, y1, tie bits],
+    and (T,) bools ok and ccw.
+    """
+    area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
     ccw = area2 > 0
-    # Orient CCW (swap vertices 1 and 2 of clockwise ones) so "inside" is E > 0 for all.
-    perm = jnp.where(ccw[:, None], jnp.array([0, 1, 2]), jnp.array([0, 2, 1]))
-    v = jnp.take_along_axis(xy, perm[..., None], axis=1)
-    a = v  # edge k goes from vertex k to vertex k+1; it is opposite vertex k+2
-    b = v[:, jnp.array([1, 2, 0])]
-    delta = b - a
-    tie = (delta[..., 1] < 0) | ((delta[..., 1] == 0) & (delta[..., 0] > 0))  # left/bottom
-    swap = (a[..., 0] > b[..., 0]) | ((a[..., 0] == b[..., 0]) & (a[..., 1] > b[..., 1]))
-    origin = jnp.where(swap[..., None], b, a)
-    direction = jnp.where(swap[..., None], -delta, delta)
-    sign = jnp.where(swap, -1.0, 1.0)
-    return perm, jnp.abs(area2), origin, direction, sign, tie
+    # Orient every triangle counter-clockwise (swap corners 1 and 2 of clockwise ones) so
+    # that inside is E > 0 for all three edge functions.
+    xs = [xs[0], jnp.where(ccw, xs[1], xs[2]), jnp.where(ccw, xs[2], xs[1])]
+    ys = [ys[0], jnp.where(ccw, ys[1], ys[2]), jnp.where(ccw, ys[2], ys[1])]
+    zs = [zs[0], jnp.where(ccw, zs[1], zs[2]), jnp.where(ccw, zs[2], zs[1])]
+    cols, ties = [], 0
+    for k in range(3):  # edge k runs from corner k to corner k+1, opposite corner k+2
+        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 3], ys[(k + 1) % 3]
+        dx, dy = bx - ax, by - ay
+        tie = (dy < 0) | ((dy == 0) & (dx > 0))  # a left or a bottom edge owns its pixels
+        swap = (ax > bx) | ((ax == bx) & (ay > by))  # canonical order: shared edges agree
+        cols += [jnp.where(swap, bx, ax), jnp.where(swap, by, ay),
+                 jnp.where(swap, -dx, dx), jnp.where(swap, -dy, dy),
+                 jnp.where(swap, -1.0, 1.0)]
+        ties = ties + (tie.astype(jnp.int32) << k)
+    area2 = jnp.abs(area2)
+    ok = ok & (area2 > 0)
+    cols += [zs[2], zs[0], zs[1], 1.0 / jnp.where(ok, area2, 1.0)]
+    lo_x, hi_x = jnp.minimum(jnp.minimum(xs[0], xs[1]), xs[2]), jnp.maximum(jnp.maximum(xs[0], xs[1]), xs[2])
+    lo_y, hi_y = jnp.minimum(jnp.minimum(ys[0], ys[1]), ys[2]), jnp.maximum(jnp.maximum(ys[0], ys[1]), ys[2])
+    big = float(1 << 24)  # keeps the float -> int conversion in range
+    x0 = jnp.clip(jnp.ceil(jnp.clip(lo_x, -big, big) - 0.5), 0, width).astype(jnp.int32)
+    x1 = jnp.clip(jnp.floor(jnp.clip(hi_x, -big, big) - 0.5), -1, width - 1).astype(jnp.int32)
+    y0 = jnp.clip(jnp.ceil(jnp.clip(lo_y, -big, big) - 0.5), 0, height).astype(jnp.int32)
+    y1 = jnp.clip(jnp.floor(jnp.clip(hi_y, -big, big) - 0.5), -1, height - 1).astype(jnp.int32)
+    ok = ok & (x1 >= x0) & (y1 >= y0)
+    return jnp.stack(cols, axis=1), jnp.stack([x0, y0, x1, y1, ties], axis=1), ok, ccw
 
 
-def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 4,
-              chunk: int = 8192) -> Fragments:
+def _lanes(ftab, itab, tx, ty, valid, tile, width, n_pix):
+    """Coverage and depth of a batch of tiles.
+
+    Args:
+        ftab, itab: (C, 17) and (C, 5) rows of the triangles' tables.
+        tx, ty: (C,) pixel coordinates of each tile's lower-left pixel.
+        valid: (C,) whether the item is real.
+        tile: static tile side.
+    Returns: (C, tile*tile) flat pixel indices (n_pix where not covered) and depths.
+    """
+    off = jnp.arange(tile * tile, dtype=jnp.int32)
+    px = tx[:, None] + off % tile
+    py = ty[:, None] + off // tile
+    inside = valid[:, None] & (px <= itab[:, 2:3]) & (py <= itab[:, 3:4])
+    cx = px.astype(ftab.dtype) + 0.5
+    cy = py.astype(ftab.dtype) + 0.5
+    depth = 0.0
+    for k in range(3):
+        ox, oy, dx, dy, sg = (ftab[:, 5 * k + c, None] for c in range(5))
+        e = sg * (dx * (cy - oy) - dy * (cx - ox))
+        tie = ((itab[:, 4:5] >> k) & 1) == 1
+        inside = inside & ((e > 0) | ((e == 0) & tie))
+        depth = depth + e * ftab[:, 15 + k, None]
+    depth = depth * ftab[:, 18, None]
+    hit = inside & (depth < 1.0)  # GL_LESS against a depth buffer cleared to 1
+    return jnp.where(hit, py * width + px, n_pix), depth
+
+
+def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
+              small_tile: int = 4, chunk: int = 256) -> Fragments:
     """Find the visible triangle and its barycentrics at every pixel centre.
 
     Args:
         mesh: the triangles, world coordinates.
         camera: look-at camera and perspective projection (aspect = width / height).
         width, height: image size in pixels (static).
-        tile: side in pixels of the square tiles that bounding boxes are cut into
-            (static). Small tiles waste less on small triangles.
+        tile: side in pixels of the tiles that larger bounding boxes are cut into (static).
+        small_tile: triangles whose bounding box fits in small_tile x small_tile pixels
+            (most of a dense mesh) are tested in one vectorised pass, without the work
+            list (static).
         chunk: tiles processed per loop step (static); trades memory for loop overhead.
 
     Returns:
@@ -135,99 +192,93 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     mvp = clip_matrix(camera, width, height)
     hom = jnp.concatenate([mesh.vertices, jnp.ones_like(mesh.vertices[:, :1])], axis=1)
     clip = hom @ mvp.T  # (V, 4)
-    tri_clip = clip[mesh.faces]  # (F, 3, 4)
-
-    # -------- discrete part: which triangle wins each pixel (no gradient) --------
-    sub, sub_ok = _clip_near(jax.lax.stop_gradient(tri_clip))
     n_faces = mesh.faces.shape[0]
-    sub = sub.reshape(2 * n_faces, 3, 4)
-    sub_ok = sub_ok.reshape(2 * n_faces)
-    w = jnp.where(sub_ok[:, None], sub[..., 3], 1.0)
-    ndc = sub[..., :3] / w[..., None]
-    scale = jnp.array([width / 2, height / 2], dtype)
-    win_xy = (ndc[..., :2] + 1.0) * scale
-    win_xy = jnp.round(win_xy * _SUBPIXEL) / _SUBPIXEL
-    win_z = (ndc[..., 2] + 1.0) / 2
-    finite = jnp.all(jnp.isfinite(win_xy), axis=(1, 2)) & jnp.all(jnp.isfinite(win_z), axis=1)
-    win_xy = jnp.where(finite[:, None, None], win_xy, 0.0)
-    win_z = jnp.where(finite[:, None], win_z, 1.0)
-
-    perm, area2, origin, direction, sign, tie = _edge_setup(win_xy)
-    z = jnp.take_along_axis(win_z, perm, axis=1)
-    # Depth is interpolated with the edge function opposite each vertex: z = sum E_k z_(k+2) / A.
-    z_opp = z[:, jnp.array([2, 0, 1])]
-    ok = sub_ok & finite & (area2 > 0)
-    ccw = (perm[:, 1] == 1)
-
-    lo = jnp.min(win_xy, axis=1)
-    hi = jnp.max(win_xy, axis=1)
-    big = jnp.asarray(1 << 24, dtype)  # keep float -> int conversion in range
-    x0 = jnp.clip(jnp.ceil(lo[:, 0] - 0.5), 0, width).astype(jnp.int32)
-    x1 = jnp.clip(jnp.floor(jnp.clip(hi[:, 0], -big, big) - 0.5), -1, width - 1).astype(jnp.int32)
-    y0 = jnp.clip(jnp.ceil(lo[:, 1] - 0.5), 0, height).astype(jnp.int32)
-    y1 = jnp.clip(jnp.floor(jnp.clip(hi[:, 1], -big, big) - 0.5), -1, height - 1).astype(jnp.int32)
-    nx = jnp.maximum((x1 - x0 + tile) // tile, 0)
-    ny = jnp.maximum((y1 - y0 + tile) // tile, 0)
-    count = jnp.where(ok, nx * ny, 0)
-    ends = jnp.cumsum(count)
-    total = ends[-1]
-    n_sub = 2 * n_faces
     n_pix = width * height
 
-    offs = jnp.arange(tile * tile, dtype=jnp.int32)
-    off_x, off_y = offs % tile, offs // tile
+    # -------- discrete part: which triangle wins each pixel (no gradient) --------
+    cs = jax.lax.stop_gradient(clip)
+    corner = [cs[mesh.faces[:, i]] for i in range(3)]
+    poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)])
 
-    def lanes(step):
-        """Pixel index, depth and coverage of the tile lanes in work chunk `step`."""
+    def window(v):
+        w = jnp.where(n_poly >= 3, v[3], 1.0)
+        x = (v[0] / w + 1.0) * (width / 2)
+        y = (v[1] / w + 1.0) * (height / 2)
+        z = (v[2] / w + 1.0) / 2
+        # llvmpipe snaps to 1/256 pixel before its fixed-point edge tests.
+        return jnp.round(x * _SUBPIXEL) / _SUBPIXEL, jnp.round(y * _SUBPIXEL) / _SUBPIXEL, z
+
+    win = [window(v) for v in poly]
+    sub = [(0, 1, 2), (0, 2, 3)]
+    xs = [jnp.concatenate([win[a][0], win[b][0]]) for a, b in zip(*sub)]
+    ys = [jnp.concatenate([win[a][1], win[b][1]]) for a, b in zip(*sub)]
+    zs = [jnp.concatenate([win[a][2], win[b][2]]) for a, b in zip(*sub)]
+    ok = jnp.concatenate([n_poly >= 3, n_poly == 4])
+    finite = ok
+    for v in xs + ys + zs:
+        finite = finite & jnp.isfinite(v)
+    xs = [jnp.where(finite, v, 0.0) for v in xs]
+    ys = [jnp.where(finite, v, 0.0) for v in ys]
+    ftab, itab, ok, ccw = _setup(xs, ys, zs, finite, width, height)
+    n_sub = 2 * n_faces
+
+    # Small boxes (most triangles of a dense mesh) in one pass over the first halves.
+    small = ok[:n_faces] & (itab[:n_faces, 2] - itab[:n_faces, 0] < small_tile) \
+        & (itab[:n_faces, 3] - itab[:n_faces, 1] < small_tile)
+    direct = _lanes(ftab[:n_faces], itab[:n_faces], itab[:n_faces, 0], itab[:n_faces, 1],
+                    small, small_tile, width, n_pix)
+    direct_ids = jnp.broadcast_to(jnp.arange(n_faces, dtype=jnp.int32)[:, None], direct[0].shape)
+
+    # Everything else through a work list of (triangle, tile) items.
+    is_small = jnp.concatenate([small, jnp.zeros(n_faces, bool)])
+    nx = jnp.maximum((itab[:, 2] - itab[:, 0] + tile) // tile, 1)
+    ny = jnp.maximum((itab[:, 3] - itab[:, 1] + tile) // tile, 1)
+    count = jnp.where(ok & ~is_small, nx * ny, 0)
+    ends = jnp.cumsum(count)
+    total = ends[-1]
+
+    def items(step):
         k = step * chunk + jnp.arange(chunk, dtype=jnp.int32)
         t = jnp.minimum(jnp.searchsorted(ends, k, side="right"), n_sub - 1)
         local = k - (ends[t] - count[t])
-        nxt = jnp.maximum(nx[t], 1)
-        px = (x0[t] + (local % nxt) * tile)[:, None] + off_x
-        py = (y0[t] + (local // nxt) * tile)[:, None] + off_y
-        valid = (k < total)[:, None] & (px <= x1[t][:, None]) & (py <= y1[t][:, None])
-        cx = px.astype(dtype) + 0.5
-        cy = py.astype(dtype) + 0.5
-        o, d = origin[t], direction[t]  # (C, 3, 2)
-        e = (d[:, None, :, 0] * (cy[..., None] - o[:, None, :, 1])
-             - d[:, None, :, 1] * (cx[..., None] - o[:, None, :, 0]))
-        e = e * sign[t][:, None, :]  # (C, S*S, 3)
-        inside = jnp.all((e > 0) | ((e == 0) & tie[t][:, None, :]), axis=-1)
-        depth = jnp.sum(e * z_opp[t][:, None, :], axis=-1) / area2[t][:, None]
-        hit = valid & inside & (depth < 1.0)
-        pix = jnp.where(hit, py * width + px, n_pix)  # n_pix: out of range, dropped
+        it = itab[t]
+        tx = it[:, 0] + (local % nx[t]) * tile
+        ty = it[:, 1] + (local // nx[t]) * tile
+        pix, depth = _lanes(ftab[t], it, tx, ty, k < total, tile, width, n_pix)
         return t, pix, depth
 
     def run(update, init):
-        def cond(carry):
-            return carry[0] * chunk < total
-
         def body(carry):
             step, buf = carry
-            return step + 1, update(buf, *lanes(step))
+            return step + 1, update(buf, *items(step))
 
-        return jax.lax.while_loop(cond, body, (jnp.int32(0), init))[1]
+        return jax.lax.while_loop(lambda c: c[0] * chunk < total, body, (jnp.int32(0), init))[1]
 
-    zbuf = run(lambda buf, t, pix, depth: buf.at[pix.ravel()].min(depth.ravel(), mode="drop"),
-               jnp.ones(n_pix, dtype))
+    def zmin(buf, t, pix, depth):
+        return buf.at[pix.ravel()].min(depth.ravel(), mode="drop")
+
+    zbuf = zmin(jnp.ones(n_pix, dtype), None, *direct)
+    zbuf = run(zmin, zbuf)
 
     def pick(buf, t, pix, depth):
+        # A fragment at the minimum depth is a candidate; the lowest triangle index wins,
+        # as the first drawn does under GL_LESS.
         at_min = depth <= zbuf.at[pix].get(mode="fill", fill_value=-1.0)
         pix = jnp.where(at_min, pix, n_pix)
-        ids = jnp.broadcast_to(t[:, None], pix.shape)
+        ids = jnp.broadcast_to(t[:, None], pix.shape) if t.ndim == 1 else t
         return buf.at[pix.ravel()].min(ids.ravel(), mode="drop")
 
-    winner = run(pick, jnp.full(n_pix, n_sub, jnp.int32))
+    winner = pick(jnp.full(n_pix, n_sub, jnp.int32), direct_ids, *direct)
+    winner = run(pick, winner)
     covered = winner < n_sub
     safe_winner = jnp.where(covered, winner, 0)
-    face = jnp.where(covered, safe_winner // 2, -1)
+    face = jnp.where(covered, safe_winner % n_faces, -1)
     front = covered & ccw[safe_winner]
-
     # -------- differentiable part: perspective-correct barycentrics of the face --------
     pix = jnp.arange(n_pix, dtype=jnp.int32)
     xn = ((pix % width).astype(dtype) + 0.5) * (2.0 / width) - 1.0
     yn = ((pix // width).astype(dtype) + 0.5) * (2.0 / height) - 1.0
-    corners = tri_clip[jnp.maximum(face, 0)]  # (P, 3, 4)
+    corners = clip[mesh.faces[jnp.maximum(face, 0)]]  # (P, 3, 4)
     # The plane point that projects to (xn, yn): sum b_i (X_i - xn W_i) = sum b_i (Y_i - yn W_i) = 0.
     u = corners[..., 0] - xn[:, None] * corners[..., 3]
     v = corners[..., 1] - yn[:, None] * corners[..., 3]

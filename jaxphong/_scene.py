@@ -55,6 +55,11 @@ class Scene(eqx.Module):
     specular_model: str = eqx.field(static=True, default="blinn")
     mesh_path: str | None = eqx.field(static=True, default=None)
 
+    def replace(self, **changes) -> "Scene":
+        """A copy with some fields changed (static ones too, unlike `eqx.tree_at`)."""
+        import dataclasses
+        return dataclasses.replace(self, **changes)
+
     def __check_init__(self):
         if not (isinstance(self.width, int) and isinstance(self.height, int)
                 and self.width > 0 and self.height > 0):

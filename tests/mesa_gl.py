@@ -1,0 +1,288 @@
+"""A reference renderer: the same scene drawn by Mesa's OpenGL (llvmpipe), headless via EGL.
+
+Written against OpenGL, not against jaxphong: matrices are built here in NumPy from the
+gluLookAt / gluPerspective definitions, lighting is OpenGL's own fixed-function pipeline
+(gouraud, flat) or a GLSL 1.20 shader over the fixed-function light and material state
+(per-fragment "phong" shading, which fixed-function OpenGL lacks). Colours are read back
+from a GL_RGBA32F framebuffer as float32.
+
+`available()` says whether Mesa could be started; tests skip (or fail, with
+JAXPHONG_REQUIRE_MESA=1) when it cannot.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+import numpy as np
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+
+_context = None
+_error = None
+
+
+def _start():
+    global _context, _error
+    if _context is not None or _error is not None:
+        return
+    try:
+        from OpenGL import EGL, GL
+
+        dpy = EGL.eglGetDisplay(EGL.EGL_DEFAULT_DISPLAY)
+        major, minor = EGL.EGLint(), EGL.EGLint()
+        if not EGL.eglInitialize(dpy, ctypes.pointer(major), ctypes.pointer(minor)):
+            raise RuntimeError("eglInitialize failed")
+        attribs = (EGL.EGLint * 5)(EGL.EGL_RENDERABLE_TYPE, EGL.EGL_OPENGL_BIT,
+                                   EGL.EGL_SURFACE_TYPE, EGL.EGL_PBUFFER_BIT, EGL.EGL_NONE)
+        cfg, n = EGL.EGLConfig(), EGL.EGLint()
+        if not EGL.eglChooseConfig(dpy, attribs, ctypes.pointer(cfg), 1, ctypes.pointer(n)) or n.value < 1:
+            raise RuntimeError("no EGL config with desktop OpenGL")
+        EGL.eglBindAPI(EGL.EGL_OPENGL_API)
+        ctx = EGL.eglCreateContext(dpy, cfg, EGL.EGL_NO_CONTEXT, None)
+        if not EGL.eglMakeCurrent(dpy, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, ctx):
+            raise RuntimeError("eglMakeCurrent failed")
+        renderer = GL.glGetString(GL.GL_RENDERER).decode()
+        if "llvmpipe" not in renderer:
+            raise RuntimeError(f"expected Mesa llvmpipe, got {renderer}")
+        _context = (dpy, ctx, renderer, GL.glGetString(GL.GL_VERSION).decode())
+    except Exception as e:  # no Mesa, no PyOpenGL, no EGL: tests say why they skip
+        _error = f"{type(e).__name__}: {e}"
+
+
+def available() -> bool:
+    _start()
+    return _context is not None
+
+
+def why_unavailable() -> str:
+    _start()
+    return _error or ""
+
+
+def renderer_string() -> str:
+    _start()
+    return f"{_context[2]} / {_context[3]}" if _context else ""
+
+
+def look_at(eye, target, up) -> np.ndarray:
+    eye, target, up = (np.asarray(x, np.float64) for x in (eye, target, up))
+    f = target - eye
+    f /= np.linalg.norm(f)
+    s = np.cross(f, up)
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
+    m[:3, 3] = -m[:3, :3] @ eye
+    return m
+
+
+def perspective(fovy_deg, aspect, near, far) -> np.ndarray:
+    f = 1.0 / np.tan(np.radians(fovy_deg) / 2)
+    m = np.zeros((4, 4))
+    m[0, 0], m[1, 1] = f / aspect, f
+    m[2, 2], m[2, 3] = (far + near) / (near - far), 2 * far * near / (near - far)
+    m[3, 2] = -1.0
+    return m
+
+
+_PHONG_VS = """
+#version 120
+varying vec3 v_pos;
+varying vec3 v_normal;
+void main() {
+    vec4 eye = gl_ModelViewMatrix * gl_Vertex;
+    v_pos = eye.xyz / eye.w;
+    v_normal = gl_NormalMatrix * gl_Normal;
+    gl_Position = gl_ProjectionMatrix * eye;
+}
+"""
+
+_PHONG_FS = """
+#version 120
+uniform int n_lights;
+uniform bool local_viewer;
+uniform bool two_side;
+uniform bool reflect_model;
+varying vec3 v_pos;
+varying vec3 v_normal;
+
+float glpow(float x, float e) {
+    // OpenGL's x^0 = 1; GLSL's pow(0, 0) is undefined (llvmpipe returns 0).
+    if (e == 0.0) return 1.0;
+    return x > 0.0 ? pow(x, e) : 0.0;
+}
+
+void main() {
+    bool back = two_side && !gl_FrontFacing;
+    vec3 n = normalize(v_normal);
+    if (back) n = -n;
+    vec4 ka = back ? gl_BackMaterial.ambient : gl_FrontMaterial.ambient;
+    vec4 kd = back ? gl_BackMaterial.diffuse : gl_FrontMaterial.diffuse;
+    vec4 ks = back ? gl_BackMaterial.specular : gl_FrontMaterial.specular;
+    vec4 ke = back ? gl_BackMaterial.emission : gl_FrontMaterial.emission;
+    float shin = back ? gl_BackMaterial.shininess : gl_FrontMaterial.shininess;
+    vec3 E = local_viewer ? normalize(-v_pos) : vec3(0.0, 0.0, 1.0);
+    vec3 c = ke.rgb + ka.rgb * gl_LightModel.ambient.rgb;
+    for (int i = 0; i < 8; i++) {
+        if (i >= n_lights) break;
+        vec4 P = gl_LightSource[i].position;
+        vec3 L;
+        float att = 1.0;
+        float spot = 1.0;
+        if (P.w == 0.0) {
+            L = normalize(P.xyz);
+        } else {
+            vec3 d = P.xyz / P.w - v_pos;
+            float dist = length(d);
+            L = d / dist;
+            att = 1.0 / (gl_LightSource[i].constantAttenuation
+                         + gl_LightSource[i].linearAttenuation * dist
+                         + gl_LightSource[i].quadraticAttenuation * dist * dist);
+            if (gl_LightSource[i].spotCutoff != 180.0) {
+                float x = dot(-L, normalize(gl_LightSource[i].spotDirection));
+                spot = x >= gl_LightSource[i].spotCosCutoff ? glpow(x, gl_LightSource[i].spotExponent) : 0.0;
+            }
+        }
+        float nl = dot(n, L);
+        vec3 term = ka.rgb * gl_LightSource[i].ambient.rgb
+                  + max(nl, 0.0) * kd.rgb * gl_LightSource[i].diffuse.rgb;
+        if (nl > 0.0) {
+            float cs = reflect_model ? dot(E, 2.0 * nl * n - L) : dot(n, normalize(L + E));
+            term += glpow(cs, shin) * ks.rgb * gl_LightSource[i].specular.rgb;
+        }
+        c += att * spot * term;
+    }
+    gl_FragColor = clamp(vec4(c, kd.a), 0.0, 1.0);
+}
+"""
+
+_programs = {}
+
+
+def _program():
+    from OpenGL import GL
+    from OpenGL.GL import shaders
+
+    if "phong" not in _programs:
+        _programs["phong"] = shaders.compileProgram(
+            shaders.compileShader(_PHONG_VS, GL.GL_VERTEX_SHADER),
+            shaders.compileShader(_PHONG_FS, GL.GL_FRAGMENT_SHADER))
+    return _programs["phong"]
+
+
+def render(scene) -> np.ndarray:
+    """Draw a jaxphong `Scene` with Mesa and return (H, W, 4) float32, row 0 at the top."""
+    from OpenGL import GL
+
+    if not available():
+        raise RuntimeError(f"Mesa unavailable: {why_unavailable()}")
+    W, H = scene.width, scene.height
+    f32 = lambda x: np.ascontiguousarray(np.asarray(x, np.float32))
+    fbo = GL.glGenFramebuffers(1)
+    GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
+    colour, depth = GL.glGenRenderbuffers(2)
+    GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, colour)
+    GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_RGBA32F, W, H)
+    GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, colour)
+    GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, depth)
+    GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, W, H)
+    GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, depth)
+    assert GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) == GL.GL_FRAMEBUFFER_COMPLETE
+    try:
+        GL.glViewport(0, 0, W, H)
+        GL.glClampColor(GL.GL_CLAMP_VERTEX_COLOR, GL.GL_TRUE)
+        GL.glClampColor(GL.GL_CLAMP_FRAGMENT_COLOR, GL.GL_TRUE)
+        GL.glClearColor(*[float(c) for c in np.asarray(scene.background)])
+        GL.glClearDepth(1.0)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glDisable(GL.GL_CULL_FACE)
+        GL.glFrontFace(GL.GL_CCW)
+        GL.glEnable(GL.GL_NORMALIZE)
+        cam = scene.camera
+        GL.glMatrixMode(GL.GL_PROJECTION)
+        GL.glLoadMatrixf(f32(perspective(float(cam.fovy_deg), W / H, float(cam.near), float(cam.far)).T))
+        GL.glMatrixMode(GL.GL_MODELVIEW)
+        GL.glLoadMatrixf(f32(look_at(np.asarray(cam.eye), np.asarray(cam.target), np.asarray(cam.up)).T))
+        lm = scene.light_model
+        GL.glLightModelfv(GL.GL_LIGHT_MODEL_AMBIENT, f32(lm.ambient))
+        GL.glLightModeli(GL.GL_LIGHT_MODEL_LOCAL_VIEWER, int(lm.local_viewer))
+        GL.glLightModeli(GL.GL_LIGHT_MODEL_TWO_SIDE, int(lm.two_side))
+        lights = scene.lights
+        n_lights = lights.count
+        assert n_lights <= 8, "OpenGL has 8 fixed-function lights"
+        GL.glEnable(GL.GL_LIGHTING)
+        for i in range(8):
+            gl_light = GL.GL_LIGHT0 + i
+            if i >= n_lights:
+                GL.glDisable(gl_light)
+                continue
+            GL.glEnable(gl_light)
+            for name, key in [("ambient", GL.GL_AMBIENT), ("diffuse", GL.GL_DIFFUSE),
+                              ("specular", GL.GL_SPECULAR), ("position", GL.GL_POSITION),
+                              ("spot_direction", GL.GL_SPOT_DIRECTION)]:
+                GL.glLightfv(gl_light, key, f32(getattr(lights, name)[i]))
+            for name, key in [("spot_exponent", GL.GL_SPOT_EXPONENT), ("spot_cutoff", GL.GL_SPOT_CUTOFF),
+                              ("constant_attenuation", GL.GL_CONSTANT_ATTENUATION),
+                              ("linear_attenuation", GL.GL_LINEAR_ATTENUATION),
+                              ("quadratic_attenuation", GL.GL_QUADRATIC_ATTENUATION)]:
+                GL.glLightf(gl_light, key, float(getattr(lights, name)[i]))
+        faces_mat = [(GL.GL_FRONT, scene.material),
+                     (GL.GL_BACK, scene.back_material or scene.material)]
+        for face, m in faces_mat:
+            for name, key in [("ambient", GL.GL_AMBIENT), ("diffuse", GL.GL_DIFFUSE),
+                              ("specular", GL.GL_SPECULAR), ("emission", GL.GL_EMISSION)]:
+                GL.glMaterialfv(face, key, f32(getattr(m, name)))
+            GL.glMaterialf(face, GL.GL_SHININESS, float(m.shininess))
+
+        verts = np.asarray(scene.mesh.vertices, np.float64)
+        faces = np.asarray(scene.mesh.faces)
+        if scene.shading == "flat":
+            tri = verts[faces]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            length = np.linalg.norm(n, axis=1, keepdims=True)
+            n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+            positions = tri.reshape(-1, 3)
+            normals = np.repeat(n, 3, axis=0)
+            GL.glShadeModel(GL.GL_FLAT)
+        else:
+            positions = verts[faces].reshape(-1, 3)
+            normals = np.asarray(scene.mesh.normals, np.float64)[faces].reshape(-1, 3)
+            GL.glShadeModel(GL.GL_SMOOTH)
+        program = 0
+        if scene.shading == "phong":
+            program = _program()
+            GL.glUseProgram(program)
+            GL.glUniform1i(GL.glGetUniformLocation(program, "n_lights"), n_lights)
+            GL.glUniform1i(GL.glGetUniformLocation(program, "local_viewer"), int(lm.local_viewer))
+            GL.glUniform1i(GL.glGetUniformLocation(program, "two_side"), int(lm.two_side))
+            GL.glUniform1i(GL.glGetUniformLocation(program, "reflect_model"),
+                           int(scene.specular_model == "phong"))
+        elif scene.specular_model != "blinn":
+            raise ValueError("fixed-function OpenGL has only the blinn specular model")
+        positions, normals = f32(positions), f32(normals)
+        GL.glEnableClientState(GL.GL_VERTEX_ARRAY)
+        GL.glEnableClientState(GL.GL_NORMAL_ARRAY)
+        GL.glVertexPointer(3, GL.GL_FLOAT, 0, positions)
+        GL.glNormalPointer(GL.GL_FLOAT, 0, normals)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, len(positions))
+        GL.glFinish()
+        GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
+        GL.glDisableClientState(GL.GL_NORMAL_ARRAY)
+        if program:
+            GL.glUseProgram(0)
+        data = GL.glReadPixels(0, 0, W, H, GL.GL_RGBA, GL.GL_FLOAT)
+        image = np.frombuffer(data, np.float32).reshape(H, W, 4)[::-1].copy()
+        err = GL.glGetError()
+        if err != GL.GL_NO_ERROR:
+            raise RuntimeError(f"OpenGL error {err:#x}")
+        return image
+    finally:
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        GL.glDeleteRenderbuffers(2, [colour, depth])
+        GL.glDeleteFramebuffers(1, [fbo])
