@@ -30,6 +30,9 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._mesh import Mesh
 
+# Triangles whose vertices all lie within this many pixels of the origin get the exact
+# integer edge test; others (rare: huge, mostly off-screen) a float32 one.
+_GUARD_BAND = 8192.0
 _SUBPIXEL = 256.0  # llvmpipe snaps window coordinates to 1/256 pixel (FIXED_ORDER 8)
 
 
@@ -100,9 +103,10 @@ def _setup(xs, ys, zs, ok, width, height):
     """Per-triangle data for the coverage test, from snapped window coordinates.
 
     Args: per-corner lists of three (T,) arrays of window x, y (snapped) and z; ok (T,).
-    Returns: a float table (T, 17) [origin x, y, direction x, y, sign per edge; depth
-    coefficient per edge; 1 / (2 area)], an int table (T, 5) [x0, y0, x1, y1, tie bits],
-    and (T,) bools ok and ccw.
+    Returns: a float table (T, 19) [origin x, y, direction x, y, sign per edge; depth
+    coefficient per edge; 1 / (2 area)], an int table (T, 18) [x0, y0, x1, y1, tie bits,
+    in-band flag, then origin x, y and direction x, y per edge in 1/256 pixel units], and
+    (T,) bools ok and ccw.
     """
     area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
     ccw = area2 > 0
@@ -111,15 +115,16 @@ def _setup(xs, ys, zs, ok, width, height):
     xs = [xs[0], jnp.where(ccw, xs[1], xs[2]), jnp.where(ccw, xs[2], xs[1])]
     ys = [ys[0], jnp.where(ccw, ys[1], ys[2]), jnp.where(ccw, ys[2], ys[1])]
     zs = [zs[0], jnp.where(ccw, zs[1], zs[2]), jnp.where(ccw, zs[2], zs[1])]
-    cols, ties = [], 0
+    cols, icols, ties = [], [], 0
     for k in range(3):  # edge k runs from corner k to corner k+1, opposite corner k+2
         ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 3], ys[(k + 1) % 3]
         dx, dy = bx - ax, by - ay
         tie = (dy < 0) | ((dy == 0) & (dx > 0))  # a left or a bottom edge owns its pixels
         swap = (ax > bx) | ((ax == bx) & (ay > by))  # canonical order: shared edges agree
-        cols += [jnp.where(swap, bx, ax), jnp.where(swap, by, ay),
-                 jnp.where(swap, -dx, dx), jnp.where(swap, -dy, dy),
-                 jnp.where(swap, -1.0, 1.0)]
+        edge = [jnp.where(swap, bx, ax), jnp.where(swap, by, ay),
+                jnp.where(swap, -dx, dx), jnp.where(swap, -dy, dy)]
+        cols += edge + [jnp.where(swap, -1.0, 1.0)]
+        icols += [_to_fixed(v) for v in edge]
         ties = ties + (tie.astype(jnp.int32) << k)
     area2 = jnp.abs(area2)
     ok = ok & (area2 > 0)
@@ -132,14 +137,45 @@ def _setup(xs, ys, zs, ok, width, height):
     y0 = jnp.clip(jnp.ceil(jnp.clip(lo_y, -big, big) - 0.5), 0, height).astype(jnp.int32)
     y1 = jnp.clip(jnp.floor(jnp.clip(hi_y, -big, big) - 0.5), -1, height - 1).astype(jnp.int32)
     ok = ok & (x1 >= x0) & (y1 >= y0)
-    return jnp.stack(cols, axis=1), jnp.stack([x0, y0, x1, y1, ties], axis=1), ok, ccw
+    in_band = jnp.ones_like(ok)
+    for v in xs + ys:
+        in_band = in_band & (jnp.abs(v) <= _GUARD_BAND)
+    itab = jnp.stack([x0, y0, x1, y1, ties, in_band.astype(jnp.int32)] + icols, axis=1)
+    return jnp.stack(cols, axis=1), itab, ok, ccw
+
+
+def _to_fixed(v):
+    """Pixels -> integer 1/256 pixel units (exact for snapped, in-band values)."""
+    return jnp.round(jnp.clip(v, -2 * _GUARD_BAND, 2 * _GUARD_BAND) * _SUBPIXEL).astype(jnp.int32)
+
+
+def _sign_of_cross(a, b, c, d):
+    """Exact sign of a*b - c*d for int32 values below 2^22 in magnitude.
+
+    The products need 45 bits; they are formed from 12-bit limbs in int32, carries
+    propagated, and the sign read from the top limb. This is what makes the coverage
+    test agree with llvmpipe's fixed point for pixel centres exactly on (or within
+    float32 rounding of) an edge.
+    """
+    a1, a0 = a >> 12, a & 4095
+    b1, b0 = b >> 12, b & 4095
+    c1, c0 = c >> 12, c & 4095
+    d1, d0 = d >> 12, d & 4095
+    high = a1 * b1 - c1 * d1
+    mid = a1 * b0 + a0 * b1 - c1 * d0 - c0 * d1
+    low = a0 * b0 - c0 * d0
+    mid = mid + (low >> 12)
+    low = low & 4095
+    high = high + (mid >> 12)
+    mid = mid & 4095
+    return jnp.where(high != 0, jnp.sign(high), ((mid | low) != 0).astype(jnp.int32))
 
 
 def _lanes(ftab, itab, tx, ty, valid, tile, width, n_pix):
     """Coverage and depth of a batch of tiles.
 
     Args:
-        ftab, itab: (C, 17) and (C, 5) rows of the triangles' tables.
+        ftab, itab: (C, 19) and (C, 18) rows of the triangles' tables.
         tx, ty: (C,) pixel coordinates of each tile's lower-left pixel.
         valid: (C,) whether the item is real.
         tile: static tile side.
@@ -151,12 +187,19 @@ def _lanes(ftab, itab, tx, ty, valid, tile, width, n_pix):
     inside = valid[:, None] & (px <= itab[:, 2:3]) & (py <= itab[:, 3:4])
     cx = px.astype(ftab.dtype) + 0.5
     cy = py.astype(ftab.dtype) + 0.5
+    # Pixel centres in 1/256 pixel units: exact integers.
+    fx = px * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
+    fy = py * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
+    in_band = itab[:, 5:6] == 1
     depth = 0.0
     for k in range(3):
         ox, oy, dx, dy, sg = (ftab[:, 5 * k + c, None] for c in range(5))
         e = sg * (dx * (cy - oy) - dy * (cx - ox))
+        iox, ioy, idx, idy = (itab[:, 6 + 4 * k + c, None] for c in range(4))
+        exact = _sign_of_cross(idx, fy - ioy, idy, fx - iox) * sg.astype(jnp.int32)
+        side = jnp.where(in_band, exact, jnp.sign(e).astype(jnp.int32))
         tie = ((itab[:, 4:5] >> k) & 1) == 1
-        inside = inside & ((e > 0) | ((e == 0) & tie))
+        inside = inside & ((side > 0) | ((side == 0) & tie))
         depth = depth + e * ftab[:, 15 + k, None]
     depth = depth * ftab[:, 18, None]
     hit = inside & (depth < 1.0)  # GL_LESS against a depth buffer cleared to 1
@@ -189,9 +232,14 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     if mesh.faces.shape[0] == 0:
         raise ValueError("mesh has no faces")
     dtype = mesh.vertices.dtype
-    mvp = clip_matrix(camera, width, height)
-    hom = jnp.concatenate([mesh.vertices, jnp.ones_like(mesh.vertices[:, :1])], axis=1)
-    clip = hom @ mvp.T  # (V, 4)
+    # Modelview, then projection, as two products (not one combined matrix) and the
+    # viewport below as x * (1/w) * scale + offset: the order of Mesa's float32 arithmetic,
+    # so that snapped vertices land on the same 1/256 pixel as llvmpipe's far more often.
+    view = camera.view_matrix()
+    proj = camera.projection_matrix(width / height)
+    eye = mesh.vertices @ view[:3, :3].T + view[:3, 3]
+    eye_h = jnp.concatenate([eye, jnp.ones_like(eye[:, :1])], axis=1)
+    clip = eye_h @ proj.T  # (V, 4)
     n_faces = mesh.faces.shape[0]
     n_pix = width * height
 
@@ -201,10 +249,10 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)])
 
     def window(v):
-        w = jnp.where(n_poly >= 3, v[3], 1.0)
-        x = (v[0] / w + 1.0) * (width / 2)
-        y = (v[1] / w + 1.0) * (height / 2)
-        z = (v[2] / w + 1.0) / 2
+        inv_w = 1.0 / jnp.where(n_poly >= 3, v[3], 1.0)
+        x = v[0] * inv_w * (width / 2) + (width / 2)
+        y = v[1] * inv_w * (height / 2) + (height / 2)
+        z = v[2] * inv_w * 0.5 + 0.5
         # llvmpipe snaps to 1/256 pixel before its fixed-point edge tests.
         return jnp.round(x * _SUBPIXEL) / _SUBPIXEL, jnp.round(y * _SUBPIXEL) / _SUBPIXEL, z
 

@@ -174,7 +174,16 @@ def _program():
     return _programs["phong"]
 
 
-def render(scene) -> np.ndarray:
+def triangle_ids(scene) -> np.ndarray:
+    """Mesa's visible triangle per pixel, (H, W) int, -1 where empty, row 0 at the top.
+
+    Drawn unlit with flat shading, each triangle's (provoking) colour its index + 1,
+    into an unclamped float framebuffer.
+    """
+    return render(scene, ids=True)
+
+
+def render(scene, ids: bool = False) -> np.ndarray:
     """Draw a jaxphong `Scene` with Mesa and return (H, W, 4) float32, row 0 at the top."""
     from OpenGL import GL
 
@@ -194,8 +203,10 @@ def render(scene) -> np.ndarray:
     assert GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) == GL.GL_FRAMEBUFFER_COMPLETE
     try:
         GL.glViewport(0, 0, W, H)
-        GL.glClampColor(GL.GL_CLAMP_VERTEX_COLOR, GL.GL_TRUE)
-        GL.glClampColor(GL.GL_CLAMP_FRAGMENT_COLOR, GL.GL_TRUE)
+        clamp = GL.GL_FALSE if ids else GL.GL_TRUE
+        GL.glClampColor(GL.GL_CLAMP_VERTEX_COLOR, clamp)
+        GL.glClampColor(GL.GL_CLAMP_FRAGMENT_COLOR, clamp)
+        GL.glClampColor(GL.GL_CLAMP_READ_COLOR, clamp)
         GL.glClearColor(*[float(c) for c in np.asarray(scene.background)])
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
@@ -255,7 +266,17 @@ def render(scene) -> np.ndarray:
             normals = np.asarray(scene.mesh.normals, np.float64)[faces].reshape(-1, 3)
             GL.glShadeModel(GL.GL_SMOOTH)
         program = 0
-        if scene.shading == "phong":
+        if ids:
+            GL.glDisable(GL.GL_LIGHTING)
+            GL.glShadeModel(GL.GL_FLAT)
+            GL.glClearColor(0, 0, 0, 0)
+            GL.glClear(GL.GL_COLOR_BUFFER_BIT)
+            colours = np.repeat(np.arange(1, len(faces) + 1, dtype=np.float32), 3)
+            colours = f32(np.stack([colours, np.zeros_like(colours), np.zeros_like(colours),
+                                    np.ones_like(colours)], axis=1))
+            GL.glEnableClientState(GL.GL_COLOR_ARRAY)
+            GL.glColorPointer(4, GL.GL_FLOAT, 0, colours)
+        elif scene.shading == "phong":
             program = _program()
             GL.glUseProgram(program)
             GL.glUniform1i(GL.glGetUniformLocation(program, "n_lights"), n_lights)
@@ -274,6 +295,7 @@ def render(scene) -> np.ndarray:
         GL.glFinish()
         GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
         GL.glDisableClientState(GL.GL_NORMAL_ARRAY)
+        GL.glDisableClientState(GL.GL_COLOR_ARRAY)
         if program:
             GL.glUseProgram(0)
         data = GL.glReadPixels(0, 0, W, H, GL.GL_RGBA, GL.GL_FLOAT)
@@ -281,6 +303,8 @@ def render(scene) -> np.ndarray:
         err = GL.glGetError()
         if err != GL.GL_NO_ERROR:
             raise RuntimeError(f"OpenGL error {err:#x}")
+        if ids:
+            return np.round(image[..., 0]).astype(np.int64) - 1
         return image
     finally:
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)

@@ -1,0 +1,102 @@
+"""The `jaxphong` command line: a thin layer over the library.
+
+    jaxphong render [SCENE.json] --out OUT.png|OUT.npy [--shading S] [--size WxH]
+    jaxphong fit --scene S.json --target T.png ... --free kd,ks,shininess --out RESULT.json
+    jaxphong demo [--out DIR]
+
+Errors in the input are one readable line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+EXIT_BAD_INPUT = 2
+
+
+class CliError(Exception):
+    """Bad input on the command line: printed as one line, exit code 2."""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        w, h = int(w), int(h)
+    except ValueError:
+        raise CliError(f"--size: expected WIDTHxHEIGHT such as 512x384, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise CliError(f"--size: width and height must be positive, got {text!r}")
+    return w, h
+
+
+def cmd_render(args) -> int:
+    import jax
+
+    import jaxphong as jp
+    from jaxphong._io import write_image
+    from jaxphong._shading import SHADINGS
+
+    out = args.out
+    if not (out.lower().endswith(".png") or out.lower().endswith(".npy")):
+        raise CliError(f"--out: {out}: must end in .png (8-bit) or .npy (float32)")
+    out_dir = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(out_dir):
+        raise CliError(f"--out: {out}: directory {out_dir} does not exist")
+    scene_path = args.scene or jp.example_path("spot.json")
+    scene = jp.load_scene(scene_path)
+    changes = {}
+    if args.shading:
+        if args.shading not in SHADINGS:
+            raise CliError(f"--shading: expected one of {list(SHADINGS)}, got {args.shading!r}")
+        changes["shading"] = args.shading
+    if args.size:
+        changes["width"], changes["height"] = _size(args.size)
+    if changes:
+        scene = scene.replace(**changes)
+    image = jax.jit(jp.render)(scene)
+    write_image(out, image)
+    print(f"wrote {out} ({scene.width}x{scene.height}, {scene.shading} shading, "
+          f"{scene.mesh.faces.shape[0]} triangles)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxphong", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a scene file to PNG or .npy")
+    r.add_argument("scene", nargs="?", help="scene JSON (default: the shipped spot example)")
+    r.add_argument("--out", required=True, help="OUT.png (8-bit RGBA) or OUT.npy (float32 H x W x 4)")
+    r.add_argument("--shading", help="flat | gouraud | phong (overrides the file)")
+    r.add_argument("--size", help="WIDTHxHEIGHT (overrides the file)")
+    r.set_defaults(func=cmd_render)
+    try:
+        from fitting import cli as fit_cli
+    except ImportError:
+        fit_cli = None
+    if fit_cli is not None:
+        fit_cli.add_commands(sub)
+    return p
+
+
+
+def main(argv=None) -> int:
+    import jaxphong as jp
+    from jaxphong._mesh import MeshError
+
+    parser = build_parser()
+    # argparse's own usage errors exit 2 with its message; that is one readable line too.
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, jp.SceneError, MeshError) as e:
+        print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"jaxphong {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
