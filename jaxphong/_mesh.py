@@ -119,6 +119,8 @@ def load_obj(path: str | os.PathLike) -> Mesh:
                 fh, maintain_order=True, skip_materials=True, group_material=False
             )
         arities = _face_arities(path)
+    except IndexError as e:  # trimesh indexes the vertex array with the face indices
+        raise MeshError(f"{path}: face index out of range ({e})") from None
     except Exception as e:  # trimesh raises many kinds; the user needs the file named
         raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
     geometries = list(loaded.get("geometry", {}).values()) or [loaded]

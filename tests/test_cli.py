@@ -1,0 +1,68 @@
+"""The command line, end to end, in a subprocess as a user runs it."""
+
+import json
+import os
+import subprocess
+import sys
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import jaxphong as jp
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+def test_render_builtin_example_to_png(tmp_path):
+    out = tmp_path / "spot.png"
+    r = run("render", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    image = iio.imread(out)
+    assert image.shape == (256, 256, 4) and image.dtype == np.uint8
+    assert (image[..., 3] > 0).mean() > 0.1
+
+
+def test_render_npy_with_overrides(tmp_path):
+    out = tmp_path / "spot.npy"
+    r = run("render", jp.example_path("spot.json"), "--out", str(out), "--size", "40x30", "--shading", "flat")
+    assert r.returncode == 0, r.stderr
+    image = np.load(out)
+    assert image.shape == (30, 40, 4) and image.dtype == np.float32
+    assert 0 <= image.min() and image.max() <= 1
+
+
+@pytest.mark.parametrize("args,message", [
+    (["render", "missing.json", "--out", "x.png"], "missing.json: scene file not found"),
+    (["render", "--out", "x.jpg"], "must end in .png"),
+    (["render", "--out", "x.png", "--size", "12by4"], "--size: expected WIDTHxHEIGHT"),
+    (["render", "--out", "x.png", "--size", "0x4"], "must be positive"),
+    (["render", "--out", "x.png", "--shading", "toon"], "--shading: expected one of"),
+    (["render", "--out", "nodir/x.png"], "does not exist"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    r = run(*args, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert not any(p.name.startswith("x.") for p in tmp_path.iterdir())
+
+
+def test_bad_scene_key_names_file_and_key(tmp_path):
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps({"mesh": {"path": jp.example_path("meshes/spot.obj")},
+                                 "lights": [{"spot_cutoff": 100}]}))
+    r = run("render", str(scene), "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "s.json: lights[0].spot_cutoff: 100 is not in [0, 90] and not 180" in r.stderr
+
+
+def test_existing_output_is_not_overwritten_on_error(tmp_path):
+    out = tmp_path / "keep.png"
+    out.write_bytes(b"precious")
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps({"mesh": {"path": "nothing.obj"}}))
+    r = run("render", str(scene), "--out", str(out))
+    assert r.returncode == 2 and out.read_bytes() == b"precious"

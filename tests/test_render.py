@@ -1,0 +1,66 @@
+"""render = rasterize + shade: the same image under jit, without it, under vmap; reuse."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxphong as jp
+import scenes
+
+
+@pytest.fixture(scope="module", params=["flat", "gouraud", "phong"])
+def scene(request):
+    return scenes.make("spot", "several", request.param, size=(64, 48),
+                       light_model={"two_side": True})
+
+
+def test_jit_and_eager_agree(scene):
+    eager = np.asarray(jp.render(scene))
+    jitted = np.asarray(jax.jit(jp.render)(scene))
+    # Same pixels exactly; colours to float32 rounding (XLA fuses differently under jit).
+    np.testing.assert_array_equal(np.asarray(jp.rasterize_scene(scene).triangle),
+                                  np.asarray(jax.jit(jp.rasterize_scene)(scene).triangle))
+    np.testing.assert_allclose(eager, jitted, atol=1e-5)
+    assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
+
+
+def test_vmap_over_a_batch_of_materials(scene):
+    rng = np.random.default_rng(0)
+    diffuse = jnp.asarray(rng.uniform(0.1, 0.9, (5, 4)))
+    shininess = jnp.asarray(rng.uniform(1, 60, 5))
+    surf = jp.scene_surface(scene)
+
+    def one(d, s):
+        m = eqx.tree_at(lambda m: (m.diffuse, m.shininess), scene.material, (d, s))
+        return jp.shade_scene(scene.replace(material=m), surf)
+
+    batch = np.asarray(jax.jit(jax.vmap(one))(diffuse, shininess))
+    for i in range(5):
+        m = eqx.tree_at(lambda m: (m.diffuse, m.shininess), scene.material, (diffuse[i], shininess[i]))
+        np.testing.assert_allclose(batch[i], np.asarray(jp.render(scene.replace(material=m))), atol=1e-5)
+
+
+def test_shading_cached_fragments_equals_render(scene):
+    fragments = jp.rasterize_scene(scene)
+    via_cache = jp.shade(fragments, scene.mesh, scene.camera, scene.lights, scene.material,
+                         scene.light_model, shading=scene.shading, specular_model=scene.specular_model,
+                         background=scene.background)
+    np.testing.assert_allclose(np.asarray(via_cache), np.asarray(jp.render(scene)), atol=1e-5)
+
+
+def test_background_and_alpha(scene):
+    image = np.asarray(jp.render(scene.replace(background=jnp.array([0.1, 0.2, 0.3, 0.4]))))
+    cov = np.asarray(jp.rasterize_scene(scene).coverage)
+    np.testing.assert_allclose(image[~cov], np.broadcast_to([0.1, 0.2, 0.3, 0.4], image[~cov].shape))
+    np.testing.assert_allclose(image[cov][:, 3], 1.0, atol=1e-6)
+
+
+def test_light_at_a_vertex_and_zero_attenuation_denominator():
+    scene = scenes.make("spot", "point", "gouraud", size=(32, 32))
+    v = scene.mesh.vertices[17]
+    lights = jp.Light(position=jnp.concatenate([v, jnp.ones(1)]), constant_attenuation=0.0,
+                      linear_attenuation=1.0)
+    image = np.asarray(jax.jit(jp.render)(scene.replace(lights=lights)))
+    assert np.isfinite(image).all()
