@@ -4,18 +4,24 @@
         + sum_i att_i * spot_i * (a_cm * a_cli + (n.L_i)+ d_cm * d_cli
                                   + f_i ((n.h_i)+)^s_rm s_cm * s_cli)
 
-Where the derivative is defined (this is what a fitting residual sees):
+Where the derivative is defined (this is what a fitting residual sees). The rule at every
+kink: the derivative is the one-sided derivative of the side where the model is smooth
+(not constant), or zero where the model is flat by definition (a saturated channel, a
+point outside the spot cone, the unlit side of the specular switch). Values and
+derivatives are finite everywhere, degenerate inputs included.
 
 - emission, material ambient, global ambient, light ambient: linear, smooth everywhere.
 - material and light diffuse: smooth; multiplied by (n.L)+, so zero where n.L <= 0.
 - material and light specular: smooth; zero where n.L <= 0 (f_i = 0) or n.h <= 0
   (except at shininess 0, where the term is 1 wherever n.L > 0).
 - shininess: d/ds (n.h)^s = log(n.h) (n.h)^s for n.h > 0; zero where n.h <= 0 or n.L <= 0.
-- light position and direction: smooth where n.L != 0 and n.h != 0; at n.L = 0 the
-  diffuse term has a kink (one-sided derivatives 0 and n.dL) and the specular term jumps
-  (f_i switches), so the derivative there is taken from the unlit side, which is zero for
-  the specular term. A light exactly at a surface point has L = 0 and gives zero
-  diffuse and specular (and finite gradients), not NaN.
+- light position and direction: smooth where n.L != 0 and n.h != 0. At n.L = 0 the
+  diffuse term has a kink: its derivative there is the lit side's, n.dL (the unlit side
+  is flat). The specular term jumps there (f_i = 0 at n.L = 0, as OpenGL defines it), so
+  its derivative is the unlit side's, zero. At n.h = 0 (or n.r = 0) the derivative of
+  (n.h)^s with respect to the base is taken as zero: the smooth side's limit for s > 1
+  (for 0 < s < 1 that limit is infinite; zero keeps it finite). A light exactly at a
+  surface point has L = 0 and gives zero diffuse and specular and finite gradients.
 - attenuation k0, k1, k2: smooth, d att / d k_j = -d^j att^2 for positional lights; zero
   for directional lights, where attenuation does not apply.
 - spot exponent: log(x) x^e inside the cone, zero outside. Spot direction: smooth inside
@@ -24,8 +30,11 @@ Where the derivative is defined (this is what a fitting residual sees):
   (the cone edge is a step). Pass `spot_edge_deg > 0` for a smoothstep ramp of that
   angular width just inside the cone edge, which makes the cutoff fittable; 0 (the
   default) is exactly OpenGL.
+- spot direction at the cone edge (x = cos(cutoff), which OpenGL counts as inside): the
+  inside derivative.
 - everything: the final clamp to [0, 1] is applied by the shading functions, not here;
-  its derivative is zero for a saturated channel.
+  its derivative is zero for a saturated channel (strictly above 1 or below 0) and the
+  unclamped derivative at exactly 0 or 1.
 
 As in Mesa, spot and attenuation apply only to positional lights (w != 0).
 """
@@ -72,8 +81,8 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
 
     denom = (light.constant_attenuation + light.linear_attenuation * d
              + light.quadratic_attenuation * d * d)
-    att = jnp.where(directional, 1.0,
-                    1.0 / jnp.maximum(denom, _MIN_ATTENUATION_DENOMINATOR))
+    denom = jnp.where(denom > _MIN_ATTENUATION_DENOMINATOR, denom, _MIN_ATTENUATION_DENOMINATOR)
+    att = jnp.where(directional, 1.0, 1.0 / denom)
 
     x = jnp.dot(-L, safe_normalize(light.spot_direction))
     cos_cut = jnp.cos(jnp.deg2rad(light.spot_cutoff))
@@ -102,7 +111,8 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
     spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
 
     ambient = material.ambient[:3] * light.ambient[:3]
-    diffuse = jnp.maximum(n_dot_l, 0.0) * material.diffuse[:3] * light.diffuse[:3]
+    # (n.L)+ with the lit side's derivative at n.L = 0 (jnp.maximum would halve it there).
+    diffuse = jnp.where(n_dot_l >= 0, n_dot_l, 0.0) * material.diffuse[:3] * light.diffuse[:3]
     specular = spec * material.specular[:3] * light.specular[:3]
     return att * spot * (ambient + diffuse + specular)
 

@@ -50,6 +50,14 @@ class Surface(eqx.Module):
     shading: str = eqx.field(static=True)
 
 
+def _clamp01(c):
+    """Clamp to [0, 1]; the derivative is 1 up to and including 0 and 1, zero beyond.
+
+    (jnp.clip would give half the derivative at exactly 0 or 1.)
+    """
+    return jnp.where(c > 1, 1.0, jnp.where(c < 0, 0.0, c))
+
+
 def _check_shading(shading: str) -> None:
     if shading not in SHADINGS:
         raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
@@ -130,7 +138,7 @@ def shade_surface(surf: Surface, lights: Light, material: Material, light_model:
     back_material = material if back_material is None else back_material
     eye_lights = lights.to_eye(surf.view)
     background = jnp.asarray(background, dtype=surf.points.dtype)
-    finish = (lambda c: jnp.clip(c, 0.0, 1.0)) if clamp else (lambda c: c)
+    finish = _clamp01 if clamp else (lambda c: c)
     h, w = surf.coverage.shape
     if surf.shading == "gouraud":
         n_vert = surf.points.shape[0]
