@@ -1,1 +1,9 @@
-"""Fitting materials and lights to images with optimistix (builds on jaxphong)."""
+"""Fitting materials and lights to images with optimistix (builds on jaxphong).
+
+    result = fitting.fit(scene, target_image, "kd,ks,shininess")
+"""
+
+from ._fit import FitError as FitError, FitResult as FitResult, SOLVERS as SOLVERS
+from ._fit import fit as fit, identifiability as identifiability, make_solver as make_solver
+from ._fit import make_target as make_target
+from ._params import Param as Param, ParameterError as ParameterError, resolve as resolve

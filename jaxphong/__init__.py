@@ -12,7 +12,7 @@ from ._scene import Scene as Scene, SceneError as SceneError
 from ._scene import load_scene as load_scene, save_scene as save_scene
 from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
 from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface
-from ._shading import surface as surface
+from ._shading import select_pixels as select_pixels, surface as surface
 from ._examples import example_path as example_path
 
 __version__ = "0.1.0"

@@ -50,6 +50,26 @@ class Surface(eqx.Module):
     shading: str = eqx.field(static=True)
 
 
+def select_pixels(surf: Surface, pixels) -> Surface:
+    """A `Surface` restricted to some pixels, as an (N, 1) "image".
+
+    Args:
+        surf: a full (H, W) surface.
+        pixels: (N,) int flat indices (row * W + column) into the image, static-length.
+
+    Shading the result costs only the N pixels (plus the vertices, in gouraud shading):
+    this is what a fit uses, since pixels the mesh does not cover carry no information.
+    """
+    pixels = jnp.asarray(pixels, jnp.int32)
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])[pixels][:, None]
+    if surf.shading == "gouraud":
+        points, normals = surf.points, surf.normals
+    else:
+        points, normals = surf.points[pixels], surf.normals[pixels]
+    return Surface(points, normals, flat(surf.pixel_vertices), flat(surf.pixel_weights),
+                   flat(surf.front_facing), flat(surf.coverage), surf.view, surf.shading)
+
+
 def _clamp01(c):
     """Clamp to [0, 1]; the derivative is 1 up to and including 0 and 1, zero beyond.
 

@@ -118,7 +118,7 @@ def test_grad_jacfwd_jacrev_match_central_differences_float64(shading, specular_
         surf = jp.scene_surface(scene)
         weights = jnp.asarray(np.random.default_rng(seed).normal(size=(20, 24, 4)))
         params = get_params(scene)
-        fd = {k: np.array(v) for k, v in _central_differences(params, scene, surf, weights, 1e-4).items()}
+        fd = {k: np.array(v) for k, v in _central_differences(params, scene, surf, weights, 2e-6).items()}
         # w is a switch between directional (0) and positional lights, not a parameter:
         # moving it off 0 changes the kind of light. Its derivative there is not compared.
         directional = np.asarray(scene.lights.position[:, 3]) == 0
@@ -194,14 +194,14 @@ def finite(tree):
 
 def test_kink_diffuse_at_n_dot_l_zero_takes_the_lit_side():
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(1, 1, 1, 1))
-    def red(theta):  # a directional light at angle theta from the normal +z, in the xz plane
-        light = jp.Light(position=jnp.stack([jnp.sin(theta), 0.0, jnp.cos(theta), 0.0]), specular=(0, 0, 0, 1))
+    def red(t):  # a directional light towards (1, 0, t): n.L = t / sqrt(1 + t^2), exactly 0 at t = 0
+        light = jp.Light(position=jnp.stack([1.0, 0.0, t, 0.0]), specular=(0, 0, 0, 1))
         return lit([0, 0, 0], [0, 0, 1], m, light)[0]
-    at = jnp.pi / 2
-    assert float(red(at)) == pytest.approx(0, abs=1e-7)
+    at = jnp.asarray(0.0)
+    assert float(red(at)) == 0.0
     g = float(jax.grad(red)(at))
-    assert np.isfinite(g) and g == pytest.approx(-1.0, abs=1e-6)  # d cos / d theta from the lit side
-    assert float(jax.grad(red)(at + 0.1)) == 0.0  # unlit side: flat
+    assert np.isfinite(g) and g == pytest.approx(1.0, abs=1e-6)  # d(n.L)/dt from the lit side
+    assert float(jax.grad(red)(at - 0.1)) == 0.0  # unlit side: flat
 
 
 def test_kink_specular_switch_at_n_dot_l_zero_is_zero_and_finite():
@@ -254,10 +254,10 @@ def test_spot_cutoff_gradient_zero_with_hard_cone_nonzero_with_smooth_edge():
     def total(cutoff, edge):
         lights = eqx.tree_at(lambda l: l.spot_cutoff, scene.lights, cutoff)
         return jnp.sum(jp.shade_scene(scene.replace(lights=lights), surf, spot_edge_deg=edge))
-    c = scene.lights.spot_cutoff
+    c = jnp.array([10.0])  # a cone whose edge crosses the mesh
     assert float(jnp.abs(jax.grad(total)(c, 0.0)).max()) == 0.0
-    g = jax.grad(total)(c, 5.0)
-    fd = (total(c + 0.05, 5.0) - total(c - 0.05, 5.0)) / 0.1
+    g = jax.grad(total)(c, 3.0)
+    fd = (total(c + 0.05, 3.0) - total(c - 0.05, 3.0)) / 0.1
     assert float(g[0]) > 0 and float(g[0]) == pytest.approx(float(fd), rel=5e-2)
     # the smooth edge only changes the image near the cone edge, and is off by default
     np.testing.assert_array_equal(np.asarray(jp.shade_scene(scene, surf)),
@@ -270,9 +270,18 @@ def test_kink_final_clamp_saturated_is_zero_unclamped_is_not():
     def total(kd, clamp):
         m = eqx.tree_at(lambda m: m.diffuse, scene.material, kd)
         return jnp.sum(jp.shade_scene(scene.replace(material=m), surf, clamp=clamp)[..., 0])
-    bright = jnp.array([50.0, 0.5, 0.5, 1.0])  # red saturates everywhere it is lit
-    assert float(jax.grad(total)(bright, True)[0]) == 0.0
-    assert float(jax.grad(total)(bright, False)[0]) > 0.0
+    bright = jnp.array([5.0, 0.5, 0.5, 1.0])  # red saturates where well lit
+    def red(kd0, clamp):
+        m = eqx.tree_at(lambda m: m.diffuse, scene.material, bright.at[0].set(kd0))
+        return jp.shade_scene(scene.replace(material=m), surf, clamp=clamp)[..., 0]
+    raw = np.asarray(red(bright[0], False))
+    d_clamped = np.asarray(jax.jacfwd(red)(bright[0], True))
+    d_raw = np.asarray(jax.jacfwd(red)(bright[0], False))
+    saturated = raw > 1
+    assert saturated.sum() > 20 and (np.asarray(surf.coverage) & ~saturated).sum() > 5
+    assert np.all(d_clamped[saturated] == 0)
+    assert np.all(d_raw[saturated] > 0)
+    np.testing.assert_allclose(d_clamped[~saturated], d_raw[~saturated])
 
 
 def test_kink_light_on_a_surface_point_and_zero_normals():

@@ -1,0 +1,363 @@
+"""Recovering materials and lights from images: nonlinear least squares with optimistix.
+
+Visibility is computed once per target (`jaxphong.scene_surface`); each solver step
+only re-shades. The residual is the colour difference over the pixels the mesh covers in
+both render and target, with saturated target channels treated as censored: a target at
+1 only penalises a prediction below 1 (and one at 0 a prediction above 0), computed from
+the unclamped colour so that its gradient survives.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import optimistix as optx
+
+import jaxphong as jp
+
+from ._params import Param, from_unconstrained, resolve, to_unconstrained
+
+SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
+
+# The noise level below which image differences are taken as meaningless when deciding
+# identifiability: half an 8-bit step. A noise-free synthetic target still has this.
+NOISE_FLOOR = 0.5 / 255
+# A parameter (or combination) whose relative standard error at that noise level exceeds
+# this is reported as not determined by the images.
+MAX_RELATIVE_STDERR = 0.1
+
+
+class FitError(ValueError):
+    """Inputs to a fit that cannot work: a target of the wrong size, an empty mask, ..."""
+
+
+def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02):
+    """The optimistix solver for a name in `SOLVERS`."""
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "gauss-newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "adam":
+        return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
+    raise FitError(f"solver: expected one of {list(SOLVERS)}, got {name!r}")
+
+
+class Target(eqx.Module):
+    """One image to fit, reduced to the N pixels that count: its scene (everything but
+    the free parameters), its cached surface at those pixels, their target colours
+    (N, 1, 3), weights (N, 1) and flat pixel indices (N,)."""
+
+    scene: jp.Scene
+    surface: jp.Surface
+    colour: jax.Array
+    weight: jax.Array
+    pixels: jax.Array
+
+
+def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
+    """Prepare one target: rasterise once, and decide which pixels count.
+
+    Args:
+        scene: the scene the target was taken with (initial guess for the free values).
+        image: (H, W, 3) or (H, W, 4) linear colours in [0, 1]; with 4 channels, alpha 0
+            marks pixels where the target shows no mesh.
+        mask: optional (H, W) bool, pixels to use.
+        weight: optional (H, W) float >= 0, per-pixel weights.
+
+    Raises:
+        FitError: on a size mismatch, non-finite values, or an empty set of pixels.
+    """
+    image = jnp.asarray(image, dtype=scene.mesh.vertices.dtype)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise FitError(f"target must have shape (H, W, 3) or (H, W, 4), got {image.shape}")
+    if image.shape[:2] != (scene.height, scene.width):
+        raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
+                       f"{scene.width}x{scene.height}")
+    if not bool(jnp.all(jnp.isfinite(image))):
+        raise FitError("target contains values that are not finite")
+    surface = jp.scene_surface(scene)
+    w = surface.coverage.astype(image.dtype)
+    if image.shape[2] == 4:
+        w = w * (image[..., 3] > 0)
+    for name, extra in (("mask", mask), ("weight", weight)):
+        if extra is None:
+            continue
+        extra = jnp.asarray(extra, image.dtype)
+        if extra.shape != image.shape[:2]:
+            raise FitError(f"{name} is {extra.shape[1]}x{extra.shape[0]}, target is "
+                           f"{image.shape[1]}x{image.shape[0]}")
+        w = w * (extra > 0 if name == "mask" else jnp.maximum(extra, 0))
+    if not bool(jnp.any(w > 0)):
+        raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
+    # Only covered pixels with weight enter the residual: shading the rest would cost
+    # time and tell nothing.
+    pixels = jnp.asarray(np.flatnonzero(np.asarray(w) > 0), jnp.int32)
+    colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
+    return Target(scene, jp.select_pixels(surface, pixels), colour, w.reshape(-1)[pixels][:, None], pixels)
+
+
+def _residual(colour_unclamped, target, weight):
+    clamped = jnp.clip(colour_unclamped, 0.0, 1.0)
+    high = target >= 1.0
+    low = target <= 0.0
+    r = jnp.where(high, jnp.minimum(colour_unclamped - 1.0, 0.0),
+                  jnp.where(low, jnp.maximum(colour_unclamped, 0.0), clamped - target))
+    return r * jnp.sqrt(weight)[..., None]
+
+
+class Problem(eqx.Module):
+    """Free parameters shared by several targets. `params` is static structure."""
+
+    targets: list
+    params: tuple = eqx.field(static=True)
+
+    def natural(self, u: jax.Array) -> list[jax.Array]:
+        """Unconstrained vector -> per-parameter values in scene units."""
+        out, start = [], 0
+        for p in self.params:
+            n = len(p.components)
+            out.append(from_unconstrained(p, u[start:start + n]))
+            start += n
+        return out
+
+    def scene_with(self, target: Target, values: Sequence[jax.Array]) -> jp.Scene:
+        scene = target.scene
+        for p, v in zip(self.params, values):
+            scene = p.set(scene, v)
+        return scene
+
+    def residuals_natural(self, values) -> jax.Array:
+        parts = []
+        for t in self.targets:
+            colour = jp.shade_scene(self.scene_with(t, values), t.surface, clamp=False)[..., :3]
+            parts.append(_residual(colour, t.colour, t.weight).ravel())
+        return jnp.concatenate(parts)
+
+    def residuals(self, u, args=None) -> jax.Array:
+        return self.residuals_natural(self.natural(u))
+
+    def initial(self) -> jax.Array:
+        return jnp.concatenate([to_unconstrained(p, p.get(self.targets[0].scene)) for p in self.params])
+
+    @property
+    def n_pixels(self) -> int:
+        return sum(int(t.pixels.shape[0]) for t in self.targets)
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What a fit found, and how much to trust it.
+
+    status: "converged", "max_steps" (hit the step limit), "diverged" (non-finite or a
+        loss above the start) or "failed" (the solver stopped with an error; see message).
+    message: a human-readable reason.
+    steps: solver steps taken.
+    seconds: wall time of the solve, after compilation.
+    compile_seconds: wall time of compiling (and one warm-up evaluation).
+    rmse: root mean square residual over fitted pixel channels, at the result.
+    initial_rmse: the same at the initial guess.
+    params: name -> value(s) in scene units (RGB for colours).
+    stderr: name -> Gauss-Newton standard errors, sigma^2 (J^T J)^-1, sigma^2 = SSR / (n - p).
+    singular_values: of the Jacobian with columns scaled to relative changes, descending.
+    unidentified: parameters (or "a ~ b" combinations) the images do not determine, at a
+        noise level of max(sigma, NOISE_FLOOR); see `identifiability`.
+    scenes: the fitted scenes, one per target.
+    """
+
+    status: str
+    message: str
+    steps: int
+    seconds: float
+    compile_seconds: float
+    rmse: float
+    initial_rmse: float
+    params: dict
+    stderr: dict
+    singular_values: list
+    unidentified: list
+    scenes: list
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+
+@eqx.filter_jit
+def _init(solver, problem, u, f_struct):
+    fn = _solver_fn(solver, problem)
+    return solver.init(fn, u, None, {}, f_struct, None, frozenset())
+
+
+@eqx.filter_jit
+def _step(solver, problem, u, state):
+    fn = _solver_fn(solver, problem)
+    new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
+    done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
+    result = optx.RESULTS.where(jnp.all(jnp.isfinite(new_u)), result, optx.RESULTS.nonfinite)
+    r = problem.residuals(new_u)
+    return new_u, new_state, done, result, jnp.sum(r * r)
+
+
+@eqx.filter_jit
+def _loss(problem, u):
+    r = problem.residuals(u)
+    return jnp.sum(r * r)
+
+
+def _solver_fn(solver, problem):
+    if isinstance(solver, optx.AbstractMinimiser):
+        return lambda u, args: (0.5 * jnp.sum(problem.residuals(u) ** 2), None)
+    return lambda u, args: (problem.residuals(u), None)
+
+
+def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
+        weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
+        callback: Callable | None = None) -> FitResult:
+    """Fit free material/light parameters to one or more target images.
+
+    Args:
+        scenes: a `Scene` or a list of them, one per target; their values of the free
+            parameters are the initial guess (taken from the first scene, and shared).
+        targets: (H, W, 3|4) arrays in [0, 1], one per scene (linear framebuffer values).
+        free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...).
+        solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
+        max_steps: solver step limit.
+        masks, weights: optional per-target (H, W) mask / weight images.
+        rtol, atol: optimistix's relative and absolute tolerances (on the parameters and
+            the loss, in the unconstrained form).
+        learning_rate: Adam's learning rate (only "adam").
+        callback: called after each step as callback(step, loss, step_size, values) where
+            values maps names to current values; may raise KeyboardInterrupt to stop.
+
+    Returns:
+        `FitResult`. A KeyboardInterrupt during the solve ends it early with status
+        "interrupted" and the best parameters seen so far.
+    """
+    if isinstance(scenes, jp.Scene):
+        scenes, targets = [scenes], [targets]
+        masks = None if masks is None else [masks]
+        weights = None if weights is None else [weights]
+    if len(scenes) != len(targets):
+        raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
+    masks = masks or [None] * len(scenes)
+    weights = weights or [None] * len(scenes)
+    params = tuple(resolve(free, scenes[0]))
+    for s in scenes[1:]:
+        resolve(free, s)  # every scene must have every free parameter
+    problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)],
+                      params)
+    opt = make_solver(solver, rtol, atol, learning_rate)
+    u0 = problem.initial()
+    f_struct = jax.eval_shape(lambda: _solver_fn(opt, problem)(u0, None)[0])
+
+    start = time.perf_counter()
+    warm = _init(opt, problem, u0, f_struct)
+    jax.block_until_ready(_step(opt, problem, u0, warm))
+    jax.block_until_ready(_loss(problem, u0))
+    compile_seconds = time.perf_counter() - start
+
+    start = time.perf_counter()
+    loss0 = float(_loss(problem, u0))
+    state = _init(opt, problem, u0, f_struct)
+    u, best_u, best_loss = u0, u0, loss0
+    steps, status, message = 0, "max_steps", f"stopped after {max_steps} steps without converging"
+    try:
+        while steps < max_steps:
+            new_u, state, done, result, loss = _step(opt, problem, u, state)
+            steps += 1
+            loss = float(loss)
+            if np.isfinite(loss) and loss <= best_loss:
+                best_u, best_loss = new_u, loss
+            if callback is not None:
+                callback(steps, loss, float(jnp.linalg.norm(new_u - u)),
+                         _named(problem, problem.natural(new_u)))
+            u = new_u
+            if result != optx.RESULTS.successful:
+                text = optx.RESULTS[result] or "solver error"
+                status = "diverged" if result in (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence) else "failed"
+                message = text
+                break
+            if bool(done):
+                status, message = "converged", "converged"
+                break
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted after {steps} steps"
+    seconds = time.perf_counter() - start
+    if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
+        status, message = "diverged", "the loss never went below its starting value"
+    values = problem.natural(best_u)
+    n_res = max(problem.n_pixels * 3, 1)
+    report = identifiability(problem, values, best_loss, n_res)
+    return FitResult(
+        status=status, message=message, steps=steps, seconds=seconds,
+        compile_seconds=compile_seconds,
+        rmse=float(np.sqrt(best_loss / n_res)), initial_rmse=float(np.sqrt(loss0 / n_res)),
+        params=_named(problem, values), stderr=report["stderr"],
+        singular_values=report["singular_values"], unidentified=report["unidentified"],
+        scenes=[problem.scene_with(t, values) for t in problem.targets],
+    )
+
+
+def _named(problem, values) -> dict:
+    return {p.name: np.asarray(v, np.float64).tolist() for p, v in zip(problem.params, values)}
+
+
+def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
+    """Standard errors and what the images do not determine, from the Jacobian at `values`.
+
+    The Jacobian J of the residuals is taken with respect to the parameters in scene
+    units. Standard errors are the Gauss-Newton sqrt(diag(sigma^2 (J^T J)^+)) with
+    sigma^2 = SSR / (n - p). For identifiability the columns are scaled to relative
+    changes (J diag(max(|p|, 0.05))) and the noise is taken as max(sigma, NOISE_FLOOR):
+    a parameter whose relative standard error then exceeds MAX_RELATIVE_STDERR is
+    reported, and so is any direction of the scaled Jacobian whose singular value is that
+    weak, as a combination of the parameters that make it up.
+    """
+    flat = jnp.concatenate([jnp.ravel(v) for v in values])
+    sizes = [int(np.size(v)) for v in values]
+    names = [c for p in problem.params for c in p.components]
+
+    def res(x):
+        parts, start = [], 0
+        for n, v in zip(sizes, values):
+            parts.append(x[start:start + n].reshape(jnp.shape(v)))
+            start += n
+        return problem.residuals_natural(parts)
+
+    J = np.asarray(jax.jacfwd(res)(flat), np.float64)
+    n_par = J.shape[1]
+    sigma2 = ssr / max(n_res - n_par, 1)
+    JtJ_pinv = np.linalg.pinv(J.T @ J, rcond=1e-12)
+    stderr_flat = np.sqrt(np.maximum(np.diag(JtJ_pinv) * sigma2, 0))
+    scale = np.maximum(np.abs(np.asarray(flat, np.float64)), 0.05)
+    Z = J * scale
+    noise = max(np.sqrt(sigma2), NOISE_FLOOR)
+    u_, s, vt = np.linalg.svd(Z, full_matrices=False)
+    rel_cov = np.linalg.pinv(Z.T @ Z, rcond=1e-12) * noise ** 2
+    rel_err = np.sqrt(np.maximum(np.diag(rel_cov), 0))
+    weak = [names[i] for i in range(n_par) if rel_err[i] > MAX_RELATIVE_STDERR or s.max() == 0]
+    unidentified = list(weak)
+    for k in range(len(s)):
+        if s[k] == 0 or noise / s[k] > MAX_RELATIVE_STDERR:
+            v = vt[k]
+            members = [names[i] for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.3]
+            if len(members) > 1:
+                combo = " ~ ".join(members)
+                if combo not in unidentified:
+                    unidentified.append(combo)
+    stderr, start = {}, 0
+    for p, n in zip(problem.params, sizes):
+        stderr[p.name] = stderr_flat[start:start + n].tolist()
+        start += n
+    return {"stderr": stderr, "singular_values": s.tolist(), "unidentified": unidentified}

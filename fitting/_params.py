@@ -1,0 +1,169 @@
+"""Free parameters: names as in the scene file, where they live in a `Scene`, and the
+unconstrained form the optimiser works in."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+import jaxphong as jp
+
+
+class ParameterError(ValueError):
+    """A free-parameter name that is unknown, or names something the scene does not have."""
+
+
+# How each kind of value is kept unconstrained: colours and attenuations are >= 0
+# (softplus), shininess > 0 spans decades (log), positions and directions are free.
+TRANSFORMS = ("softplus", "log", "identity")
+
+_MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
+                    "emission": "colour", "shininess": "shininess"}
+_LIGHT_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
+                 "position": "position", "spot_direction": "direction", "spot_exponent": "exponent",
+                 "constant_attenuation": "attenuation", "linear_attenuation": "attenuation",
+                 "quadratic_attenuation": "attenuation"}
+_KIND = {"colour": ("softplus", slice(0, 3)), "shininess": ("log", ()), "attenuation": ("softplus", ()),
+         "exponent": ("softplus", ()), "position": ("identity", slice(0, 3)),
+         "direction": ("identity", slice(0, 3))}
+
+SHORTHANDS = {"kd": "material.diffuse", "ks": "material.specular", "ka": "material.ambient",
+              "ke": "material.emission", "shininess": "material.shininess"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """One free parameter.
+
+    name: its scene-file name ("material.diffuse", "lights[0].linear_attenuation", ...).
+    owner: "material", "back_material", "lights" or "light_model".
+    field: the Module field ("diffuse", "linear_attenuation", ...).
+    light: light index for owner "lights", else None.
+    index: which entries are free (RGB of a colour, xyz of a position); () for a scalar.
+    transform: "softplus", "log" or "identity".
+    """
+
+    name: str
+    owner: str
+    field: str
+    light: int | None
+    index: tuple | slice
+    transform: str
+
+    def _where(self, scene):
+        obj = getattr(scene, self.owner)
+        return getattr(obj, self.field)
+
+    def get(self, scene) -> jax.Array:
+        value = self._where(scene)
+        if self.light is not None:
+            value = value[self.light]
+        return jnp.atleast_1d(value[self.index])
+
+    def set(self, scene, value) -> "jp.Scene":
+        full = self._where(scene)
+        if self.light is not None:
+            row = full[self.light]
+            row = row.at[self.index].set(value.reshape(row[self.index].shape)) if row.ndim else value.reshape(())
+            new = full.at[self.light].set(row)
+        else:
+            new = full.at[self.index].set(value.reshape(full[self.index].shape)) if full.ndim else value.reshape(())
+        return eqx.tree_at(self._where, scene, new)
+
+    @property
+    def components(self) -> list[str]:
+        """Names of the scalar components, for reports: 'material.diffuse[r]', ..."""
+        if self.index == ():
+            return [self.name]
+        labels = "rgb" if self.transform == "softplus" and self.field not in ("position",) else "xyz"
+        return [f"{self.name}[{labels[i]}]" for i in range(3)]
+
+
+def to_unconstrained(param: Param, value):
+    if param.transform == "softplus":
+        v = jnp.maximum(value, 1e-6)  # a value at the bound starts just inside it
+        return v + jnp.log(-jnp.expm1(-v))  # inverse softplus, stable
+    if param.transform == "log":
+        return jnp.log(jnp.maximum(value, 1e-6))
+    return value
+
+
+def from_unconstrained(param: Param, u):
+    if param.transform == "softplus":
+        return jax.nn.softplus(u)
+    if param.transform == "log":
+        return jnp.exp(u)
+    return u
+
+
+_LIGHT_RE = re.compile(r"^lights\[(\d+)\]\.(\w+)$")
+
+
+def resolve(names, scene) -> list[Param]:
+    """Turn user-facing names (with shorthands) into `Param`s for `scene`.
+
+    Raises:
+        ParameterError: naming the unknown name, or the part the scene lacks.
+    """
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    if not names:
+        raise ParameterError("no free parameters given")
+    params: list[Param] = []
+    for raw in names:
+        name = SHORTHANDS.get(raw, raw)
+        if name == "attenuation":
+            positional = [i for i in range(scene.lights.count) if float(scene.lights.position[i, 3]) != 0]
+            if not positional:
+                raise ParameterError("attenuation: the scene has no positional light (w != 0)")
+            for i in positional:
+                for f in ("linear_attenuation", "quadratic_attenuation"):
+                    params.append(_light_param(f"lights[{i}].{f}", i, f, scene))
+            continue
+        m = _LIGHT_RE.match(name)
+        if m:
+            params.append(_light_param(name, int(m.group(1)), m.group(2), scene))
+            continue
+        parts = name.split(".")
+        if parts[0] == "material":
+            side = "front"
+            if len(parts) == 3 and parts[1] in ("front", "back"):
+                side, parts = parts[1], [parts[0], parts[2]]
+            if len(parts) != 2 or parts[1] not in _MATERIAL_FIELDS:
+                raise ParameterError(f"{raw}: unknown parameter (material fields: {sorted(_MATERIAL_FIELDS)})")
+            if side == "back" and scene.back_material is None:
+                raise ParameterError(f"{raw}: the scene has no back material (give material.front/back)")
+            owner = "back_material" if side == "back" else "material"
+            transform, index = _KIND[_MATERIAL_FIELDS[parts[1]]]
+            params.append(Param(name, owner, parts[1], None, index, transform))
+            continue
+        if name == "light_model.ambient":
+            params.append(Param(name, "light_model", "ambient", None, slice(0, 3), "softplus"))
+            continue
+        raise ParameterError(
+            f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
+            "material[.front|.back].FIELD, lights[i].FIELD or light_model.ambient)")
+    seen = set()
+    for p in params:
+        if p.name in seen:
+            raise ParameterError(f"{p.name}: given twice")
+        seen.add(p.name)
+    return params
+
+
+def _light_param(name, i, field, scene) -> Param:
+    if field not in _LIGHT_FIELDS:
+        raise ParameterError(f"{name}: unknown light field (expected one of {sorted(_LIGHT_FIELDS)})")
+    if i >= scene.lights.count:
+        raise ParameterError(f"{name}: the scene has {scene.lights.count} light(s)")
+    w = float(scene.lights.position[i, 3])
+    if field.endswith("attenuation") and w == 0:
+        raise ParameterError(f"{name}: lights[{i}] is directional (w = 0); attenuation does not apply")
+    if field in ("spot_direction", "spot_exponent") and float(scene.lights.spot_cutoff[i]) == 180:
+        raise ParameterError(f"{name}: lights[{i}] is not a spot light (spot_cutoff 180)")
+    transform, index = _KIND[_LIGHT_FIELDS[field]]
+    return Param(name, "lights", field, i, index, transform)
