@@ -86,7 +86,7 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
                        f"{scene.width}x{scene.height}")
     if not bool(jnp.all(jnp.isfinite(image))):
         raise FitError("target contains values that are not finite")
-    surface = jp.scene_surface(scene)
+    surface = _scene_surface(scene)
     w = surface.coverage.astype(image.dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -105,6 +105,9 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
     pixels = jnp.asarray(np.flatnonzero(np.asarray(w) > 0), jnp.int32)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(scene, jp.select_pixels(surface, pixels), colour, w.reshape(-1)[pixels][:, None], pixels)
+
+
+_scene_surface = eqx.filter_jit(jp.scene_surface)
 
 
 def _residual(colour_unclamped, target, weight):
@@ -313,6 +316,18 @@ def _named(problem, values) -> dict:
     return {p.name: np.asarray(v, np.float64).tolist() for p, v in zip(problem.params, values)}
 
 
+@eqx.filter_jit
+def _jacobian(problem, flat, sizes):
+    """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
+    def res(x):
+        parts, start = [], 0
+        for p, n in zip(problem.params, sizes):
+            parts.append(x[start:start + n])
+            start += n
+        return problem.residuals_natural(parts)
+    return jax.jacfwd(res)(flat)
+
+
 def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     """Standard errors and what the images do not determine, from the Jacobian at `values`.
 
@@ -328,14 +343,7 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     sizes = [int(np.size(v)) for v in values]
     names = [c for p in problem.params for c in p.components]
 
-    def res(x):
-        parts, start = [], 0
-        for n, v in zip(sizes, values):
-            parts.append(x[start:start + n].reshape(jnp.shape(v)))
-            start += n
-        return problem.residuals_natural(parts)
-
-    J = np.asarray(jax.jacfwd(res)(flat), np.float64)
+    J = np.asarray(_jacobian(problem, flat, tuple(sizes)), np.float64)
     n_par = J.shape[1]
     sigma2 = ssr / max(n_res - n_par, 1)
     JtJ_pinv = np.linalg.pinv(J.T @ J, rcond=1e-12)

@@ -18,8 +18,11 @@ class ParameterError(ValueError):
 
 
 # How each kind of value is kept unconstrained: colours and attenuations are >= 0
-# (softplus), shininess > 0 spans decades (log), positions and directions are free.
-TRANSFORMS = ("softplus", "log", "identity")
+# (softplus); shininess lives in OpenGL's (0, 128) (a scaled logit, so that a highlight
+# the images do not show cannot drive it to absurd values); positions and directions
+# are free.
+TRANSFORMS = ("softplus", "logit128", "identity")
+MAX_SHININESS = 128.0
 
 _MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
                     "emission": "colour", "shininess": "shininess"}
@@ -27,7 +30,7 @@ _LIGHT_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
                  "position": "position", "spot_direction": "direction", "spot_exponent": "exponent",
                  "constant_attenuation": "attenuation", "linear_attenuation": "attenuation",
                  "quadratic_attenuation": "attenuation"}
-_KIND = {"colour": ("softplus", slice(0, 3)), "shininess": ("log", ()), "attenuation": ("softplus", ()),
+_KIND = {"colour": ("softplus", slice(0, 3)), "shininess": ("logit128", ()), "attenuation": ("softplus", ()),
          "exponent": ("softplus", ()), "position": ("identity", slice(0, 3)),
          "direction": ("identity", slice(0, 3))}
 
@@ -44,7 +47,7 @@ class Param:
     field: the Module field ("diffuse", "linear_attenuation", ...).
     light: light index for owner "lights", else None.
     index: which entries are free (RGB of a colour, xyz of a position); () for a scalar.
-    transform: "softplus", "log" or "identity".
+    transform: "softplus", "logit128" or "identity".
     """
 
     name: str
@@ -87,16 +90,17 @@ def to_unconstrained(param: Param, value):
     if param.transform == "softplus":
         v = jnp.maximum(value, 1e-6)  # a value at the bound starts just inside it
         return v + jnp.log(-jnp.expm1(-v))  # inverse softplus, stable
-    if param.transform == "log":
-        return jnp.log(jnp.maximum(value, 1e-6))
+    if param.transform == "logit128":
+        x = jnp.clip(value / MAX_SHININESS, 1e-6, 1 - 1e-6)
+        return jnp.log(x) - jnp.log1p(-x)
     return value
 
 
 def from_unconstrained(param: Param, u):
     if param.transform == "softplus":
         return jax.nn.softplus(u)
-    if param.transform == "log":
-        return jnp.exp(u)
+    if param.transform == "logit128":
+        return MAX_SHININESS * jax.nn.sigmoid(u)
     return u
 
 

@@ -81,6 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+def _fit_errors():
+    try:
+        from fitting import FitError, ParameterError
+        return (FitError, ParameterError)
+    except ImportError:
+        return ()
+
+
 def main(argv=None) -> int:
     import jaxphong as jp
     from jaxphong._mesh import MeshError
@@ -90,7 +98,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, jp.SceneError, MeshError) as e:
+    except (CliError, jp.SceneError, MeshError) + _fit_errors() as e:
         print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

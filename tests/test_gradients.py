@@ -118,7 +118,7 @@ def test_grad_jacfwd_jacrev_match_central_differences_float64(shading, specular_
         surf = jp.scene_surface(scene)
         weights = jnp.asarray(np.random.default_rng(seed).normal(size=(20, 24, 4)))
         params = get_params(scene)
-        fd = {k: np.array(v) for k, v in _central_differences(params, scene, surf, weights, 2e-6).items()}
+        fd = {k: np.array(v) for k, v in _central_differences(params, scene, surf, weights, 2e-5).items()}
         # w is a switch between directional (0) and positional lights, not a parameter:
         # moving it off 0 changes the kind of light. Its derivative there is not compared.
         directional = np.asarray(scene.lights.position[:, 3]) == 0
