@@ -29,7 +29,7 @@ def add_commands(sub) -> None:
 
 
 def _check_out(path, flag):
-    from jaxphong.cli import CliError
+    from jaxphong._errors import CliError
 
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
@@ -38,7 +38,7 @@ def _check_out(path, flag):
 
 def cmd_fit(args) -> int:
     import jaxphong as jp
-    from jaxphong.cli import CliError
+    from jaxphong._errors import CliError
 
     from . import FitError, ParameterError, fit, resolve
     from ._fit import SOLVERS

@@ -16,8 +16,7 @@ import sys
 EXIT_BAD_INPUT = 2
 
 
-class CliError(Exception):
-    """Bad input on the command line: printed as one line, exit code 2."""
+from ._errors import CliError  # noqa: E402  (one class, also when run as __main__)
 
 
 def _size(text: str) -> tuple[int, int]:

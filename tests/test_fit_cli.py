@@ -1,0 +1,106 @@
+"""`jaxphong fit` and `jaxphong demo` end to end, as a user runs them."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxphong as jp
+
+SPOT = jp.example_path("meshes/spot.obj")
+
+
+def run(*args, cwd=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=timeout)
+
+
+def write_scene(path, **material):
+    data = {"image": {"width": 64, "height": 64}, "mesh": {"path": SPOT}, "shading": "gouraud",
+            "camera": {"eye": [2.2, 1.0, 2.6], "target": [0, 0.1, 0.15], "fovy_deg": 35},
+            "lights": [{"position": [1.5, 2.0, 2.5, 1], "linear_attenuation": 0.2}],
+            "material": {"diffuse": [0.7, 0.35, 0.2, 1], "specular": [0.5, 0.5, 0.5, 1], "shininess": 30,
+                         **material}}
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    truth = write_scene(d / "truth.json")
+    guess = write_scene(d / "guess.json", diffuse=[0.3, 0.6, 0.5, 1], specular=[0.2, 0.2, 0.2, 1], shininess=12)
+    assert run("render", truth, "--out", str(d / "target.png")).returncode == 0
+    assert run("render", truth, "--out", str(d / "target.npy")).returncode == 0
+    return d, truth, guess
+
+
+def test_fit_png_writes_result_and_mtl(files):
+    d, truth, guess = files
+    r = run("fit", "--scene", guess, "--target", str(d / "target.png"), "--free", "kd,ks,shininess",
+            "--out", str(d / "result.json"), "--mtl", str(d / "out.mtl"))
+    assert r.returncode == 0, r.stderr
+    result = json.loads((d / "result.json").read_text())
+    for key in ("status", "steps", "seconds", "compile_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):
+        assert key in result
+    assert result["status"] == "converged"
+    np.testing.assert_allclose(result["params"]["material.diffuse"], [0.7, 0.35, 0.2], atol=3e-3)
+    mtl = (d / "out.mtl").read_text()
+    lines = dict(line.split(" ", 1) for line in mtl.splitlines() if line and not line.startswith("#"))
+    np.testing.assert_allclose([float(x) for x in lines["Kd"].split()], [0.7, 0.35, 0.2], atol=3e-3)
+    assert float(lines["Ns"]) == pytest.approx(30, rel=0.02)
+    assert {"Ka", "Ks", "Ke", "d"} <= set(lines)
+    # the fitted scene in RESULT.json is a valid scene file
+    (d / "fitted.json").write_text(json.dumps(result["scenes"][0]))
+    jp.load_scene(d / "fitted.json")
+
+
+def test_fit_not_converged_exit_code_still_writes(files):
+    d, truth, guess = files
+    out = d / "partial.json"
+    r = run("fit", "--scene", guess, "--target", str(d / "target.npy"), "--free", "kd,ks,shininess",
+            "--max-steps", "1", "--out", str(out))
+    assert r.returncode == 3, r.stderr
+    assert json.loads(out.read_text())["status"] == "max_steps"
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["--free", "kd,glow"], "--free: glow: unknown parameter"),
+    (["--free", "kd", "--solver", "newton"], "--solver: expected one of"),
+])
+def test_fit_bad_input_one_line(files, extra, message):
+    d, truth, guess = files
+    r = run("fit", "--scene", guess, "--target", str(d / "target.png"), *extra, "--out", str(d / "bad.json"))
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (d / "bad.json").exists()
+
+
+def test_fit_missing_target_wrong_size_and_empty_mask(files):
+    d, truth, guess = files
+    out = str(d / "bad.json")
+    r = run("fit", "--scene", guess, "--target", str(d / "nope.png"), "--free", "kd", "--out", out)
+    assert r.returncode == 2 and "nope.png: file not found" in r.stderr
+    small = d / "small.npy"
+    np.save(small, np.zeros((10, 12, 3), np.float32))
+    r = run("fit", "--scene", guess, "--target", str(small), "--free", "kd", "--out", out)
+    assert r.returncode == 2 and "target is 12x10 but its scene renders 64x64" in r.stderr
+    mask = d / "mask.npy"
+    np.save(mask, np.zeros((64, 64, 3), np.float32))
+    r = run("fit", "--scene", guess, "--target", str(d / "target.npy"), "--free", "kd", "--mask", str(mask), "--out", out)
+    assert r.returncode == 2 and "mask covers no pixel" in r.stderr
+    r = run("fit", "--scene", guess, "--scene", guess, "--target", str(d / "target.npy"), "--free", "kd", "--out", out)
+    assert r.returncode == 2 and "2 scenes but 1 targets" in r.stderr
+    r = run("fit", "--scene", guess, "--target", str(d / "target.npy"), "--free", "attenuation,lights[0].spot_exponent", "--out", out)
+    assert r.returncode == 2 and "not a spot light" in r.stderr
+    assert not (d / "bad.json").exists()
+
+
+def test_demo_runs_and_recovers(tmp_path):
+    r = run("demo", "--out", str(tmp_path / "demo"), timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "converged" in r.stdout and "lights[0].quadratic_attenuation" in r.stdout
+    result = json.loads((tmp_path / "demo" / "result.json").read_text())
+    np.testing.assert_allclose(result["params"]["material.shininess"], [40.0], rtol=1e-3)
+    assert (tmp_path / "demo" / "demo.png").exists()
