@@ -170,3 +170,19 @@ def test_bad_targets():
         fitting.fit(truth, np.zeros((32, 16, 3)), "kd")
     with pytest.raises(fitting.FitError, match="no pixel to fit"):
         fitting.fit(truth, np.zeros((32, 32, 3)), "kd", masks=np.zeros((32, 32), bool))
+
+
+def test_interrupt_returns_best_so_far():
+    truth = truth_scene("gouraud", size=(64, 64))
+    target = np.asarray(jax.jit(jp.render)(truth))
+    losses = []
+
+    def stop_at_three(step, loss, step_size, values):
+        losses.append(loss)
+        if step == 3:
+            raise KeyboardInterrupt
+
+    result = fitting.fit(perturbed(truth), target, "kd,ks,shininess", callback=stop_at_three)
+    assert result.status == "interrupted" and result.steps == 3
+    assert result.rmse ** 2 * 3 * np.asarray(jp.rasterize_scene(truth).coverage).sum() == pytest.approx(min(losses), rel=1e-4)
+    assert result.rmse < result.initial_rmse
