@@ -111,6 +111,27 @@ def fit_rows(quick):
     return rows
 
 
+def fit_scaling_rows(quick):
+    """Per-step cost of a phong-shaded fit against the triangle count (pixels held similar)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+    rows = []
+    meshes = [("bunny", None), ("sphere", 5), ("sphere", 7)] if not quick else [("bunny", None), ("sphere", 7)]
+    for kind, sub in meshes:
+        scene = bunny_scene(256, "phong", loaded=None if sub is None else sphere_mesh(sub))
+        target = np.asarray(jax.jit(jp.render)(scene))
+        m = scene.material
+        guess = scene.replace(material=eqx.tree_at(lambda m: (m.diffuse, m.specular, m.shininess), m,
+                                                   (jnp.array([0.3, 0.6, 0.5, 1.0]), jnp.array([0.2, 0.2, 0.2, 1.0]),
+                                                    jnp.asarray(12.0))))
+        results = [fitting.fit(guess, target, "kd,ks,shininess") for _ in range(3)]
+        rows.append({"mesh": kind, "triangles": int(scene.mesh.faces.shape[0]),
+                     "covered_pixels": int(np.asarray(target[..., 3] > 0).sum()),
+                     "steps": results[-1].steps, "status": results[-1].status,
+                     "per_step_ms": 1e3 * statistics.median(r.seconds / max(r.steps, 1) for r in results)})
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--quick", action="store_true")
@@ -128,6 +149,14 @@ def main(argv=None):
     for r in fits:
         print(f"{r['case']:40s} {r['solver']:13s} {r['status']:10s} {r['steps']:5d} {r['solve_s']:8.3f} "
               f"{r['per_step_ms']:8.1f} {r['max_rel_err']:12.2e}")
+    scaling = fit_scaling_rows(args.quick)
+    print(f"\n{'phong fit, 256x256':20s} {'triangles':>10s} {'covered px':>11s} {'steps':>6s} {'ms/step':>8s}")
+    for r in scaling:
+        print(f"{r['mesh']:20s} {r['triangles']:10d} {r['covered_pixels']:11d} {r['steps']:6d} {r['per_step_ms']:8.1f}")
+    with open(os.path.join(args.out, "fit_scaling.csv"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(scaling[0]))
+        w.writeheader()
+        w.writerows(scaling)
     with open(os.path.join(args.out, "render_and_fit.csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=sorted({k for r in render for k in r}))
         w.writeheader()

@@ -8,6 +8,11 @@ from a GL_RGBA32F framebuffer as float32.
 
 `available()` says whether Mesa could be started; tests skip (or fail, with
 JAXPHONG_REQUIRE_MESA=1) when it cannot.
+
+Mesa runs in a separate worker process: llvmpipe loads its own LLVM, and XLA (JAX's
+compiler) has another; both in one process crashed XLA's compiler (seen here, as a
+segmentation fault in backend_compile_and_load). The worker imports only NumPy and
+PyOpenGL; scenes travel to it as plain arrays.
 """
 
 from __future__ import annotations
@@ -52,19 +57,62 @@ def _start():
         _error = f"{type(e).__name__}: {e}"
 
 
-def available() -> bool:
+def _local_status():
     _start()
-    return _context is not None
+    return _context is not None, _error or "", (f"{_context[2]} / {_context[3]}" if _context else "")
+
+
+_pool = None
+_status = None
+
+
+def _worker():
+    global _pool
+    if _pool is None:
+        import multiprocessing as mp
+        _pool = mp.get_context("spawn").Pool(1)
+    return _pool
+
+
+def _remote_status():
+    global _status
+    if _status is None:
+        try:
+            _status = _worker().apply(_local_status)
+        except Exception as e:  # the worker could not start at all
+            _status = (False, f"{type(e).__name__}: {e}", "")
+    return _status
+
+
+def available() -> bool:
+    return _remote_status()[0]
 
 
 def why_unavailable() -> str:
-    _start()
-    return _error or ""
+    return _remote_status()[1]
 
 
 def renderer_string() -> str:
-    _start()
-    return f"{_context[2]} / {_context[3]}" if _context else ""
+    return _remote_status()[2]
+
+
+def scene_data(scene) -> dict:
+    """The scene as plain NumPy arrays and flags (what the worker needs)."""
+    a = lambda x: np.asarray(x, np.float64)
+    lights = {k: a(getattr(scene.lights, k)) for k in (
+        "ambient", "diffuse", "specular", "position", "spot_direction", "spot_exponent", "spot_cutoff",
+        "constant_attenuation", "linear_attenuation", "quadratic_attenuation")}
+    mat = lambda m: {k: a(getattr(m, k)) for k in ("ambient", "diffuse", "specular", "emission", "shininess")}
+    cam = scene.camera
+    return {
+        "width": scene.width, "height": scene.height, "background": a(scene.background),
+        "camera": {k: a(getattr(cam, k)) for k in ("eye", "target", "up", "fovy_deg", "near", "far")},
+        "ambient": a(scene.light_model.ambient), "local_viewer": scene.light_model.local_viewer,
+        "two_side": scene.light_model.two_side, "lights": lights,
+        "front": mat(scene.material), "back": mat(scene.back_material or scene.material),
+        "vertices": a(scene.mesh.vertices), "faces": np.asarray(scene.mesh.faces),
+        "normals": a(scene.mesh.normals), "shading": scene.shading, "specular_model": scene.specular_model,
+    }
 
 
 def look_at(eye, target, up) -> np.ndarray:
@@ -180,15 +228,36 @@ def triangle_ids(scene) -> np.ndarray:
     Drawn unlit with flat shading, each triangle's (provoking) colour its index + 1,
     into an unclamped float framebuffer.
     """
-    return render(scene, ids=True)
+    return _worker().apply(_render_data, (scene_data(scene), True))
 
 
-def render(scene, ids: bool = False) -> np.ndarray:
+def render(scene) -> np.ndarray:
     """Draw a jaxphong `Scene` with Mesa and return (H, W, 4) float32, row 0 at the top."""
-    from OpenGL import GL
-
     if not available():
         raise RuntimeError(f"Mesa unavailable: {why_unavailable()}")
+    return _worker().apply(_render_data, (scene_data(scene), False))
+
+
+class _NS:
+    """Attribute access to the dicts of `scene_data`, so the drawing code reads like GL."""
+
+    def __init__(self, d):
+        for k, v in d.items():
+            setattr(self, k, _NS(v) if isinstance(v, dict) else v)
+
+
+def _render_data(data, ids=False) -> np.ndarray:
+    from OpenGL import GL
+
+    _start()
+    if _context is None:
+        raise RuntimeError(f"Mesa unavailable: {_error}")
+    scene = _NS(data)
+    scene.lights.count = len(data["lights"]["position"])
+    scene.material, scene.back_material = scene.front, scene.back
+    scene.light_model = _NS({"ambient": data["ambient"], "local_viewer": data["local_viewer"],
+                             "two_side": data["two_side"]})
+    scene.mesh = _NS({"vertices": data["vertices"], "faces": data["faces"], "normals": data["normals"]})
     W, H = scene.width, scene.height
     f32 = lambda x: np.ascontiguousarray(np.asarray(x, np.float32))
     fbo = GL.glGenFramebuffers(1)

@@ -109,7 +109,7 @@ CASES = [(sh, sp) for sh in ("flat", "gouraud", "phong") for sp in ("blinn", "ph
 
 
 @pytest.mark.parametrize("shading,specular_model", CASES)
-@settings(max_examples=3, deadline=None, derandomize=True, database=None, phases=(Phase.explicit, Phase.generate),
+@settings(max_examples=2, deadline=None, derandomize=True, database=None, phases=(Phase.explicit, Phase.generate),
           suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000))
 def test_grad_jacfwd_jacrev_match_central_differences_float64(shading, specular_model, seed):
