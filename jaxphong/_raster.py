@@ -61,11 +61,6 @@ class Fragments(eqx.Module):
         return self.triangle.shape
 
 
-def clip_matrix(camera: Camera, width: int, height: int) -> Float[Array, "4 4"]:
-    """World -> clip coordinates: projection @ view, with aspect = width / height."""
-    return camera.projection_matrix(width / height) @ camera.view_matrix()
-
-
 def _clip_near(cx, cy, cz, cw):
     """Clip triangles to the near plane z + w >= 0 (Sutherland-Hodgman), in clip space.
 
