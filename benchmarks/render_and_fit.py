@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import functools
 import os
 import statistics
 import sys
@@ -86,7 +85,6 @@ def measure(scene, label, shading, size, repeats, have_mesa):
 
 
 def fit_rows(quick):
-    from fitting.cli import demo_problem
     import equinox as eqx
     import jax.numpy as jnp
     rows = []

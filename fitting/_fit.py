@@ -22,7 +22,7 @@ import optimistix as optx
 
 import jaxphong as jp
 
-from ._params import Param, from_unconstrained, resolve, to_unconstrained
+from ._params import from_unconstrained, resolve, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -351,11 +351,10 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     scale = np.maximum(np.abs(np.asarray(flat, np.float64)), 0.05)
     Z = J * scale
     noise = max(np.sqrt(sigma2), NOISE_FLOOR)
-    u_, s, vt = np.linalg.svd(Z, full_matrices=False)
+    s, vt = np.linalg.svd(Z, full_matrices=False)[1:]
     rel_cov = np.linalg.pinv(Z.T @ Z, rcond=1e-12) * noise ** 2
     rel_err = np.sqrt(np.maximum(np.diag(rel_cov), 0))
-    weak = [names[i] for i in range(n_par) if rel_err[i] > MAX_RELATIVE_STDERR or s.max() == 0]
-    unidentified = list(weak)
+    unidentified = [names[i] for i in range(n_par) if rel_err[i] > MAX_RELATIVE_STDERR or s.max() == 0]
     for k in range(len(s)):
         if s[k] == 0 or noise / s[k] > MAX_RELATIVE_STDERR:
             v = vt[k]

@@ -28,17 +28,10 @@ def add_commands(sub) -> None:
     d.set_defaults(func=cmd_demo)
 
 
-def _check_out(path, flag):
-    from jaxphong._errors import CliError
-
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise CliError(f"{flag}: {path}: directory {directory} does not exist")
-
-
 def cmd_fit(args) -> int:
     import jaxphong as jp
     from jaxphong._errors import CliError
+    from jaxphong.cli import check_out_dir
 
     from . import FitError, ParameterError, fit, resolve
     from ._fit import SOLVERS
@@ -51,9 +44,9 @@ def cmd_fit(args) -> int:
         raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
     if args.max_steps < 1:
         raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
-    _check_out(args.out, "--out")
+    check_out_dir(args.out, "--out")
     if args.mtl:
-        _check_out(args.mtl, "--mtl")
+        check_out_dir(args.mtl, "--mtl")
     masks = args.mask or []
     if masks and len(masks) not in (1, len(args.target)):
         raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
@@ -134,7 +127,7 @@ def cmd_demo(args) -> int:
     import jaxphong as jp
     from jaxphong._io import write_image
 
-    from . import fit
+    from . import fit, resolve
     from ._io import write_result
 
     os.makedirs(args.out, exist_ok=True)
@@ -146,8 +139,7 @@ def cmd_demo(args) -> int:
           f"{scenes_true[0].width}x{scenes_true[0].height}, {scenes_true[0].shading} shading")
     free = "kd,ks,shininess,attenuation"
     result = fit(scenes_guess, targets, free)
-    from ._params import resolve as _resolve
-    params = _resolve(free, scenes_true[0])
+    params = resolve(free, scenes_true[0])
     print(f"\n{'parameter':34s} {'true':>22s} {'initial':>22s} {'recovered':>22s} {'std. error':>12s}")
     fmt = lambda v: " ".join(f"{x:6.4g}" for x in np.atleast_1d(v))
     for p in params:

@@ -30,6 +30,13 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def check_out_dir(path: str, flag: str) -> None:
+    """An output's directory must exist before any work starts (nothing half-written)."""
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise CliError(f"{flag}: {path}: directory {directory} does not exist")
+
+
 def cmd_render(args) -> int:
     import jax
 
@@ -40,9 +47,7 @@ def cmd_render(args) -> int:
     out = args.out
     if not (out.lower().endswith(".png") or out.lower().endswith(".npy")):
         raise CliError(f"--out: {out}: must end in .png (8-bit) or .npy (float32)")
-    out_dir = os.path.dirname(os.path.abspath(out))
-    if not os.path.isdir(out_dir):
-        raise CliError(f"--out: {out}: directory {out_dir} does not exist")
+    check_out_dir(out, "--out")
     scene_path = args.scene or jp.example_path("spot.json")
     scene = jp.load_scene(scene_path)
     changes = {}
