@@ -7,3 +7,4 @@ from ._fit import FitError as FitError, FitResult as FitResult, SOLVERS as SOLVE
 from ._fit import fit as fit, identifiability as identifiability, make_solver as make_solver
 from ._fit import make_target as make_target
 from ._params import Param as Param, ParameterError as ParameterError, resolve as resolve
+from ._select import select_model as select_model

@@ -22,7 +22,7 @@ import optimistix as optx
 
 import jaxphong as jp
 
-from ._params import from_unconstrained, resolve, to_unconstrained
+from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -32,6 +32,9 @@ NOISE_FLOOR = 0.5 / 255
 # A parameter (or combination) whose relative standard error at that noise level exceeds
 # this is reported as not determined by the images.
 MAX_RELATIVE_STDERR = 0.1
+# A fit whose residual RMSE exceeds this many times the noise level is reported as not
+# explained by the model (a wrong model, a wrong mesh, or noisier images than stated).
+MAX_RMSE_OVER_NOISE = 3.0
 
 
 class FitError(ValueError):
@@ -169,13 +172,20 @@ class FitResult:
     seconds: wall time of the solve, after compilation.
     compile_seconds: wall time of compiling (and one warm-up evaluation).
     rmse: root mean square residual over fitted pixel channels, at the result.
+    n_residuals: how many pixel channels the residual has.
     initial_rmse: the same at the initial guess.
     params: name -> value(s) in scene units (RGB for colours).
     stderr: name -> Gauss-Newton standard errors, sigma^2 (J^T J)^-1, sigma^2 = SSR / (n - p).
     singular_values: of the Jacobian with columns scaled to relative changes, descending.
     unidentified: parameters (or "a ~ b" combinations) the images do not determine, at a
         noise level of max(sigma, NOISE_FLOOR); see `identifiability`.
+    warnings: what else makes the result doubtful even when the solver converged: a
+        residual well above the noise level (the model does not explain the images), a
+        parameter pinned at a bound of its range.
     scenes: the fitted scenes, one per target.
+    selection: with free="auto", one entry per model tried (see `fitting.select_model`).
+
+    `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
 
     status: str
@@ -184,16 +194,23 @@ class FitResult:
     seconds: float
     compile_seconds: float
     rmse: float
+    n_residuals: int
     initial_rmse: float
     params: dict
     stderr: dict
     singular_values: list
     unidentified: list
+    warnings: list
     scenes: list
+    selection: list = dataclasses.field(default_factory=list)
 
     @property
     def converged(self) -> bool:
         return self.status == "converged"
+
+    @property
+    def ok(self) -> bool:
+        return self.converged and not self.unidentified and not self.warnings
 
 
 @eqx.filter_jit
@@ -226,20 +243,24 @@ def _solver_fn(solver, problem):
 
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
-        callback: Callable | None = None) -> FitResult:
+        noise: float | None = None, callback: Callable | None = None) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
         scenes: a `Scene` or a list of them, one per target; their values of the free
             parameters are the initial guess (taken from the first scene, and shared).
         targets: (H, W, 3|4) arrays in [0, 1], one per scene (linear framebuffer values).
-        free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...).
+        free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...), or "auto"
+            for the smallest model the images support (`fitting.select_model`).
         solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
         max_steps: solver step limit.
         masks, weights: optional per-target (H, W) mask / weight images.
         rtol, atol: optimistix's relative and absolute tolerances (on the parameters and
             the loss, in the unconstrained form).
         learning_rate: Adam's learning rate (only "adam").
+        noise: the images' noise standard deviation, if known (linear units); default
+            NOISE_FLOOR, half an 8-bit step. A residual RMSE above MAX_RMSE_OVER_NOISE
+            times it is reported in `warnings`.
         callback: called after each step as callback(step, loss, step_size, values) where
             values maps names to current values; may raise KeyboardInterrupt to stop.
 
@@ -247,6 +268,11 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
         "interrupted" and the best parameters seen so far.
     """
+    if isinstance(free, str) and free.strip() == "auto":
+        from ._select import select_model
+        return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
+                            weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
+                            callback=callback)
     if isinstance(scenes, jp.Scene):
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]
@@ -258,6 +284,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     params = tuple(resolve(free, scenes[0]))
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
+    # Compile only the lighting terms the scenes use or the free parameters can reach.
+    scenes = [jp.simplify(s, keep=terms_for(params)) for s in scenes]
     problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)],
                       params)
     opt = make_solver(solver, rtol, atol, learning_rate)
@@ -302,14 +330,30 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     values = problem.natural(best_u)
     n_res = max(problem.n_pixels * 3, 1)
     report = identifiability(problem, values, best_loss, n_res)
+    rmse = float(np.sqrt(best_loss / n_res))
+    warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
     return FitResult(
         status=status, message=message, steps=steps, seconds=seconds,
         compile_seconds=compile_seconds,
-        rmse=float(np.sqrt(best_loss / n_res)), initial_rmse=float(np.sqrt(loss0 / n_res)),
+        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
-        scenes=[problem.scene_with(t, values) for t in problem.targets],
+        warnings=warnings, scenes=[problem.scene_with(t, values) for t in problem.targets],
     )
+
+
+def _warnings(problem, values, rmse: float, noise: float) -> list[str]:
+    out = []
+    if rmse > MAX_RMSE_OVER_NOISE * noise:
+        out.append(f"residual RMSE {rmse:.3g} is {rmse / noise:.1f}x the noise level {noise:.3g}: "
+                   "the model does not explain the images (wrong shading or specular model, "
+                   "wrong mesh or lights, a poor local minimum, or noisier images than stated: "
+                   "pass noise=)")
+    for p, v in zip(problem.params, values):
+        if p.transform == "logit128" and float(jnp.max(v)) > 0.99 * MAX_SHININESS:
+            out.append(f"{p.name} = {float(jnp.max(v)):.4g} is at OpenGL's limit {MAX_SHININESS:g}: "
+                       "the highlight is sharper than the model can express")
+    return out
 
 
 def _named(problem, values) -> dict:

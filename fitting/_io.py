@@ -85,6 +85,9 @@ def result_to_dict(result: FitResult, scene_paths=None) -> dict:
         "stderr": result.stderr,
         "singular_values": result.singular_values,
         "unidentified": result.unidentified,
+        "warnings": result.warnings,
+        "ok": result.ok,
+        "selection": result.selection,
         "scenes": scenes,
     }
 

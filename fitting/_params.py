@@ -23,6 +23,7 @@ class ParameterError(ValueError):
 # are free.
 TRANSFORMS = ("softplus", "logit128", "identity")
 MAX_SHININESS = 128.0
+SOFTPLUS_START = 0.02
 
 _MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
                     "emission": "colour", "shininess": "shininess"}
@@ -88,7 +89,10 @@ class Param:
 
 def to_unconstrained(param: Param, value):
     if param.transform == "softplus":
-        v = jnp.maximum(value, 1e-6)  # a value at the bound starts just inside it
+        # A guess at (or next to) the bound starts at SOFTPLUS_START instead: at 1e-6 the
+        # softplus slope is 1e-6, the gradient vanishes and a solver stops at once
+        # (seen: ks guessed 0 "converged" at 0 against a true 0.6).
+        v = jnp.maximum(value, SOFTPLUS_START)
         return v + jnp.log(-jnp.expm1(-v))  # inverse softplus, stable
     if param.transform == "logit128":
         x = jnp.clip(value / MAX_SHININESS, 1e-6, 1 - 1e-6)
@@ -171,3 +175,14 @@ def _light_param(name, i, field, scene) -> Param:
         raise ParameterError(f"{name}: lights[{i}] is not a spot light (spot_cutoff 180)")
     transform, index = _KIND[_LIGHT_FIELDS[field]]
     return Param(name, "lights", field, i, index, transform)
+
+
+def terms_for(params: list[Param]) -> jp.Terms:
+    """The parts of the lighting equation that free parameters may switch on, whatever
+    their starting values (a specular colour starting at zero still needs the specular
+    term built)."""
+    fields = {p.field for p in params}
+    return jp.Terms(positional=False,
+                    attenuation=any(f.endswith("attenuation") for f in fields),
+                    spot=bool(fields & {"spot_direction", "spot_exponent"}),
+                    specular=bool(fields & {"specular", "shininess"}))

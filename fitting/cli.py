@@ -15,11 +15,14 @@ def add_commands(sub) -> None:
     f.add_argument("--scene", action="append", required=True, help="scene JSON (repeat, one per target)")
     f.add_argument("--target", action="append", required=True,
                    help="target image: 8/16-bit PNG or float .npy (H x W x 3|4), linear values")
-    f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...")
+    f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...; or 'auto' for the "
+                   "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC)")
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
     f.add_argument("--max-steps", type=int, default=100)
     f.add_argument("--mask", action="append", help="mask image (one for all targets, or one per target)")
     f.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
+    f.add_argument("--noise", type=float, default=None,
+                   help="the targets' noise standard deviation, linear units (default: half an 8-bit step)")
     f.add_argument("--out", required=True, help="RESULT.json")
     f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
     f.set_defaults(func=cmd_fit)
@@ -42,6 +45,8 @@ def cmd_fit(args) -> int:
                        "(give one --scene per --target)")
     if args.solver not in SOLVERS:
         raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
+    if args.noise is not None and not args.noise > 0:
+        raise CliError(f"--noise: must be a positive number, got {args.noise}")
     if args.max_steps < 1:
         raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
     check_out_dir(args.out, "--out")
@@ -64,8 +69,9 @@ def cmd_fit(args) -> int:
         for m, path, scene in zip(mask_images, masks * len(targets), scenes):
             if m.shape != (scene.height, scene.width):
                 raise FitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, scene renders {scene.width}x{scene.height}")
-        for s in scenes:
-            resolve(args.free, s)
+        if args.free.strip() != "auto":
+            for s in scenes:
+                resolve(args.free, s)
     except ParameterError as e:
         raise CliError(f"--free: {e}") from None
     except FitError as e:
@@ -79,7 +85,7 @@ def cmd_fit(args) -> int:
 
     try:
         result = fit(scenes, targets, args.free, solver=args.solver, max_steps=args.max_steps,
-                     masks=mask_images or None, callback=progress)
+                     masks=mask_images or None, noise=args.noise, callback=progress)
     except FitError as e:
         raise CliError(str(e)) from None
     write_result(args.out, result, args.scene)
@@ -89,6 +95,11 @@ def cmd_fit(args) -> int:
           f"(+{result.compile_seconds:.1f} s compile), rmse {result.rmse:.3g}; wrote {args.out}")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
+    for w in result.warnings:
+        print("warning: " + w)
+    if result.selection:
+        closing = result.selection[-1]
+        print("model: kept " + ", ".join(closing["kept"]) + "; " + closing["why"])
     if result.status == "interrupted":
         return EXIT_INTERRUPTED
     return 0 if result.converged else EXIT_NOT_CONVERGED
@@ -151,6 +162,8 @@ def cmd_demo(args) -> int:
           f"{result.compile_seconds:.1f} s; rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
+    for w in result.warnings:
+        print("warning: " + w)
     initial = np.asarray(render(scenes_guess[0]))
     fitted = np.asarray(render(result.scenes[0]))
     error = np.clip(np.abs(fitted - targets[0]) * 100, 0, 1)

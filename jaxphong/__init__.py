@@ -1,7 +1,7 @@
 """jaxphong: OpenGL's fixed-function lighting, as a differentiable JAX renderer."""
 
 from ._camera import Camera as Camera
-from ._lighting import lighting as lighting
+from ._lighting import Terms as Terms, lighting as lighting, needed_terms as needed_terms
 from ._lights import Light as Light, LightModel as LightModel, Material as Material
 from ._mesh import Mesh as Mesh, MeshError as MeshError, load_obj as load_obj
 from ._mesh import smooth_normals as smooth_normals
@@ -9,7 +9,7 @@ from ._raster import Fragments as Fragments, rasterize as rasterize
 from ._render import rasterize_scene as rasterize_scene, render as render
 from ._render import scene_surface as scene_surface, shade_scene as shade_scene
 from ._scene import Scene as Scene, SceneError as SceneError
-from ._scene import load_scene as load_scene, save_scene as save_scene
+from ._scene import load_scene as load_scene, save_scene as save_scene, simplify as simplify
 from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
 from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface
 from ._shading import select_pixels as select_pixels, surface as surface

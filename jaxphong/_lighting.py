@@ -41,6 +41,8 @@ As in Mesa, spot and attenuation apply only to positional lights (w != 0).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -55,6 +57,38 @@ _MIN_ATTENUATION_DENOMINATOR = 1e-6
 SPECULAR_MODELS = ("blinn", "phong")
 
 
+@dataclasses.dataclass(frozen=True)
+class Terms:
+    """Which parts of the lighting equation a scene uses: static, so that the compiled
+    renderer contains only those (a flag set to False removes that work from the graph).
+
+    Fields:
+        positional: some light has w != 0 (else every light is directional: no distance,
+            no attenuation, no spot cone).
+        attenuation: some positional light has (k0, k1, k2) != (1, 0, 0).
+        spot: some positional light has a spot cutoff other than 180.
+        specular: some material has a specular colour that meets a light's specular
+            colour (else no half vector, no power).
+
+    The default, every flag True, is the whole equation and is always right. A False
+    flag is a promise about the values: `needed_terms` reads them off a scene, and
+    `Terms.union` adds what free parameters of a fit may switch on. Rendering a scene
+    whose values break a promise drops that part of the equation.
+    """
+
+    positional: bool = True
+    attenuation: bool = True
+    spot: bool = True
+    specular: bool = True
+
+    def union(self, other: "Terms") -> "Terms":
+        return Terms(*(a or b for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other))))
+
+    @staticmethod
+    def none() -> "Terms":
+        return Terms(False, False, False, False)
+
+
 def _smoothstep(t):
     t = jnp.clip(t, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
@@ -62,7 +96,8 @@ def _smoothstep(t):
 
 def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
                        material: Material, light: Light, *, local_viewer: bool,
-                       specular_model: str, spot_edge_deg: float = 0.0) -> Float[Array, "3"]:
+                       specular_model: str, spot_edge_deg: float = 0.0,
+                       terms: Terms = Terms()) -> Float[Array, "3"]:
     """One light's term att * spot * (ambient + diffuse + specular) at one point, RGB.
 
     Args:
@@ -70,56 +105,64 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
         normal: (3,) eye-space unit normal (zero is allowed: no diffuse or specular).
         material: the material of the face being lit (unbatched `Material`).
         light: one light in eye coordinates (a `Light` whose fields have no L axis).
-        local_viewer, specular_model, spot_edge_deg: see `lighting`.
+        local_viewer, specular_model, spot_edge_deg, terms: see `lighting`.
     """
+    if specular_model not in SPECULAR_MODELS:
+        raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
     pos = light.position
-    directional = pos[3] == 0
-    w = jnp.where(directional, 1.0, pos[3])
-    to_light = jnp.where(directional, pos[:3], pos[:3] / w - point)
+    if terms.positional:
+        directional = pos[3] == 0
+        w = jnp.where(directional, 1.0, pos[3])
+        to_light = jnp.where(directional, pos[:3], pos[:3] / w - point)
+    else:
+        to_light = pos[:3]
     L = safe_normalize(to_light)
-    d = safe_norm(to_light)
-
-    denom = (light.constant_attenuation + light.linear_attenuation * d
-             + light.quadratic_attenuation * d * d)
-    denom = jnp.where(denom > _MIN_ATTENUATION_DENOMINATOR, denom, _MIN_ATTENUATION_DENOMINATOR)
-    att = jnp.where(directional, 1.0, 1.0 / denom)
-
-    x = jnp.dot(-L, safe_normalize(light.spot_direction))
-    cos_cut = jnp.cos(jnp.deg2rad(light.spot_cutoff))
-    inside = x >= cos_cut
-    spot = jnp.where(inside, gl_pow(x, light.spot_exponent), 0.0)
-    if spot_edge_deg > 0:
-        cos_in = jnp.cos(jnp.deg2rad(jnp.maximum(light.spot_cutoff - spot_edge_deg, 0.0)))
-        ramp_width = jnp.maximum(cos_in - cos_cut, 1e-12)
-        spot = spot * _smoothstep((x - cos_cut) / ramp_width)
-    no_spot = (light.spot_cutoff == 180) | directional
-    spot = jnp.where(no_spot, 1.0, spot)
+    # Each factor below is built only when the scene uses it (see `Terms`): a scene of
+    # directional lights compiles no distance, attenuation or cone.
+    factor = jnp.ones((), point.dtype)
+    if terms.positional and terms.attenuation:
+        d = safe_norm(to_light)
+        denom = (light.constant_attenuation + light.linear_attenuation * d
+                 + light.quadratic_attenuation * d * d)
+        denom = jnp.where(denom > _MIN_ATTENUATION_DENOMINATOR, denom, _MIN_ATTENUATION_DENOMINATOR)
+        factor = jnp.where(directional, 1.0, 1.0 / denom)
+    if terms.positional and terms.spot:
+        x = jnp.dot(-L, safe_normalize(light.spot_direction))
+        cos_cut = jnp.cos(jnp.deg2rad(light.spot_cutoff))
+        inside = x >= cos_cut
+        spot = jnp.where(inside, gl_pow(x, light.spot_exponent), 0.0)
+        if spot_edge_deg > 0:
+            cos_in = jnp.cos(jnp.deg2rad(jnp.maximum(light.spot_cutoff - spot_edge_deg, 0.0)))
+            ramp_width = jnp.maximum(cos_in - cos_cut, 1e-12)
+            spot = spot * _smoothstep((x - cos_cut) / ramp_width)
+        no_spot = (light.spot_cutoff == 180) | directional
+        factor = factor * jnp.where(no_spot, 1.0, spot)
 
     n_dot_l = jnp.dot(normal, L)
-    lit = n_dot_l > 0
-    if local_viewer:
-        E = safe_normalize(-point)
-    else:
-        E = jnp.array([0.0, 0.0, 1.0], dtype=point.dtype)
-    if specular_model == "blinn":
-        cos_spec = jnp.dot(normal, safe_normalize(L + E))
-    elif specular_model == "phong":
-        reflected = 2.0 * n_dot_l * normal - L
-        cos_spec = jnp.dot(E, reflected)
-    else:
-        raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
-    spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
-
     ambient = material.ambient[:3] * light.ambient[:3]
     # (n.L)+ with the lit side's derivative at n.L = 0 (jnp.maximum would halve it there).
     diffuse = jnp.where(n_dot_l >= 0, n_dot_l, 0.0) * material.diffuse[:3] * light.diffuse[:3]
-    specular = spec * material.specular[:3] * light.specular[:3]
-    return att * spot * (ambient + diffuse + specular)
+    colour = ambient + diffuse
+    if terms.specular:
+        lit = n_dot_l > 0
+        if local_viewer:
+            E = safe_normalize(-point)
+        else:
+            E = jnp.array([0.0, 0.0, 1.0], dtype=point.dtype)
+        if specular_model == "blinn":
+            cos_spec = jnp.dot(normal, safe_normalize(L + E))
+        else:
+            reflected = 2.0 * n_dot_l * normal - L
+            cos_spec = jnp.dot(E, reflected)
+        spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
+        colour = colour + spec * material.specular[:3] * light.specular[:3]
+    return factor * colour
 
 
 def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Material,
              lights: Light, global_ambient: Float[Array, "4"], *, local_viewer: bool,
-             specular_model: str = "blinn", spot_edge_deg: float = 0.0) -> Float[Array, "4"]:
+             specular_model: str = "blinn", spot_edge_deg: float = 0.0,
+             terms: Terms = Terms()) -> Float[Array, "4"]:
     """The unclamped OpenGL colour of one point lit by all `lights` (eye coordinates).
 
     Args:
@@ -132,6 +175,7 @@ def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Mate
         local_viewer: glLightModel's GL_LIGHT_MODEL_LOCAL_VIEWER.
         specular_model: "blinn" (OpenGL's half vector) or "phong" (reflection vector).
         spot_edge_deg: width in degrees of an optional smooth spot edge; 0 is OpenGL.
+        terms: the parts of the equation to build (`Terms`); the default is all of them.
 
     Returns:
         (4,) RGBA, not clamped; alpha is the material's diffuse alpha.
@@ -140,6 +184,20 @@ def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Mate
         lambda light: light_contribution(point, normal, material, light,
                                          local_viewer=local_viewer,
                                          specular_model=specular_model,
-                                         spot_edge_deg=spot_edge_deg))(lights)
+                                         spot_edge_deg=spot_edge_deg, terms=terms))(lights)
     rgb = material.emission[:3] + material.ambient[:3] * global_ambient[:3] + per_light.sum(0)
     return jnp.concatenate([rgb, material.diffuse[3:4]])
+
+
+def needed_terms(lights: Light, materials: "list[Material]") -> Terms:
+    """The `Terms` that these (concrete, not traced) lights and materials use."""
+    import numpy as np
+    pos = np.asarray(lights.position)
+    positional = pos[:, 3] != 0
+    k = np.stack([np.asarray(lights.constant_attenuation), np.asarray(lights.linear_attenuation),
+                  np.asarray(lights.quadratic_attenuation)], axis=1)
+    attenuation = bool(np.any(positional & np.any(k != np.array([1.0, 0.0, 0.0]), axis=1)))
+    spot = bool(np.any(positional & (np.asarray(lights.spot_cutoff) != 180)))
+    light_spec = np.asarray(lights.specular)[:, :3]
+    specular = any(bool(np.any(np.asarray(m.specular)[None, :3] * light_spec != 0)) for m in materials)
+    return Terms(bool(np.any(positional)), attenuation, spot, specular)

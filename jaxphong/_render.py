@@ -27,7 +27,7 @@ def shade_scene(scene: Scene, surf: Surface, *, clamp: bool = True,
     return shade_surface(surf, scene.lights, scene.material, scene.light_model,
                          back_material=scene.back_material,
                          specular_model=scene.specular_model, background=scene.background,
-                         clamp=clamp, spot_edge_deg=spot_edge_deg)
+                         clamp=clamp, spot_edge_deg=spot_edge_deg, terms=scene.terms)
 
 
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:

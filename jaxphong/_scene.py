@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._camera import Camera
-from ._lighting import SPECULAR_MODELS
+from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import Light, LightModel, Material
 from ._mesh import Mesh, MeshError, load_obj
 from ._shading import SHADINGS
@@ -40,6 +40,8 @@ class Scene(eqx.Module):
         shading: static "flat" | "gouraud" | "phong".
         specular_model: static "blinn" | "phong".
         mesh_path: static path the mesh came from (for saving), or None.
+        terms: static `Terms`, the parts of the lighting equation the renderer compiles;
+            the default is all of them. `simplify` sets them from the scene's values.
     """
 
     mesh: Mesh
@@ -54,6 +56,7 @@ class Scene(eqx.Module):
     shading: str = eqx.field(static=True, default="gouraud")
     specular_model: str = eqx.field(static=True, default="blinn")
     mesh_path: str | None = eqx.field(static=True, default=None)
+    terms: Terms = eqx.field(static=True, default=Terms())
 
     def replace(self, **changes) -> "Scene":
         """A copy with some fields changed (static ones too, unlike `eqx.tree_at`)."""
@@ -257,6 +260,19 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         width=width, height=height, shading=shading, specular_model=specular_model,
         mesh_path=mesh_path,
     )
+
+
+def simplify(scene: Scene, keep: Terms = Terms.none()) -> Scene:
+    """`scene` with `terms` cut down to the parts of the lighting equation its values use,
+    plus those in `keep` (for instance the terms a fit's free parameters may switch on).
+
+    Renders the same image (to rounding) with less work: no spot cone when no light has
+    one, no distance or attenuation for directional lights or k = (1, 0, 0), no specular
+    term when no material's specular colour meets a light's. Call it on concrete values,
+    outside `jax.jit`.
+    """
+    materials = [scene.material] + ([scene.back_material] if scene.back_material is not None else [])
+    return scene.replace(terms=needed_terms(scene.lights, materials).union(keep))
 
 
 def load_scene(path: str | os.PathLike, **kwargs) -> Scene:

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._camera import Camera
-from ._lighting import SPECULAR_MODELS, lighting
+from ._lighting import SPECULAR_MODELS, Terms, lighting
 from ._lights import Light, LightModel, Material
 from ._math import safe_normalize
 from ._mesh import Mesh
@@ -112,7 +112,7 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
 
 
 def _light_points(points, normals, front, material, back_material, lights, light_model,
-                  specular_model, spot_edge_deg):
+                  specular_model, spot_edge_deg, terms):
     """Unclamped RGBA (N, 4) at N points; `front` (N,) chooses material and normal side."""
     def one(p, n, is_front):
         if light_model.two_side:
@@ -122,14 +122,14 @@ def _light_points(points, normals, front, material, back_material, lights, light
             mat = material
         return lighting(p, n, mat, lights, light_model.ambient,
                         local_viewer=light_model.local_viewer,
-                        specular_model=specular_model, spot_edge_deg=spot_edge_deg)
+                        specular_model=specular_model, spot_edge_deg=spot_edge_deg, terms=terms)
     return jax.vmap(one)(points, normals, front)
 
 
 def shade_surface(surf: Surface, lights: Light, material: Material, light_model: LightModel,
                   *, back_material: Material | None = None, specular_model: str = "blinn",
                   background=(0.0, 0.0, 0.0, 0.0), clamp: bool = True,
-                  spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
+                  spot_edge_deg: float = 0.0, terms: Terms = Terms()) -> Float[Array, "H W 4"]:
     """Evaluate OpenGL lighting over a `Surface` and return the RGBA image.
 
     Args:
@@ -146,6 +146,7 @@ def shade_surface(surf: Surface, lights: Light, material: Material, light_model:
             gradient survives in saturated pixels; use it in fitting residuals that treat
             saturated target pixels as censored.
         spot_edge_deg: optional smooth spot-cone edge width, degrees; 0 is OpenGL.
+        terms: which parts of the lighting equation to compile (`Terms`; default all).
 
     Returns:
         (H, W, 4) float image, row 0 at the top.
@@ -164,18 +165,18 @@ def shade_surface(surf: Surface, lights: Light, material: Material, light_model:
         n_vert = surf.points.shape[0]
         front = finish(_light_points(surf.points, surf.normals, jnp.ones(n_vert, bool),
                                      material, back_material, eye_lights, light_model,
-                                     specular_model, spot_edge_deg))
+                                     specular_model, spot_edge_deg, terms))
         pix = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, front[surf.pixel_vertices])
         if light_model.two_side:
             back = finish(_light_points(surf.points, surf.normals, jnp.zeros(n_vert, bool),
                                         material, back_material, eye_lights, light_model,
-                                        specular_model, spot_edge_deg))
+                                        specular_model, spot_edge_deg, terms))
             pix_back = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, back[surf.pixel_vertices])
             pix = jnp.where(surf.front_facing[..., None], pix, pix_back)
     else:
         colour = _light_points(surf.points, surf.normals, surf.front_facing.reshape(-1),
                                material, back_material, eye_lights, light_model,
-                               specular_model, spot_edge_deg)
+                               specular_model, spot_edge_deg, terms)
         pix = finish(colour).reshape(h, w, 4)
     return jnp.where(surf.coverage[..., None], pix, background)
 

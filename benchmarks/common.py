@@ -1,0 +1,114 @@
+"""Helpers shared by the benchmark sections: timing, the machine line, tables, CSVs.
+
+Nothing here imports JAX, so the Mesa worker and small tools can use it too.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import platform
+import statistics
+import time
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def median_time(f, repeats: int) -> tuple[float, float, list[float]]:
+    """(first-call seconds, median seconds of `repeats` further calls, all those times).
+
+    The first call is timed apart: for a jitted function it is compilation plus one run.
+    """
+    t = time.perf_counter()
+    f()
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t)
+    return first, statistics.median(times), times
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def memory_gib() -> float:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return float("nan")
+
+
+def machine() -> dict:
+    import jax  # only the driver calls this
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "usable_cores": usable,
+            "memory_gib": round(memory_gib(), 1), "python": platform.python_version(),
+            "jax": jax.__version__, "jax_backend": jax.default_backend(),
+            "os": f"{platform.system()} {platform.release()}"}
+
+
+def machine_line(m: dict) -> str:
+    return (f"machine: {m['cpu']}, {m['cores']} cores ({m['usable_cores']} usable), {m['memory_gib']} GiB; "
+            f"{m['os']}; Python {m['python']}; jax {m['jax']} ({m['jax_backend']})")
+
+
+def fmt(x, spec: str = ".1f", missing: str = "-") -> str:
+    """Format a number, or `missing` for None / NaN; strings pass through."""
+    if x is None:
+        return missing
+    if isinstance(x, str):
+        return x
+    if isinstance(x, float) and math.isnan(x):
+        return missing
+    return format(x, spec)
+
+
+def table(rows: list[list], header: list[str], align: str | None = None) -> str:
+    """A plain text table; `align` is a string of 'l'/'r' per column (default: first left)."""
+    cells = [[str(c) for c in header]] + [[str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    align = align or "l" + "r" * (len(header) - 1)
+    out = []
+    for k, r in enumerate(cells):
+        out.append("  ".join(c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(r, widths, align)))
+        if k == 0:
+            out.append("  ".join("-" * w for w in widths))
+    return "\n".join(out)
+
+
+def write_csv(path: str, rows: list[dict]) -> None:
+    """Rows of dicts to CSV; columns in first-seen order over all rows."""
+    fields: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in fields:
+                fields.append(k)
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
+
+
+def ratio(a, b):
+    """a / b, or None when either is missing or b is zero."""
+    if a is None or b is None or not b or (isinstance(a, float) and math.isnan(a)) or (
+            isinstance(b, float) and math.isnan(b)):
+        return None
+    return a / b

@@ -1,0 +1,63 @@
+"""Calling the peer scripts (`benchmarks/peers/<peer>_peer.py`), each in its own venv.
+
+A peer runs as `.peers/<peer>/bin/python benchmarks/peers/<peer>_peer.py ...` in its own
+process with a timeout; its JSON is read back, copied under OUT/peers/, and returned.
+A missing venv or script, a crash, a timeout or unreadable output becomes a result with
+"skipped" set to the reason: a peer never stops the run, and never leaves a silent gap.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+from .common import REPO
+
+SETUP_HINT = "not installed: run benchmarks/peers/setup.sh"
+
+
+def paths(peer: str) -> tuple[str, str]:
+    return (os.path.join(REPO, ".peers", peer, "bin", "python"),
+            os.path.join(REPO, "benchmarks", "peers", f"{peer}_peer.py"))
+
+
+def installed(peer: str) -> str | None:
+    """None when the peer can run, else why not."""
+    python, script = paths(peer)
+    missing = [p for p, ok in ((os.path.relpath(python, REPO), os.access(python, os.X_OK)),
+                               (os.path.relpath(script, REPO), os.path.exists(script))) if not ok]
+    return f"{SETUP_HINT} (missing {', '.join(missing)})" if missing else None
+
+
+def run_peer(peer: str, args: list[str], out_json: str, timeout_s: float, copy_dir: str | None,
+             label: str) -> dict:
+    """Run one peer command; returns its JSON (plus wall_s), or {"peer", "skipped": reason}."""
+    why = installed(peer)
+    if why:
+        return {"peer": peer, "skipped": why}
+    python, script = paths(peer)
+    cmd = [python, script, *args, "--out", out_json]
+    t = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"peer": peer, "skipped": f"timed out after {timeout_s:.0f} s", "wall_s": time.perf_counter() - t}
+    wall = time.perf_counter() - t
+    if proc.returncode != 0 or not os.path.exists(out_json):
+        tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-1:] or ["no output"]
+        return {"peer": peer, "skipped": f"failed (exit {proc.returncode}): {tail[0][:200]}", "wall_s": wall}
+    try:
+        with open(out_json) as fh:
+            result = json.load(fh)
+    except (OSError, ValueError) as e:
+        return {"peer": peer, "skipped": f"unreadable output: {e}", "wall_s": wall}
+    result.setdefault("peer", peer)
+    result.setdefault("skipped", None)
+    result["wall_s"] = wall
+    if copy_dir:
+        os.makedirs(copy_dir, exist_ok=True)
+        shutil.copy(out_json, os.path.join(copy_dir, f"{label}.json"))
+    return result

@@ -1,0 +1,139 @@
+"""`free="auto"`: the smallest lighting model the images support.
+
+Forward selection by the Bayesian information criterion, with the noise level as a
+floor on the variance:
+
+    BIC = n log(max(SSR / n, noise^2)) + k log(n)
+
+n residuals (pixel channels), k free scalars, noise = max(noise, NOISE_FLOOR). Without
+the floor a noise-free synthetic image would reward every extra parameter that shaves
+float rounding off the residual; with it, a model that already explains the images to
+their noise level gains nothing from another term, and k log(n) decides against it.
+
+Stages: start from the diffuse colour alone, with the other terms switched off (specular
+colour 0, attenuation (1, 0, 0), material ambient 0); then, while a term lowers the BIC by
+more than MIN_BIC_DROP (10: "very strong" evidence on Kass and Raftery's scale), add the
+one that lowers it most. The terms: specular (k_s and shininess), attenuation (k1, k2 of
+every positional light), ambient (k_a); only those the scene can have.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+
+import jaxphong as jp
+
+MIN_BIC_DROP = 10.0
+TERMS = {"specular": "ks,shininess", "attenuation": "attenuation", "ambient": "ka"}
+
+
+def _switched_off(scene: jp.Scene, term: str) -> jp.Scene:
+    m, lights = scene.material, scene.lights
+    if term == "specular":
+        return scene.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
+    if term == "ambient":
+        return scene.replace(material=eqx.tree_at(lambda m: m.ambient, m, m.ambient.at[:3].set(0.0)))
+    positional = lights.position[:, 3] != 0
+    lights = eqx.tree_at(lambda l: (l.constant_attenuation, l.linear_attenuation, l.quadratic_attenuation), lights,
+                         (jnp.where(positional, 1.0, lights.constant_attenuation),
+                          jnp.where(positional, 0.0, lights.linear_attenuation),
+                          jnp.where(positional, 0.0, lights.quadratic_attenuation)))
+    return scene.replace(lights=lights)
+
+
+def bic(result, n_free: int, noise: float) -> float:
+    n = result.n_residuals
+    ssr = result.rmse ** 2 * n
+    return n * math.log(max(ssr / n, noise ** 2)) + n_free * math.log(n)
+
+
+def select_model(scenes, targets, *, noise=None, **fit_kwargs):
+    """Fit with the smallest model the images support; see the module docstring.
+
+    Args:
+        scenes, targets: as for `fitting.fit`; the scenes' values are the initial guesses
+            of every term (a term not selected is reported switched off).
+        noise: the images' noise level (default NOISE_FLOOR).
+        fit_kwargs: passed on to `fitting.fit` (solver, max_steps, masks, ...).
+
+    Returns:
+        The `FitResult` of the selected model, its `selection` listing every model tried:
+        {"free", "terms", "bic", "rmse", "status", "selected"}, and a closing entry saying
+        which terms were kept and why the rest were not.
+    """
+    from ._fit import NOISE_FLOOR, fit
+    from ._params import ParameterError, resolve
+
+    if isinstance(scenes, jp.Scene):
+        scenes, targets = [scenes], [targets]
+    level = max(noise or 0.0, NOISE_FLOOR)
+    available = []
+    for term, names in TERMS.items():
+        try:
+            resolve(names, scenes[0])
+            available.append(term)
+        except ParameterError:
+            pass  # e.g. no positional light: attenuation is not a term of this scene
+    originals = list(scenes)
+    current = list(scenes)
+    for term in available:
+        current = [_switched_off(s, term) for s in current]
+
+    def run(terms, start):
+        free = ",".join(["kd"] + [TERMS[t] for t in terms])
+        r = fit(start, targets, free, noise=noise, **fit_kwargs)
+        k = sum(len(p.components) for p in resolve(free, start[0]))
+        return free, r, bic(r, k, level)
+
+    kept: list[str] = []
+    free, best, best_bic = run(kept, current)
+    log = [{"free": free, "terms": ["diffuse"], "bic": best_bic, "rmse": best.rmse, "status": best.status,
+            "selected": True}]
+    while True:
+        remaining = [t for t in available if t not in kept]
+        trials = []
+        for term in remaining:
+            # Start the new term from the user's guess, the others from the best fit so far.
+            start = _restore(best.scenes, originals, term)
+            trials.append((term, *run(kept + [term], start)))
+        for term, f, r, b in trials:
+            log.append({"free": f, "terms": ["diffuse"] + kept + [term], "bic": b, "rmse": r.rmse,
+                        "status": r.status, "selected": False})
+        good = [t for t in trials if t[2].status == "converged" or t[2].rmse < best.rmse]
+        if not good:
+            break
+        term, f, r, b = min(good, key=lambda t: t[3])
+        if best_bic - b <= MIN_BIC_DROP:
+            break
+        kept.append(term)
+        free, best, best_bic = f, r, b
+        log[-len(trials) + [t[0] for t in trials].index(term)]["selected"] = True
+    dropped = [t for t in available if t not in kept]
+    log.append({"kept": ["diffuse"] + kept, "dropped": dropped,
+                "why": f"a term is added while it lowers BIC = n log(max(SSR/n, noise^2)) + k log(n) "
+                       f"by more than {MIN_BIC_DROP:g} (noise {level:.3g}); "
+                       + ("none of " + ", ".join(dropped) + " did" if dropped else "all did")})
+    best.selection = log
+    return best
+
+
+def _restore(fitted_scenes, originals, term):
+    """The fitted scenes with `term` given back its value from the user's scenes."""
+    out = []
+    for fitted, orig in zip(fitted_scenes, originals):
+        if term == "specular":
+            m = eqx.tree_at(lambda m: (m.specular, m.shininess), fitted.material,
+                            (orig.material.specular, orig.material.shininess))
+            out.append(fitted.replace(material=m))
+        elif term == "ambient":
+            out.append(fitted.replace(material=eqx.tree_at(lambda m: m.ambient, fitted.material,
+                                                           orig.material.ambient)))
+        else:
+            l = eqx.tree_at(lambda l: (l.constant_attenuation, l.linear_attenuation, l.quadratic_attenuation),
+                            fitted.lights, (orig.lights.constant_attenuation, orig.lights.linear_attenuation,
+                                            orig.lights.quadratic_attenuation))
+            out.append(fitted.replace(lights=l))
+    return out
