@@ -18,7 +18,9 @@ Sections (see each module's docstring for exactly what is timed and what is excl
       those plus attenuation; a hand-written optax Adam loop; the diffuse-colour fit
       beside DEODR and Mitsuba 3.
 --quick: a subset of the grid (gouraud and phong; suzanne, bunny, sphere5k, sphere328k;
-128 and 512, bunny gouraud also at 1024), 3 repeats, shorter caps: a few minutes.
+128 and 512, bunny gouraud also at 1024; the gradient on three of those cases), 3
+repeats, shorter caps and step limits: a few minutes on a quiet 2-core machine. The full
+run measures all 96 cases, each with its gradient, and takes far longer.
 Peers run from their own venvs (.peers/<peer>, made by benchmarks/peers/setup.sh); one
 that is missing is reported as "not installed", never silently left out.
 """
@@ -56,7 +58,7 @@ def slope(rows, x):
 
 
 def bars(forward_rows, fits, log) -> None:
-    verdict = lambda ok: "met" if ok else "MISSED"
+    verdict = lambda ok: "met" if ok else "missed"
     log("Speed bars of issue 5 (measured vs bar)")
     if forward_rows is not None:
         case = next((r for r in forward_rows if (r["mesh"], r["size"], r["shading"]) == ("bunny", 512, "gouraud")),
@@ -133,22 +135,22 @@ def bars(forward_rows, fits, log) -> None:
         ours = next((r for r in d if r["tool"] == "jaxphong"), None)
         if ours:
             ok_err = ours["final_error"] < 1e-3
-            log(f"  diffuse-colour fit, 5,120-face sphere 256x256, whole fit to error < 1e-3: jaxphong LM "
-                f"{ours['seconds']:.3f} s, error {ours['final_error']:.1e}: {verdict(ok_err)} (error)")
+            log(f"  diffuse-colour fit, 5,120-face sphere 256x256: jaxphong LM whole fit {ours['seconds']:.3f} s "
+                f"to error {ours['final_error']:.1e} (bar: error < 1e-3): {verdict(ok_err)}")
             for peer in ("deodr", "mitsuba"):
                 r = next((x for x in d if x["tool"] == peer), None)
                 if r is None or r.get("skipped"):
-                    log(f"    vs {peer}: not measured ({r.get('skipped') if r else 'not run'})")
+                    log(f"    less wall time than {peer}: not measured ({r.get('skipped') if r else 'not run'})")
                     continue
                 t3, t2 = r.get("seconds_to_1e-3"), r.get("seconds_to_1e-2")
                 if t3 is None:
-                    log(f"    vs {peer}: {peer} did not reach 1e-3 in {fmt_it(r)} iterations (to 1e-2: "
-                        f"{common.fmt(t2, '.3f')} s; final error {common.fmt(r.get('final_error'), '.1e')}); "
-                        f"jaxphong {ours['seconds']:.3f} s: "
+                    log(f"    less wall time than {peer}: {peer} never reached 1e-3 in {fmt_it(r)} iterations "
+                        f"(to 1e-2: {common.fmt(t2, '.3f')} s; final error {common.fmt(r.get('final_error'), '.1e')}),"
+                        f" jaxphong's whole fit {ours['seconds']:.3f} s: "
                         + verdict(ok_err and (t2 is None or ours["seconds"] < t2)))
                 else:
-                    log(f"    vs {peer}: {peer} to 1e-3 {t3:.3f} s (to 1e-2 {common.fmt(t2, '.3f')} s), jaxphong "
-                        f"{ours['seconds']:.3f} s = {ours['seconds'] / t3:.2f}x (bar: less): "
+                    log(f"    less wall time than {peer}: {peer} to 1e-3 in {t3:.3f} s (to 1e-2 {common.fmt(t2, '.3f')}"
+                        f" s), jaxphong's whole fit {ours['seconds']:.3f} s, {t3 / ours['seconds']:.1f}x less: "
                         + verdict(ok_err and ours["seconds"] < t3))
 
 

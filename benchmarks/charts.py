@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -46,7 +47,10 @@ def forward_charts(rows: list[dict], out_dir: str, machine: str) -> list[str]:
     fig, ax = plt.subplots(figsize=(8, 5.5))
     tris = {r["mesh"]: r["triangles"] for r in g}
     _lines(ax, g, "pixels", "mesh", lambda m: f"{m} ({tris[m]:,} tris)")
-    ax.set_xlabel("pixels (width x height)")
+    sizes = sorted({r["size"] for r in g})
+    ax.set_xticks([s * s for s in sizes], [f"{s}x{s}" for s in sizes])
+    ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+    ax.set_xlabel("pixels (image width x height, log scale)")
     ax.set_ylabel("forward render time, ms (warm median)")
     ax.set_title(f"Forward render time against pixels, gouraud; solid jaxphong, dashed Mesa llvmpipe\n{machine}",
                  fontsize=9)
@@ -57,7 +61,7 @@ def forward_charts(rows: list[dict], out_dir: str, machine: str) -> list[str]:
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
     _lines(ax, g, "triangles", "size", lambda s: f"{s}x{s}")
-    ax.set_xlabel("triangles")
+    ax.set_xlabel("triangles (log scale)")
     ax.set_ylabel("forward render time, ms (warm median)")
     ax.set_title(f"Forward render time against triangles, gouraud; solid jaxphong, dashed Mesa llvmpipe\n{machine}",
                  fontsize=9)
@@ -74,20 +78,27 @@ def fit_chart(fits: dict, out_dir: str, machine: str) -> str | None:
     n = len(problems) + (1 if diffuse else 0)
     if n == 0:
         return None
-    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.8), squeeze=False)
     for ax, problem in zip(axes[0], problems):
         rows = [r for r in fits["fit"] + fits["adam"] if r["problem"] == problem]
         labels = [r["solver"] if r["tool"].startswith("jaxphong") else f"hand {r['solver']}" for r in rows]
         colours = ["C0" if r["tool"].startswith("jaxphong") else "C3" for r in rows]
-        ax.barh(range(len(rows)), [r["seconds"] for r in rows], color=colours)
+        ax.barh(range(len(rows)), [r["seconds"] for r in rows], color=colours, height=0.6)
         for i, r in enumerate(rows):
             tag = f" {r['seconds']:.2f} s, err {r['max_rel_err']:.0e}"
             if r.get("over_lm_is_lower_bound"):
                 tag += " (cap)"
             ax.text(r["seconds"], i, tag, va="center", fontsize=7)
+        # Where the hand-written loop first got to error 1e-3 (LM's whole fit goes much further).
+        marks = [(r["seconds_to_1e-3"], i) for i, r in enumerate(rows) if r.get("seconds_to_1e-3")]
+        if marks:
+            ax.plot([m[0] for m in marks], [m[1] for m in marks], "k|", markersize=14, label="hand Adam at error 1e-3")
+            ax.legend(fontsize=7, loc="upper right")
         ax.set_yticks(range(len(rows)), labels, fontsize=8)
+        ax.set_ylim(len(rows) - 0.4, -0.6)
         ax.set_xscale("log")
-        ax.invert_yaxis()
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_xlim(min(r["seconds"] for r in rows) / 3, max(r["seconds"] for r in rows) * 12)  # room for labels
         ax.set_xlabel("whole-fit wall time, s (after compilation, log)")
         ax.set_title(problem, fontsize=9)
     if diffuse:
@@ -114,8 +125,9 @@ def fit_chart(fits: dict, out_dir: str, machine: str) -> str | None:
         ax.legend(uniq.values(), uniq.keys(), fontsize=7)
         ax.set_yticks([i + width * (len(scenes) - 1) / 2 for i in range(len(tools))], tools, fontsize=8)
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.invert_yaxis()
-        ax.set_xlabel("wall time to max |kd error| below 1e-2 / 1e-3, s (log)")
+        ax.set_xlabel("wall time to max |kd error| < 1e-2 / 1e-3, s (log)")
         ax.set_title("diffuse-colour fit, sphere 256x256", fontsize=9)
     fig.suptitle(f"Fitting wall time; {machine}", fontsize=9)
     fig.tight_layout()

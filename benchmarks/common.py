@@ -9,7 +9,9 @@ import csv
 import math
 import os
 import platform
+import signal
 import statistics
+import subprocess
 import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -112,3 +114,23 @@ def ratio(a, b):
             isinstance(b, float) and math.isnan(b)):
         return None
     return a / b
+
+
+def run_command(cmd: list[str], timeout_s: float, **kwargs):
+    """Run `cmd` in its own process group; (returncode, stdout, stderr), or None on timeout.
+
+    On timeout the whole group is killed, so that a peer's own child processes (the
+    jaxrenderer peer runs its work in one) do not outlive it.
+    """
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, **kwargs)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.communicate()
+        return None
+    return proc.returncode, out, err

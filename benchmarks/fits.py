@@ -46,12 +46,13 @@ import fitting
 import jaxphong as jp
 
 from . import peer_runner, scenes
-from .common import fmt, ratio, table
+from .common import fmt, median_time, ratio, table
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 FREE_SPOT = "kd,ks,shininess"
 FREE_ATT = "kd,ks,shininess,attenuation"
-ADAM_LRS = (0.003, 0.01, 0.03)
+ADAM_LRS = (0.003, 0.01, 0.03, 0.1)
+ADAM_LRS_QUICK = (0.01, 0.03, 0.1)  # 0.003 never gets near in 1500 steps (log-space steps)
 
 
 def spot_problem():
@@ -83,11 +84,11 @@ def max_rel_err(est, true) -> float:
 
 
 def solver_rows(name: str, free: str, truths, guesses, targets, repeats: int, adam_repeats: int,
-                log=print) -> list[dict]:
+                solvers=SOLVERS, log=print) -> list[dict]:
     true = truth_vector(free, truths[0])
     shading, size = truths[0].shading, f"{truths[0].width}x{truths[0].height}"
     rows = []
-    for solver in SOLVERS:
+    for solver in solvers:
         n = adam_repeats if solver == "adam" else repeats  # Adam's 500 steps are slow: fewer in --quick
         results = [fitting.fit(guesses, targets, free, solver=solver, max_steps=500) for _ in range(n)]
         r = results[len(results) // 2]
@@ -105,8 +106,11 @@ def solver_rows(name: str, free: str, truths, guesses, targets, repeats: int, ad
 
 
 def adam_baseline(name: str, free: str, truths, guesses, targets, goal_err: float, lm_seconds: float,
-                  max_steps: int, log=print) -> list[dict]:
+                  max_steps: int, learning_rates=ADAM_LRS, log=print) -> list[dict]:
     """The hand-written optax loop (module docstring); one row per learning rate."""
+    # The same lighting terms `fitting.fit` compiles (jp.simplify; the guesses' nonzero
+    # specular and attenuation keep those terms), so both render at the same cost.
+    guesses = [jp.simplify(s) for s in guesses]
     params = fitting.resolve(free, guesses[0])
     true = jnp.asarray(truth_vector(free, truths[0]))
     surfaces = [jax.jit(jp.scene_surface)(s) for s in guesses]  # visibility once, as the fits do
@@ -131,7 +135,7 @@ def adam_baseline(name: str, free: str, truths, guesses, targets, goal_err: floa
 
     x0 = jnp.log(jnp.asarray(truth_vector(free, guesses[0])))
     rows = []
-    for lr in ADAM_LRS:
+    for lr in learning_rates:
         opt = optax.adam(lr)
 
         @jax.jit
@@ -205,7 +209,10 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
     """jaxphong LM, DEODR and Mitsuba on the diffuse-colour fit of one sphere scene."""
     truth = scenes.diffuse_scene(256, subdivisions)
     guess = scenes.diffuse_scene(256, subdivisions, diffuse=scenes.DIFFUSE_INIT)
-    target = np.asarray(jax.jit(jp.render)(truth))
+    render = jax.jit(jp.render)
+    shown = jp.simplify(truth)  # as the forward grid: only the terms the scene uses
+    target = np.asarray(render(shown))
+    _, forward_s, _ = median_time(lambda: jax.block_until_ready(render(shown)), 2 * repeats)
     true = np.asarray(scenes.DIFFUSE_TRUE)
     faces = int(truth.mesh.faces.shape[0])
     base = {"scene": f"diffuse sphere, {faces} faces, 256x256", "faces": faces, "subdivisions": subdivisions}
@@ -229,7 +236,7 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
              "iteration_ms": 1e3 * per_step, "compile_s": results[0].compile_seconds,
              "iters_to_1e-2": seen.get(1e-2), "seconds_to_1e-2": seen.get(1e-2) and seen[1e-2] * per_step,
              "iters_to_1e-3": seen.get(1e-3), "seconds_to_1e-3": seen.get(1e-3) and seen[1e-3] * per_step,
-             "final_error": err, "skipped": None,
+             "final_error": err, "forward_ms": 1e3 * forward_s, "skipped": None,
              "notes": "seconds = whole fit to convergence (median); seconds_to_* = steps x median per-step time"}]
     log(f"  diffuse {faces} faces jaxphong LM: {r.steps} steps, {seconds:.3f} s, error {err:.1e}")
     with tempfile.TemporaryDirectory(prefix="jaxphong-bench-") as tmp:
@@ -237,7 +244,7 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
         scenes.export_npz(truth, npz)
         for peer, extra in (("deodr", []), ("mitsuba", ["--spp", "4"])):
             label = f"{peer}_diffuse_sub{subdivisions}"
-            res = peer_runner.run_peer(peer, ["fit", npz, "--repeats", str(2 if quick else 3),
+            res = peer_runner.run_peer(peer, ["fit", npz, "--repeats", str(1 if quick else 3),
                                               "--max-iters", "500", *extra],
                                        os.path.join(tmp, label + ".json"), timeout_s=420 if quick else 900,
                                        copy_dir=os.path.join(out_dir, "peers"), label=label)
@@ -265,12 +272,15 @@ def run(quick: bool, out_dir: str, log=print) -> dict:
                                  attenuation_problem)):
         truths, guesses = problem()
         targets = [np.asarray(render(s)) for s in truths]
-        rows = solver_rows(name, free, truths, guesses, targets, repeats, 1 if quick else repeats, log)
+        # --quick: the attenuation problem with LM only (the demo's solver); its other
+        # solvers cost a minute more.
+        solvers = ("lm",) if quick and free == FREE_ATT else SOLVERS
+        rows = solver_rows(name, free, truths, guesses, targets, repeats, 1 if quick else repeats, solvers, log)
         out["fit"] += rows
         lm = rows[0]
         if free == FREE_SPOT or not quick:
             out["adam"] += adam_baseline(name, free, truths, guesses, targets, lm["max_rel_err"], lm["seconds"],
-                                         1500 if quick else 3000, log)
+                                         1500 if quick else 3000, ADAM_LRS_QUICK if quick else ADAM_LRS, log)
     if not quick:
         out["scaling"] = scaling_rows(log)
     for sub in ((4,) if quick else (4, 5)):
@@ -300,10 +310,10 @@ def report(res: dict) -> str:
                         for r in res["scaling"]], ["mesh", "triangles", "covered px", "steps", "ms/step"])]
     d = [[r["scene"], r["tool"], r.get("optimiser") or "-", r.get("skipped") or fmt(r["seconds_to_1e-2"], ".3f"),
           fmt(r["seconds_to_1e-3"], ".3f"), fmt(r["seconds"], ".3f") if r["tool"] == "jaxphong" else "-",
-          fmt(r["iterations"], "g"), fmt(r["iteration_ms"], ".2f"), fmt(r["final_error"], ".1e")]
-         for r in res["diffuse"]]
+          fmt(r["iterations"], "g"), fmt(r["iteration_ms"], ".2f"), fmt(r.get("forward_ms"), ".2f"),
+          fmt(r["final_error"], ".1e")] for r in res["diffuse"]]
     text += ["", "Diffuse-colour fit (error = max |kd - truth|; jaxphong: whole LM fit, seconds_to_* = steps x "
              "per-step; peers: Adam, median of their timed fits)",
              table(d, ["scene", "tool", "optimiser", "s to 1e-2", "s to 1e-3", "whole fit s", "iters", "ms/iter",
-                       "final err"])]
+                       "forward ms", "final err"])]
     return "\n".join(text)

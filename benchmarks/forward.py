@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 
 from . import peer_runner
-from .common import REPO, fmt, ratio, table
+from .common import REPO, fmt, ratio, run_command, table
 
 SHADINGS = ("flat", "gouraud", "phong")
 MESH_NAMES = ("suzanne", "spot", "teapot", "bunny", "sphere5k", "sphere20k", "sphere82k", "sphere328k")
@@ -31,11 +30,14 @@ def grid(quick: bool) -> list[dict]:
     if not quick:
         return [{"mesh": m, "size": s, "shading": sh, "grad": True}
                 for sh in SHADINGS for m in MESH_NAMES for s in SIZES]
-    # Quick: enough to check every bar and see both growth rates, in a few minutes.
-    cases = [{"mesh": m, "size": s, "shading": "gouraud", "grad": m == "bunny"}
+    # Quick: enough to check every bar and see both growth rates, in a few minutes. The
+    # gradient only where it answers something: the bar case's size, and one case small
+    # enough for jaxrenderer's backward pass.
+    grad = {("bunny", 512), ("suzanne", 128)}
+    cases = [{"mesh": m, "size": s, "shading": "gouraud", "grad": (m, s) == ("bunny", 512)}
              for m in ("suzanne", "bunny", "sphere5k", "sphere328k") for s in (128, 512)]
     cases.append({"mesh": "bunny", "size": 1024, "shading": "gouraud", "grad": False})
-    cases += [{"mesh": m, "size": s, "shading": "phong", "grad": m == "bunny"}
+    cases += [{"mesh": m, "size": s, "shading": "phong", "grad": (m, s) in grad}
               for m in ("suzanne", "bunny") for s in (128, 512)]
     return cases
 
@@ -49,14 +51,14 @@ def run_case(case: dict, repeats: int, timeout_s: float, save_image: str | None 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")])))
     base = {"mesh": case["mesh"], "size": case["size"], "pixels": case["size"] ** 2, "shading": case["shading"],
             "grad": case["grad"]}
-    try:
-        proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
+    done = run_command(cmd, timeout_s, cwd=REPO, env=env)
+    if done is None:
         return {**base, "error": f"timed out after {timeout_s:.0f} s"}
-    if proc.returncode != 0:
-        tail = (proc.stderr or "").strip().splitlines()[-1:] or ["no output"]
-        return {**base, "error": f"exit {proc.returncode}: {tail[0][:200]}"}
-    return {**json.loads(proc.stdout.strip().splitlines()[-1]), "grad": case["grad"]}
+    code, stdout, stderr = done
+    if code != 0:
+        tail = (stderr or "").strip().splitlines()[-1:] or ["no output"]
+        return {**base, "error": f"exit {code}: {tail[0][:200]}"}
+    return {**json.loads(stdout.strip().splitlines()[-1]), "grad": case["grad"]}
 
 
 def run(quick: bool, out_dir: str, log=print) -> list[dict]:
@@ -150,8 +152,8 @@ FORWARD_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "covered_pix
                   "compile_s", "forward_ms", "forward_times_ms", "baseline_rss_mib", "baseline_peak_mib",
                   "forward_peak_mib", "mesa_renderer", "mesa_first_ms", "mesa_ms", "mesa_times_ms",
                   "jaxphong_over_mesa", "mesa_skipped", "jaxrenderer_version", "jaxrenderer_cap_s",
-                  "jaxrenderer_compile_s", "jaxrenderer_forward_ms", "jaxrenderer_over_jaxphong", "jaxrenderer_coverage_iou",
-                  "jaxrenderer_skipped", "error")
+                  "jaxrenderer_compile_s", "jaxrenderer_forward_ms", "jaxrenderer_over_jaxphong",
+                  "jaxrenderer_coverage_iou", "jaxrenderer_skipped", "terms", "error")
 GRADIENT_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "repeats", "grad_compile_s", "grad_ms",
                    "grad_finite", "grad_peak_mib", "surface_compile_s", "surface_ms", "cached_grad_compile_s",
                    "cached_grad_ms", "shade_ms", "total_peak_mib", "forward_ms", "jaxrenderer_backward_ms",
@@ -172,13 +174,11 @@ def csv_rows(rows: list[dict], fields) -> list[dict]:
 def report(rows: list[dict]) -> str:
     fw = []
     for r in rows:
-        jr = r.get("jaxrenderer_forward_ms")
-        jr_cell = fmt(jr) if jr is not None else ("over cap" if r.get("jaxrenderer_skipped") and "cap" in
-                                                  r["jaxrenderer_skipped"] and r["shading"] == "phong" else
-                                                  ("n/i" if r.get("jaxrenderer_skipped") and peer_runner.SETUP_HINT
-                                                   in r["jaxrenderer_skipped"] else "-"))
-        if r["shading"] == "phong" and jr is None and r.get("jaxrenderer_skipped") and jr_cell == "-":
-            jr_cell = "failed"
+        jr_cell = fmt(r.get("jaxrenderer_forward_ms")) if r["shading"] == "phong" else "-"
+        why = r.get("jaxrenderer_skipped")
+        if r["shading"] == "phong" and r.get("jaxrenderer_forward_ms") is None and why:
+            jr_cell = ("not installed" if peer_runner.SETUP_HINT in why else "over cap" if "cap" in why
+                       else "timed out" if "timed out" in why else "failed")
         fw.append([r["mesh"], fmt(r.get("triangles"), "d"), r["size"], r["shading"],
                    fmt(r.get("compile_s")), r.get("error") or fmt(r.get("forward_ms")),
                    fmt(r.get("baseline_peak_mib"), ".0f"), fmt(r.get("forward_peak_mib"), ".0f"),
@@ -188,6 +188,11 @@ def report(rows: list[dict]) -> str:
             "case's own process, base = same after import + mesh load)",
             table(fw, ["mesh", "tris", "size", "shading", "compile s", "jaxphong ms", "base MiB", "peak MiB",
                        "Mesa ms", "jp/Mesa", "jaxrenderer ms", "jr/jp"])]
+    mesa_why = sorted({r["mesa_skipped"] for r in rows if r.get("mesa_skipped")})
+    jr_why = sorted({f"{r['mesh']} {r['size']}: {r['jaxrenderer_skipped']}" for r in rows
+                     if r["shading"] == "phong" and r.get("jaxrenderer_skipped")})
+    text += [f"  Mesa not measured: {w}" for w in mesa_why]
+    text += [f"  jaxrenderer {w}" for w in jr_why]
     gr = [[r["mesh"], fmt(r.get("triangles"), "d"), r["size"], r["shading"], fmt(r.get("grad_compile_s")),
            r.get("error") or fmt(r.get("grad_ms")), fmt(r.get("surface_ms")), fmt(r.get("cached_grad_ms")),
            fmt(r.get("grad_peak_mib"), ".0f"), fmt(r.get("jaxrenderer_backward_ms")),

@@ -7,6 +7,9 @@ every case in its own process so that `ru_maxrss` (the process's peak resident s
 only ever grows) is the peak of that case alone: the figure includes the Python
 interpreter, JAX and XLA, the mesh and XLA's compilation, and nothing from other cases.
 
+The scene is `scenes.render_scene` passed through `jp.simplify` (as `jaxphong render`
+does), which drops the spot-cone term these scenes do not use.
+
 Measured, in this order (the peaks are read after each step, so each includes all before):
   baseline: after importing JAX and jaxphong, loading the mesh and building the scene
       (baseline_peak_mib = ru_maxrss then, baseline_rss_mib = resident set then);
@@ -55,11 +58,14 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
     from benchmarks import scenes
     from benchmarks.common import median_time
 
-    scene = scenes.render_scene(mesh_name, size, shading)
+    # jp.simplify, as `jaxphong render` does: the compiled renderer keeps only the terms
+    # the scene's values use (here: no spot cone; attenuation and specular stay).
+    scene = jp.simplify(scenes.render_scene(mesh_name, size, shading))
     jax.block_until_ready(scene)
     out = {"mesh": mesh_name, "triangles": int(scene.mesh.faces.shape[0]),
            "vertices": int(scene.mesh.vertices.shape[0]), "size": size, "pixels": size * size,
-           "shading": shading, "repeats": repeats, "setup_s": time.perf_counter() - t_start,
+           "shading": shading, "repeats": repeats, "terms": str(scene.terms),
+           "setup_s": time.perf_counter() - t_start,
            "baseline_rss_mib": rss_mib(), "baseline_peak_mib": peak_mib()}
 
     render = jax.jit(jp.render)

@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import time
 
-from .common import REPO
+from .common import REPO, run_command
 
 SETUP_HINT = "not installed: run benchmarks/peers/setup.sh"
 
@@ -41,14 +40,14 @@ def run_peer(peer: str, args: list[str], out_json: str, timeout_s: float, copy_d
     python, script = paths(peer)
     cmd = [python, script, *args, "--out", out_json]
     t = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        return {"peer": peer, "skipped": f"timed out after {timeout_s:.0f} s", "wall_s": time.perf_counter() - t}
+    done = run_command(cmd, timeout_s, cwd=REPO)
     wall = time.perf_counter() - t
-    if proc.returncode != 0 or not os.path.exists(out_json):
-        tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-1:] or ["no output"]
-        return {"peer": peer, "skipped": f"failed (exit {proc.returncode}): {tail[0][:200]}", "wall_s": wall}
+    if done is None:
+        return {"peer": peer, "skipped": f"timed out after {timeout_s:.0f} s", "wall_s": wall}
+    code, stdout, stderr = done
+    if code != 0 or not os.path.exists(out_json):
+        tail = (stderr or stdout or "").strip().splitlines()[-1:] or ["no output"]
+        return {"peer": peer, "skipped": f"failed (exit {code}): {tail[0][:200]}", "wall_s": wall}
     try:
         with open(out_json) as fh:
             result = json.load(fh)

@@ -2,9 +2,10 @@
 
 Visibility is computed once per target (`jaxphong.scene_surface`); each solver step
 only re-shades. The residual is the colour difference over the pixels the mesh covers in
-both render and target, with saturated target channels treated as censored: a target at
-1 only penalises a prediction below 1 (and one at 0 a prediction above 0), computed from
-the unclamped colour so that its gradient survives.
+both render and target (the clamped colour, as OpenGL draws it: per vertex before
+interpolation in gouraud shading), with saturated target channels treated as censored: a
+target at 1 only penalises a prediction below 1 (and one at 0 a prediction above 0),
+computed from the unclamped colour so that its gradient survives.
 """
 
 from __future__ import annotations
@@ -113,8 +114,7 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
 _scene_surface = eqx.filter_jit(jp.scene_surface)
 
 
-def _residual(colour_unclamped, target, weight):
-    clamped = jnp.clip(colour_unclamped, 0.0, 1.0)
+def _residual(clamped, colour_unclamped, target, weight):
     high = target >= 1.0
     low = target <= 0.0
     r = jnp.where(high, jnp.minimum(colour_unclamped - 1.0, 0.0),
@@ -146,8 +146,12 @@ class Problem(eqx.Module):
     def residuals_natural(self, values) -> jax.Array:
         parts = []
         for t in self.targets:
-            colour = jp.shade_scene(self.scene_with(t, values), t.surface, clamp=False)[..., :3]
-            parts.append(_residual(colour, t.colour, t.weight).ravel())
+            scene = self.scene_with(t, values)
+            # Both images from one lighting evaluation: in gouraud shading OpenGL clamps
+            # each vertex's colour before interpolating, so where a vertex saturates
+            # clip(unclamped) is not the image.
+            clamped, colour = jp.shade_scene_both(scene, t.surface)
+            parts.append(_residual(clamped[..., :3], colour[..., :3], t.colour, t.weight).ravel())
         return jnp.concatenate(parts)
 
     def residuals(self, u, args=None) -> jax.Array:
@@ -243,7 +247,8 @@ def _solver_fn(solver, problem):
 
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
-        noise: float | None = None, callback: Callable | None = None) -> FitResult:
+        noise: float | None = None, coarse_to_fine: bool = False,
+        callback: Callable | None = None) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
@@ -261,6 +266,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         noise: the images' noise standard deviation, if known (linear units); default
             NOISE_FLOOR, half an 8-bit step. A residual RMSE above MAX_RMSE_OVER_NOISE
             times it is reported in `warnings`.
+        coarse_to_fine: first fit at a quarter (or half) of the resolution, on block
+            averages of the targets, then refine at full resolution from there. Applies
+            when width and height divide by the factor and the coarse image keeps at
+            least COARSE_MIN_SIZE pixels a side; otherwise one full-resolution fit.
         callback: called after each step as callback(step, loss, step_size, values) where
             values maps names to current values; may raise KeyboardInterrupt to stop.
 
@@ -277,6 +286,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]
         weights = None if weights is None else [weights]
+    if coarse_to_fine:
+        return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
+                               max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,
+                               noise=noise, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
     masks = masks or [None] * len(scenes)
@@ -342,6 +355,60 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     )
 
 
+COARSE_MIN_SIZE = 48
+
+
+def _coarse_factor(height: int, width: int) -> int:
+    for f in (4, 2):
+        if height % f == 0 and width % f == 0 and min(height, width) // f >= COARSE_MIN_SIZE:
+            return f
+    return 1
+
+
+def _block_mean(x: np.ndarray, f: int) -> np.ndarray:
+    h, w = x.shape[:2]
+    return x.reshape(h // f, f, w // f, f, *x.shape[2:]).mean(axis=(1, 3))
+
+
+def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitResult:
+    """`fit` at a lower resolution, then at full resolution from its result."""
+    f = _coarse_factor(scenes[0].height, scenes[0].width)
+    if f == 1 or any((s.height, s.width) != (scenes[0].height, scenes[0].width) for s in scenes):
+        return fit(scenes, targets, free, masks=masks, weights=weights, **kwargs)
+    small_scenes, small_targets, small_masks = [], [], []
+    for i, (s, t) in enumerate(zip(scenes, targets)):
+        t = np.asarray(t, np.float64)
+        # Only blocks the mesh covers entirely (in the full-resolution render, in the
+        # target's alpha, and in the mask) count: an edge block mixes in the background.
+        full = np.asarray(_scene_surface(s).coverage, np.float64)
+        if t.shape[2] == 4:
+            full = full * (t[..., 3] > 0)
+        if masks and masks[i] is not None:
+            full = full * (np.asarray(masks[i]) > 0)
+        small_masks.append(_block_mean(full, f) >= 1.0)
+        small_targets.append(_block_mean(t[..., :3], f))
+        small_scenes.append(s.replace(width=s.width // f, height=s.height // f))
+    quiet = {k: v for k, v in kwargs.items() if k != "callback"}
+    coarse = fit(small_scenes, small_targets, free, masks=small_masks, **quiet)
+    refined_start = [r.replace(width=s.width, height=s.height) for r, s in zip(coarse.scenes, scenes)]
+    fine = fit(refined_start, targets, free, masks=masks, weights=weights, **kwargs)
+    fine.steps += coarse.steps
+    fine.seconds += coarse.seconds
+    fine.compile_seconds += coarse.compile_seconds
+    fine.initial_rmse = fit_rmse_at(scenes, targets, free, masks, weights)
+    fine.message += f" (after {coarse.steps} steps at {small_scenes[0].width}x{small_scenes[0].height}, {coarse.status})"
+    return fine
+
+
+def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:
+    """The RMSE of the residual `fit` would minimise, at the scenes' current values."""
+    params = tuple(resolve(free, scenes[0]))
+    masks = masks or [None] * len(scenes)
+    weights = weights or [None] * len(scenes)
+    problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+    return float(np.sqrt(float(_loss(problem, problem.initial())) / max(problem.n_pixels * 3, 1)))
+
+
 def _warnings(problem, values, rmse: float, noise: float) -> list[str]:
     out = []
     if rmse > MAX_RMSE_OVER_NOISE * noise:
@@ -396,9 +463,13 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     Z = J * scale
     noise = max(np.sqrt(sigma2), NOISE_FLOOR)
     s, vt = np.linalg.svd(Z, full_matrices=False)[1:]
-    rel_cov = np.linalg.pinv(Z.T @ Z, rcond=1e-12) * noise ** 2
-    rel_err = np.sqrt(np.maximum(np.diag(rel_cov), 0))
-    unidentified = [names[i] for i in range(n_par) if rel_err[i] > MAX_RELATIVE_STDERR or s.max() == 0]
+    # Relative standard errors from the SVD without truncation: a pseudo-inverse would
+    # drop a direction whose singular value is tiny and so report its parameter as
+    # perfectly known (seen: shininess with k_s fitted to 1e-8 passed as determined).
+    with np.errstate(divide="ignore"):
+        inv_s2 = np.where(s > 0, 1.0 / np.maximum(s, 1e-300) ** 2, np.inf)
+    rel_err = noise * np.sqrt(np.nan_to_num((vt.T ** 2) @ inv_s2, nan=np.inf, posinf=np.inf))
+    unidentified = [names[i] for i in range(n_par) if not rel_err[i] <= MAX_RELATIVE_STDERR]
     for k in range(len(s)):
         if s[k] == 0 or noise / s[k] > MAX_RELATIVE_STDERR:
             v = vt[k]

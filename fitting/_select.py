@@ -112,6 +112,18 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         free, best, best_bic = f, r, b
         log[-len(trials) + [t[0] for t in trials].index(term)]["selected"] = True
     dropped = [t for t in available if t not in kept]
+    if kept:
+        # Each stage started from the one before, whose values the missing terms had bent
+        # (a specular colour standing in for ambient light); refit the chosen model from
+        # the user's guesses too and keep the better of the two.
+        fresh = list(originals)
+        for term in dropped:
+            fresh = [_switched_off(s, term) for s in fresh]
+        _, again, again_bic = run(kept, fresh)
+        log.append({"free": free, "terms": ["diffuse"] + kept, "bic": again_bic, "rmse": again.rmse,
+                    "status": again.status, "selected": again.rmse < best.rmse, "restart": True})
+        if again.rmse < best.rmse:
+            best, best_bic = again, again_bic
     log.append({"kept": ["diffuse"] + kept, "dropped": dropped,
                 "why": f"a term is added while it lowers BIC = n log(max(SSR/n, noise^2)) + k log(n) "
                        f"by more than {MIN_BIC_DROP:g} (noise {level:.3g}); "

@@ -6,7 +6,7 @@ from jaxtyping import Array, Float
 
 from ._raster import Fragments, rasterize
 from ._scene import Scene
-from ._shading import Surface, shade_surface, surface
+from ._shading import Surface, shade_surface, shade_surface_both, surface
 
 
 def rasterize_scene(scene: Scene) -> Fragments:
@@ -28,6 +28,13 @@ def shade_scene(scene: Scene, surf: Surface, *, clamp: bool = True,
                          back_material=scene.back_material,
                          specular_model=scene.specular_model, background=scene.background,
                          clamp=clamp, spot_edge_deg=spot_edge_deg, terms=scene.terms)
+
+
+def shade_scene_both(scene: Scene, surf: Surface, *, spot_edge_deg: float = 0.0):
+    """(clamped, unclamped) images of `shade_scene`, from one lighting evaluation."""
+    return shade_surface_both(surf, scene.lights, scene.material, scene.light_model,
+                              back_material=scene.back_material, specular_model=scene.specular_model,
+                              background=scene.background, spot_edge_deg=spot_edge_deg, terms=scene.terms)
 
 
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:

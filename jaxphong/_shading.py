@@ -154,31 +154,41 @@ def shade_surface(surf: Surface, lights: Light, material: Material, light_model:
     The clamp's derivative is zero in a saturated channel; background pixels have zero
     derivative with respect to every lighting parameter.
     """
+    clamped, unclamped = shade_surface_both(
+        surf, lights, material, light_model, back_material=back_material,
+        specular_model=specular_model, background=background, spot_edge_deg=spot_edge_deg, terms=terms)
+    return clamped if clamp else unclamped
+
+
+def shade_surface_both(surf: Surface, lights: Light, material: Material, light_model: LightModel,
+                       *, back_material: Material | None = None, specular_model: str = "blinn",
+                       background=(0.0, 0.0, 0.0, 0.0), spot_edge_deg: float = 0.0,
+                       terms: Terms = Terms()):
+    """(clamped, unclamped) images of `shade_surface` from one evaluation of the lighting:
+    what a fitting residual with censored saturated pixels needs (in gouraud shading the
+    clamped image is not the clip of the unclamped one: OpenGL clamps per vertex)."""
     if specular_model not in SPECULAR_MODELS:
         raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
     back_material = material if back_material is None else back_material
     eye_lights = lights.to_eye(surf.view)
     background = jnp.asarray(background, dtype=surf.points.dtype)
-    finish = _clamp01 if clamp else (lambda c: c)
     h, w = surf.coverage.shape
+    light = lambda points, normals, front: _light_points(points, normals, front, material, back_material,
+                                                         eye_lights, light_model, specular_model,
+                                                         spot_edge_deg, terms)
     if surf.shading == "gouraud":
         n_vert = surf.points.shape[0]
-        front = finish(_light_points(surf.points, surf.normals, jnp.ones(n_vert, bool),
-                                     material, back_material, eye_lights, light_model,
-                                     specular_model, spot_edge_deg, terms))
-        pix = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, front[surf.pixel_vertices])
+        interpolate = lambda c: jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, c[surf.pixel_vertices])
+        front = light(surf.points, surf.normals, jnp.ones(n_vert, bool))
+        images = [interpolate(_clamp01(front)), interpolate(front)]
         if light_model.two_side:
-            back = finish(_light_points(surf.points, surf.normals, jnp.zeros(n_vert, bool),
-                                        material, back_material, eye_lights, light_model,
-                                        specular_model, spot_edge_deg, terms))
-            pix_back = jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, back[surf.pixel_vertices])
-            pix = jnp.where(surf.front_facing[..., None], pix, pix_back)
+            back = light(surf.points, surf.normals, jnp.zeros(n_vert, bool))
+            backs = [interpolate(_clamp01(back)), interpolate(back)]
+            images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
     else:
-        colour = _light_points(surf.points, surf.normals, surf.front_facing.reshape(-1),
-                               material, back_material, eye_lights, light_model,
-                               specular_model, spot_edge_deg, terms)
-        pix = finish(colour).reshape(h, w, 4)
-    return jnp.where(surf.coverage[..., None], pix, background)
+        colour = light(surf.points, surf.normals, surf.front_facing.reshape(-1)).reshape(h, w, 4)
+        images = [_clamp01(colour), colour]
+    return tuple(jnp.where(surf.coverage[..., None], image, background) for image in images)
 
 
 def shade(fragments: Fragments, mesh: Mesh, camera: Camera, lights: Light, material: Material,

@@ -64,11 +64,50 @@ for ax, (title, image) in zip(axes, panels.items()):
 plt.tight_layout()"""),
 ]
 
-SPEED = [
-    ("md", """# Speed against accuracy (reduced sweep)
+FAILURES = [
+    ("md", """# Where methods fail
 
-The full sweep is `python -m benchmarks.speed_accuracy`; this notebook runs a small
-version of it so that it is executed by the test suite."""),
+Every solver on stress cases with known answers: a poor initial guess, a highlight sharper
+than OpenGL allows, no highlight at all, saturation, noise, 8-bit targets, a model that does
+not match the images, a mesh that is slightly wrong, and the attenuation / brightness
+degeneracy. What matters is not only whether a fit is accurate but whether it *says* when
+it is not: `FitResult.ok` is False when the solver did not converge, when a parameter is
+not determined by the images (`unidentified`), or when the residual is well above the noise
+level or a parameter sits at a bound (`warnings`).
+
+Outcomes: **ok** (claims success, error < 2%), **flagged, accurate** (a doubt reported
+although the values are good), **flagged** (a real failure, reported), **silent failure**
+(claims success, is wrong: must never happen).
+
+This notebook runs a reduced matrix at 64x64 so that the test suite can execute it; the
+full one is `python -m benchmarks.stability` (all five solvers, every case; its chart is in
+the README)."""),
+    ("code", """import matplotlib.pyplot as plt
+import numpy as np
+
+from fitting import suite
+
+for case, what in suite.STRESS.items():
+    print(f"{case:28s} {what}")"""),
+    ("code", """cases = ["baseline", "guess-x10", "no-highlight", "noise-0.05", "phong-target-gouraud-model"]
+rows = suite.stability_matrix(["lm", "dogleg", "bfgs"], cases, size=64, max_steps=200)
+for r in rows:
+    print(f"{r['case']:28s} {r['solver']:7s} {r['status']:10s} ok={str(r['ok']):5s} error {r['param_error']:8.1e}"
+          f"  -> {r['outcome']}")
+suite.plot_stability(rows, title="64x64: parameter error, steps, solve time")
+plt.show()"""),
+    ("md", """## What the matrix shows
+
+- No run is a silent failure: where the values are wrong, the result says so.
+- A target without a highlight leaves the shininess undetermined, and the fit reports it
+  in `unidentified` instead of returning an arbitrary exponent as an answer.
+- A per-pixel (phong-shaded) target fitted with a per-vertex model converges, but its
+  residual is several times the noise level: a warning names the likely causes.
+- With noise, pass the noise level (`noise=`): the residual is then compared against it."""),
+    ("code", """assert not [r for r in rows if r["outcome"] == "silent failure"]
+lm = {r["case"]: r for r in rows if r["solver"] == "lm"}
+assert lm["baseline"]["outcome"] == "ok" and lm["guess-x10"]["outcome"] == "ok"
+assert not lm["no-highlight"]["ok"] and not lm["phong-target-gouraud-model"]["ok"]"""),
 ]
 
 
@@ -82,3 +121,9 @@ def write(name, cells):
 
 if __name__ == "__main__":
     write("01_recover_material.ipynb", RECOVER)
+    write("03_where_methods_fail.ipynb", FAILURES)
+    if os.path.exists(os.path.join(HERE, "nb02_cells.py")):
+        import sys
+        sys.path.insert(0, HERE)
+        from nb02_cells import SPEED_VS_ACCURACY
+        write("02_speed_vs_accuracy.ipynb", SPEED_VS_ACCURACY)

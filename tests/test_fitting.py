@@ -186,3 +186,40 @@ def test_interrupt_returns_best_so_far():
     assert result.status == "interrupted" and result.steps == 3
     assert result.rmse ** 2 * 3 * np.asarray(jp.rasterize_scene(truth).coverage).sum() == pytest.approx(min(losses), rel=1e-4)
     assert result.rmse < result.initial_rmse
+
+
+def test_auto_keeps_specular_for_a_shiny_target_and_drops_it_for_a_matte_one():
+    truth = scenes.make("spot", "directional", "gouraud", size=(64, 48))
+    shiny = np.asarray(jax.jit(jp.render)(truth))
+    r = fitting.fit(truth, shiny, "auto")
+    kept = r.selection[-1]["kept"]
+    assert "specular" in kept and r.converged
+    np.testing.assert_allclose(r.params["material.specular"], np.asarray(truth.material.specular[:3]), rtol=1e-3)
+    m = truth.material
+    matte_truth = truth.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
+    matte = np.asarray(jax.jit(jp.render)(matte_truth))
+    r = fitting.fit(truth, matte, "auto")
+    assert "specular" in r.selection[-1]["dropped"]
+    assert "material.specular" not in r.params
+    np.testing.assert_allclose(r.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-3)
+
+
+def test_coarse_to_fine_reaches_the_same_answer():
+    truth = scenes.make("spot", "point", "phong", size=(128, 96))
+    target = np.asarray(jax.jit(jp.render)(truth))
+    m = truth.material
+    guess = truth.replace(material=eqx.tree_at(lambda m: (m.diffuse, m.specular), m,
+                                               (m.diffuse.at[:3].set(0.4), m.specular.at[:3].set(0.2))))
+    r = fitting.fit(guess, target, "kd,ks", coarse_to_fine=True)
+    assert r.converged and "after" in r.message and "at 64x48" in r.message
+    np.testing.assert_allclose(r.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-4)
+
+
+def test_a_wrong_model_is_warned_about_not_returned_as_success():
+    truth = scenes.make("spot", "point", "phong", size=(64, 48))
+    target = np.asarray(jax.jit(jp.render)(truth))
+    r = fitting.fit(truth.replace(shading="flat"), target, "kd,ks,shininess")
+    assert r.warnings and "noise level" in r.warnings[0] and not r.ok
+    # The same residual is no warning when the stated noise explains it.
+    quiet = fitting.fit(truth.replace(shading="flat"), target, "kd,ks,shininess", noise=r.rmse)
+    assert not any("noise level" in w for w in quiet.warnings)
