@@ -14,6 +14,8 @@ Sections (see each module's docstring for exactly what is timed and what is excl
       jaxphong per case in a fresh process (warm median, compile apart, peak RSS), Mesa
       llvmpipe on the same scenes, jaxrenderer on the phong cases within its time cap;
       and the gradient of an image loss w.r.t. the material on the same grid.
+  terms (benchmarks/terms.py): shading gradient and fit step with the whole lighting
+      equation compiled against only the terms the scene uses (jp.simplify).
   fits (benchmarks/fits.py): every solver of `fitting.fit` on kd, ks, shininess and on
       those plus attenuation; a hand-written optax Adam loop; the diffuse-colour fit
       beside DEODR and Mitsuba 3.
@@ -162,10 +164,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="a subset that finishes in a few minutes")
     p.add_argument("--out", default="results", help="folder for CSVs, charts and the peers' JSON")
-    p.add_argument("--sections", default="forward,fits", help="comma-separated: forward, fits")
+    p.add_argument("--sections", default="forward,fits,terms", help="comma-separated: forward, fits, terms")
     args = p.parse_args(argv)
     sections = {s.strip() for s in args.sections.split(",") if s.strip()}
-    unknown = sections - {"forward", "fits"}
+    unknown = sections - {"forward", "fits", "terms"}
     if unknown:
         p.error(f"--sections: unknown {sorted(unknown)}")
     os.makedirs(args.out, exist_ok=True)
@@ -207,6 +209,10 @@ def main(argv=None) -> int:
         path = charts.fit_chart(fits, args.out, short_machine)
         if path:
             log(f"wrote {path}")
+    if "terms" in sections:
+        from . import terms
+        log("\n== the lighting terms a scene uses (jp.simplify) ==")
+        common.write_csv(os.path.join(args.out, "terms.csv"), terms.run(args.quick, log))
     log("")
     bars(forward_rows, fits, log)
     log(f"\n{mline}")

@@ -247,7 +247,7 @@ def _solver_fn(solver, problem):
 
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
-        noise: float | None = None, coarse_to_fine: bool = False,
+        noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
         callback: Callable | None = None) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
@@ -266,6 +266,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         noise: the images' noise standard deviation, if known (linear units); default
             NOISE_FLOOR, half an 8-bit step. A residual RMSE above MAX_RMSE_OVER_NOISE
             times it is reported in `warnings`.
+        simplify: compile only the lighting terms the scenes use or the free parameters
+            can reach (`jaxphong.simplify`); False compiles the whole equation.
         coarse_to_fine: first fit at a quarter (or half) of the resolution, on block
             averages of the targets, then refine at full resolution from there. Applies
             when width and height divide by the factor and the coarse image keeps at
@@ -289,7 +291,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     if coarse_to_fine:
         return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
                                max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,
-                               noise=noise, callback=callback)
+                               noise=noise, simplify=simplify, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
     masks = masks or [None] * len(scenes)
@@ -298,7 +300,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
     # Compile only the lighting terms the scenes use or the free parameters can reach.
-    scenes = [jp.simplify(s, keep=terms_for(params)) for s in scenes]
+    scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
+              for s in scenes]
     problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)],
                       params)
     opt = make_solver(solver, rtol, atol, learning_rate)
