@@ -11,7 +11,9 @@ Writes under OUT:
                                   warnings, rtol, atol, max_steps, coarse_to_fine,
                                   learning_rate) plus part (which part of the grid),
                                   make_s (building the problem, once per problem/size/dtype,
-                                  on its first row), overhead_s and error (an exception text).
+                                  on its first row), overhead_s, memory_maps (the process's
+                                  memory mappings after the fit) and error (an exception text).
+                                  The CSV is rewritten after every fit: a crash keeps the rows.
   speed_accuracy.png              parameter error against solve time, log-log, every run,
                                   colour = solver, marker = resolution, hollow = float64,
                                   black ring = coarse-to-fine; Pareto front as a step line.
@@ -61,6 +63,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import math
 import os
 import statistics
@@ -136,7 +139,17 @@ def plan(grid: dict) -> list[dict]:
     return specs
 
 
-def sweep(specs: list[dict], adam_steps: int, log) -> list[dict]:
+def _memory_maps() -> int | None:
+    try:
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None) -> list[dict]:
+    """Run `specs` in order; with `csv_path`, rewrite the CSV after every fit so that a
+    crash keeps what was measured."""
     rows, start = [], time.perf_counter()
     current, problem = None, None
     for i, spec in enumerate(specs):
@@ -148,6 +161,14 @@ def sweep(specs: list[dict], adam_steps: int, log) -> list[dict]:
             make_s = None
             if key != current:
                 problem = None  # free the previous problem's arrays first
+                # Every compiled XLA CPU executable keeps its LLVM-JIT memory mappings for
+                # the life of the process; a sweep of ~200 fits then exceeds Linux's
+                # vm.max_map_count (65,530) and XLA fails with "LLVM compilation error:
+                # Cannot allocate memory" and a segfault (seen here at fit 136). No
+                # executable of one problem is reused by the next (other shapes), so drop
+                # them all.
+                jax.clear_caches()
+                gc.collect()
                 t = time.perf_counter()
                 problem = suite.make(spec["problem"], spec["size"], dtype=jnp.float64 if f64 else None)
                 make_s = time.perf_counter() - t
@@ -171,7 +192,10 @@ def sweep(specs: list[dict], adam_steps: int, log) -> list[dict]:
                        "image_rmse": math.nan, **kw, "error": f"{type(e).__name__}: {e}"[:300]}
         rec["part"] = spec["part"]
         rec["make_s"] = make_s
+        rec["memory_maps"] = _memory_maps()
         rows.append(rec)
+        if csv_path:
+            common.write_csv(csv_path, rows)
         log(f"[{i + 1}/{len(specs)} {time.perf_counter() - start:6.0f} s] {rec['problem']:25s} {rec['size']:4d} "
             f"{rec['dtype']} {rec['solver']:12s} tol {rec['rtol']:.0e}/{rec['atol']:.0e}"
             f"{' c2f' if rec['coarse_to_fine'] else '    '}: {rec['status']:9s} {rec.get('steps', '-')!s:>4s} steps "
@@ -493,7 +517,7 @@ def charts(rows, out_dir, machine: str) -> list[str]:
 # ---------------------------------------------------------------- main
 
 
-_INT = ("size", "steps", "max_steps")
+_INT = ("size", "steps", "max_steps", "memory_maps")
 _FLOAT = ("solve_s", "compile_s", "wall_s", "param_error", "image_rmse", "rtol", "atol", "overhead_s", "make_s",
           "learning_rate")
 _BOOL = ("ok", "coarse_to_fine")
@@ -559,9 +583,8 @@ def main(argv=None) -> int:
         log(f"speed against accuracy ({'quick' if args.quick else 'full'}): {len(specs)} fits, "
             f"{len({(s['dtype'], s['size'], s['problem']) for s in specs})} problem builds")
         start = time.perf_counter()
-        rows = sweep(specs, grid["adam_steps"], log)
+        rows = sweep(specs, grid["adam_steps"], log, csv_path)
         took = time.perf_counter() - start
-        common.write_csv(csv_path, rows)
         paths = charts(rows, args.out, machine)
         log("")
         log(f"sweep took {took / 60:.1f} min for {len(rows)} fits; wrote {csv_path}, " + ", ".join(paths))

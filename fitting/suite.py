@@ -74,6 +74,15 @@ class Problem:
             worst = max(worst, float(np.max(np.abs(est - true) / np.maximum(np.abs(true), 0.05))))
         return worst
 
+    def stated_error(self, result) -> float:
+        """The error the fit itself admits to: three of its standard errors, relative as in
+        `error`, largest over the compared components."""
+        worst = 0.0
+        for name, true in self.truth_values().items():
+            se = np.asarray(result.stderr[name], np.float64)
+            worst = max(worst, float(np.max(3 * se / np.maximum(np.abs(true), 0.05))))
+        return worst
+
     def image_rmse(self, result) -> float:
         """RMSE of the fitted render against the target over covered pixels (all targets)."""
         sq, n = 0.0, 0
@@ -169,6 +178,7 @@ def run(problem: Problem, solver: str = "lm", **fit_kwargs) -> dict:
             "dtype": str(problem.truth[0].mesh.vertices.dtype), "status": result.status,
             "ok": result.ok, "steps": result.steps, "solve_s": result.seconds,
             "compile_s": result.compile_seconds, "wall_s": wall, "param_error": problem.error(result),
+            "stated_error": problem.stated_error(result),
             "image_rmse": problem.image_rmse(result), "unidentified": "; ".join(result.unidentified),
             "warnings": "; ".join(result.warnings),
             **{k: v for k, v in fit_kwargs.items() if isinstance(v, (int, float, str, bool))}}
@@ -277,7 +287,8 @@ def stress(name: str, size: int = 96, seed: int = 0) -> tuple[Problem, dict]:
     return problem, fit_kw
 
 
-# A fit is "accurate" when its largest relative parameter error is below this.
+# A fit is "accurate" when its largest relative parameter error is below this, or within
+# the error it states (three standard errors: with noise, a few percent is honest).
 ACCURATE = 0.02
 OUTCOMES = ("ok", "flagged, accurate", "flagged", "silent failure")
 
@@ -286,8 +297,10 @@ def outcome(record: dict) -> str:
     """How a run of `run` ended, as seen by a user who trusts `FitResult.ok`:
     "ok" (claims success and is accurate), "flagged, accurate" (reports a doubt though
     the values are accurate: conservative), "flagged" (a real failure, reported) or
-    "silent failure" (claims success and is not accurate: what must never happen)."""
-    accurate = record["param_error"] < ACCURATE
+    "silent failure" (claims success and is not accurate: what must never happen).
+    Accurate: the largest relative parameter error is below ACCURATE or within the
+    fit's own stated error (three standard errors)."""
+    accurate = record["param_error"] < max(ACCURATE, record.get("stated_error", 0.0))
     if record["ok"]:
         return "ok" if accurate else "silent failure"
     return "flagged, accurate" if accurate else "flagged"
@@ -334,7 +347,7 @@ def plot_stability(rows: list[dict], ax=None, title: str | None = None):
     ax.xaxis.tick_top()
     ax.legend(handles=[Patch(color=c, label=o) for o, c in _OUTCOME_COLOURS.items()],
               loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8,
-              title=f"outcome (accurate: error < {ACCURATE:g})", title_fontsize=8)
+              title=f"outcome (accurate: error < {ACCURATE:g}\nor within 3 stated std. errors)", title_fontsize=8)
     if title:
         ax.set_title(title, fontsize=9, pad=24)
     return ax

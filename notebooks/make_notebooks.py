@@ -75,9 +75,10 @@ it is not: `FitResult.ok` is False when the solver did not converge, when a para
 not determined by the images (`unidentified`), or when the residual is well above the noise
 level or a parameter sits at a bound (`warnings`).
 
-Outcomes: **ok** (claims success, error < 2%), **flagged, accurate** (a doubt reported
-although the values are good), **flagged** (a real failure, reported), **silent failure**
-(claims success, is wrong: must never happen).
+Outcomes: **ok** (claims success and is accurate: largest relative parameter error under
+2%, or within three of the standard errors the fit states, which with noise is honest),
+**flagged, accurate** (a doubt reported although the values are good), **flagged** (a real
+failure, reported), **silent failure** (claims success, is wrong: must never happen).
 
 This notebook runs a reduced matrix at 64x64 so that the test suite can execute it; the
 full one is `python -m benchmarks.stability` (all five solvers, every case; its chart is in

@@ -33,7 +33,7 @@ def problems():
 def test_default_solver_succeeds_inside_the_envelope(problems, case):
     problem, kw = problems(case)
     rec = suite.run(problem, "lm", **kw)
-    assert rec["outcome"] == "ok", rec
+    assert suite.outcome(rec) == "ok", rec
 
 
 @pytest.mark.parametrize("case", REPORTED)
@@ -49,7 +49,7 @@ def test_failures_outside_the_envelope_are_reported(problems, case):
 def test_no_solver_fails_silently(problems, case, solver):
     problem, kw = problems(case)
     rec = suite.run(problem, solver, max_steps=200, **kw)
-    assert rec["outcome"] != "silent failure", rec
+    assert suite.outcome(rec) != "silent failure", rec
 
 
 def test_outcome_classification():
