@@ -11,7 +11,8 @@ Writes under OUT:
                                   warnings, rtol, atol, max_steps, coarse_to_fine,
                                   learning_rate) plus part (which part of the grid),
                                   make_s (building the problem, once per problem/size/dtype,
-                                  on its first row), overhead_s, memory_maps (the process's
+                                  on its first row), overhead_s, solve_s_runs (every run's
+                                  solve time), repeat_note, memory_maps (the process's
                                   memory mappings after the fit) and error (an exception text).
                                   The CSV is rewritten after every fit: a crash keeps the rows.
   speed_accuracy.png              parameter error against solve time, log-log, every run,
@@ -37,7 +38,12 @@ Excluded: making the problem (rendering the targets, reported as make_s) and the
 RMSE evaluation (a render of the fit, after `fitting.fit` returns).
 Accuracy: param_error = max over free components of |est - true| / max(|true|, 0.05)
 (`suite.Problem.error`); image_rmse = RMSE of the fitted render against the target over
-covered pixels. Errors of exactly 0 are drawn at FLOOR (1e-9) so that log axes show them.
+covered pixels. On the charts and the Pareto front, errors below FLOOR (1e-9), exact zeros
+included, are drawn at FLOOR so that log axes show them (float64 fits reach 1e-15; no use
+of these images needs better than 1e-9, and the CSV keeps the exact values).
+Solve times are the shortest of REPEATS (2) runs of each fit (the repeat is compiled
+already; steps and errors are identical), except Adam's, whose many steps average the
+noise of a shared machine already; compile_s, wall_s and overhead_s are the first run's.
 
 The grid. Compilation dominates the cost (each new problem/size/dtype compiles the
 rasteriser and the evaluation renders, about 15-25 s with its first fit; each new
@@ -80,7 +86,8 @@ from fitting import suite
 from . import common
 from .common import fmt, table
 
-FLOOR = 1e-9            # errors of exactly 0 are drawn here on log axes
+FLOOR = 1e-9            # errors below this (exact zeros included) are drawn here on log axes
+REPEATS = 2             # solve time: the shortest of this many runs of each fit (not Adam)
 GOOD = 1e-3             # param_error below which a fit counts as accurate
 TIE = 1.25              # solve times within this factor of the fastest are reported as ties
 DEFAULT_TOL = (1e-4, 1e-6)
@@ -135,7 +142,9 @@ def plan(grid: dict) -> list[dict]:
                 for tol in grid["tolerances"]:
                     add("float64", p, size, "float64", s, tol, False)
     order = {n: i for i, n in enumerate(grid["problems"])}
-    specs.sort(key=lambda r: (r["dtype"], r["size"], order[r["problem"]]))  # stable: keeps solver order
+    # float32 and float64 of one problem run back to back, so that a shared machine's
+    # load drifting over the sweep does not fall on one precision (stable: keeps solvers)
+    specs.sort(key=lambda r: (r["size"], order[r["problem"]], r["dtype"]))
     return specs
 
 
@@ -147,7 +156,7 @@ def _memory_maps() -> int | None:
         return None
 
 
-def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None) -> list[dict]:
+def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None, repeats: int = REPEATS) -> list[dict]:
     """Run `specs` in order; with `csv_path`, rewrite the CSV after every fit so that a
     crash keeps what was measured."""
     rows, start = [], time.perf_counter()
@@ -185,6 +194,15 @@ def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None) 
                 if rec["dtype"] != spec["dtype"]:
                     raise RuntimeError(f"fit ran in {rec['dtype']}, expected {spec['dtype']}")
                 rec["overhead_s"] = rec["wall_s"] - rec["solve_s"] - rec["compile_s"]
+                times, rec["repeat_note"] = [rec["solve_s"]], ""
+                for _ in range(repeats - 1 if spec["solver"] != "adam" else 0):
+                    again = suite.run(problem, spec["solver"], **kw)
+                    times.append(again["solve_s"])
+                    if (again["steps"], again["param_error"]) != (rec["steps"], rec["param_error"]):
+                        rec["repeat_note"] = (f"a repeat took {again['steps']} steps to error "
+                                              f"{again['param_error']:.3g}")
+                rec["solve_s"] = min(times)
+                rec["solve_s_runs"] = " ".join(f"{t:.4f}" for t in times)
                 rec["error"] = ""
             except Exception as e:  # one failing fit must not end a long sweep; it is reported
                 rec = {"problem": spec["problem"], "solver": spec["solver"], "size": spec["size"],
@@ -255,7 +273,8 @@ def front_rows(rows, key="param_error"):
 
 
 def print_front(rows, log) -> None:
-    log(f"Pareto front of parameter error against solve time, all runs pooled (errors floored at {FLOOR:g}):")
+    log(f"Pareto front of parameter error against solve time, all runs pooled (errors below {FLOOR:g} count as "
+        f"{FLOOR:g}):")
     out = [[r["problem"], r["size"], setting_label(setting(r)), r["status"], r["steps"], fmt(r["solve_s"], ".4f"),
             fmt(r["param_error"], ".1e")] for r in front_rows(rows)]
     log(table(out, ["problem", "size", "setting", "status", "steps", "solve s", "param err"]))
@@ -379,6 +398,23 @@ def print_findings(rows, log) -> list[str]:
     return findings
 
 
+def robust_solvers(rows, log) -> None:
+    """Which solvers, at the default float32 tolerances, reach GOOD on every problem at
+    every resolution of the grid."""
+    grid = [r for r in _valid(rows) if r["part"] == "grid"]
+    sizes = sorted({r["size"] for r in grid})
+    problems = {r["problem"] for r in grid}
+    out = []
+    for s in dict.fromkeys(r["solver"] for r in grid):
+        per = [sum(_good(r) for r in grid if r["solver"] == s and r["size"] == z) for z in sizes]
+        out.append((s, per))
+    every = [s for s, per in out if all(n == len(problems) for n in per)]
+    log(f"Problems (of {len(problems)}) reaching param_error < {GOOD:g} per solver and resolution "
+        f"(float32, default tolerances): " + "; ".join(
+            f"{s} " + "/".join(str(n) for n in per) for s, per in out) + f" (at {'/'.join(map(str, sizes))})")
+    log(f"  reaching it on every problem at every resolution: {', '.join(every) or 'no solver'}")
+
+
 def recommend(rows, log) -> None:
     """For each resolution, the fastest setting (median solve time over the problems)
     reaching param_error < GOOD in at least 5/6 of the problems."""
@@ -418,6 +454,9 @@ def recommend(rows, log) -> None:
         once = min(passing, key=lambda c: c["once"])
         if once is not best:
             log(f"      one-off fastest: {desc(once)}")
+        strict = [c for c in passing if c["good"] == c["n"] == len(problems)]
+        if strict and strict[0] is not best:
+            log(f"      fastest reaching it in every problem: {desc(strict[0])}")
         d = next((c for c in cands if c["s"] == default), None)
         if d and d is not best:
             rank = next((i + 1 for i, c in enumerate(passing) if c is d), None)
@@ -475,7 +514,7 @@ def charts(rows, out_dir, machine: str) -> list[str]:
     import matplotlib.pyplot as plt
 
     paths = []
-    caption = (f"one point per fit; errors of exactly 0 drawn at {FLOOR:g}; tolerances and precision "
+    caption = (f"one point per fit; errors below {FLOOR:g} (exact zeros included) drawn at {FLOOR:g}; tolerances and precision "
                f"in the CSV\n{machine}")
     for key, label, name in (("param_error", "parameter error (max relative, vs truth)", "speed_accuracy.png"),
                              ("image_rmse", "image RMSE of the fitted render", "speed_accuracy_rmse.png")):
@@ -554,6 +593,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.speed_accuracy", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="two problems at 64 and 128: a few minutes")
     ap.add_argument("--out", default="results", help="output folder (default: results)")
+    ap.add_argument("--repeats", type=int, default=REPEATS, help=f"runs per fit, shortest solve kept (default {REPEATS})")
     ap.add_argument("--replot", metavar="CSV", help="run no fit: redraw the charts and reprint the summary from "
                                                     "a speed_accuracy.csv of an earlier sweep")
     args = ap.parse_args(argv)
@@ -583,7 +623,7 @@ def main(argv=None) -> int:
         log(f"speed against accuracy ({'quick' if args.quick else 'full'}): {len(specs)} fits, "
             f"{len({(s['dtype'], s['size'], s['problem']) for s in specs})} problem builds")
         start = time.perf_counter()
-        rows = sweep(specs, grid["adam_steps"], log, csv_path)
+        rows = sweep(specs, grid["adam_steps"], log, csv_path, max(args.repeats, 1))
         took = time.perf_counter() - start
         paths = charts(rows, args.out, machine)
         log("")
@@ -600,6 +640,7 @@ def main(argv=None) -> int:
     for f in findings:
         log(f"  * {f}")
     log("")
+    robust_solvers(rows, log)
     recommend(rows, log)
     # a replot keeps the sweep's own report (its per-fit lines) and writes its summary beside it
     with open(os.path.join(args.out, "speed_accuracy_replot.txt" if args.replot else "speed_accuracy.txt"), "w") as fh:

@@ -298,12 +298,12 @@ def outcome(record: dict) -> str:
     "ok" (claims success and is accurate), "flagged, accurate" (reports a doubt though
     the values are accurate: conservative), "flagged" (a real failure, reported) or
     "silent failure" (claims success and is not accurate: what must never happen).
-    Accurate: the largest relative parameter error is below ACCURATE or within the
-    fit's own stated error (three standard errors)."""
-    accurate = record["param_error"] < max(ACCURATE, record.get("stated_error", 0.0))
+    Accurate: the largest relative parameter error is below ACCURATE, or, for a result
+    that claims success, within its own stated error (three standard errors)."""
     if record["ok"]:
+        accurate = record["param_error"] < max(ACCURATE, record.get("stated_error", 0.0))
         return "ok" if accurate else "silent failure"
-    return "flagged, accurate" if accurate else "flagged"
+    return "flagged, accurate" if record["param_error"] < ACCURATE else "flagged"
 
 
 def stability_matrix(solvers=fitting.SOLVERS, cases=STRESS_NAMES, size: int = 96, max_steps: int = 200,
