@@ -156,10 +156,19 @@ def _memory_maps() -> int | None:
         return None
 
 
-def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None, repeats: int = REPEATS) -> list[dict]:
+def _key(r: dict) -> tuple:
+    return (r["problem"], int(r["size"]), r["dtype"], r["solver"], float(r["rtol"]), float(r["atol"]),
+            bool(r["coarse_to_fine"]))
+
+
+def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None, repeats: int = REPEATS,
+          done: list[dict] | None = None) -> list[dict]:
     """Run `specs` in order; with `csv_path`, rewrite the CSV after every fit so that a
-    crash keeps what was measured."""
-    rows, start = [], time.perf_counter()
+    crash keeps what was measured. Rows in `done` (a resumed sweep) are kept and their
+    fits not run again."""
+    rows, start = list(done or []), time.perf_counter()
+    have = {_key(r) for r in rows if r["status"] != "error"}
+    specs = [sp for sp in specs if _key(sp) not in have]
     current, problem = None, None
     for i, spec in enumerate(specs):
         key = (spec["dtype"], spec["size"], spec["problem"])
@@ -594,6 +603,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="two problems at 64 and 128: a few minutes")
     ap.add_argument("--out", default="results", help="output folder (default: results)")
     ap.add_argument("--repeats", type=int, default=REPEATS, help=f"runs per fit, shortest solve kept (default {REPEATS})")
+    ap.add_argument("--resume", action="store_true", help="keep the fits already in OUT/speed_accuracy.csv "
+                                                         "(an interrupted sweep) and run only the rest")
     ap.add_argument("--replot", metavar="CSV", help="run no fit: redraw the charts and reprint the summary from "
                                                     "a speed_accuracy.csv of an earlier sweep")
     args = ap.parse_args(argv)
@@ -622,12 +633,17 @@ def main(argv=None) -> int:
         log(machine)
         log(f"speed against accuracy ({'quick' if args.quick else 'full'}): {len(specs)} fits, "
             f"{len({(s['dtype'], s['size'], s['problem']) for s in specs})} problem builds")
+        done = read_csv(csv_path) if args.resume and os.path.exists(csv_path) else []
+        if done:
+            log(f"resuming: {len(done)} fits kept from {csv_path}")
         start = time.perf_counter()
-        rows = sweep(specs, grid["adam_steps"], log, csv_path, max(args.repeats, 1))
+        rows = sweep(specs, grid["adam_steps"], log, csv_path, max(args.repeats, 1), done)
         took = time.perf_counter() - start
         paths = charts(rows, args.out, machine)
         log("")
-        log(f"sweep took {took / 60:.1f} min for {len(rows)} fits; wrote {csv_path}, " + ", ".join(paths))
+        log(f"sweep took {took / 60:.1f} min for {len(rows) - len(done)} fits"
+            + (f" (and {len(done)} kept from the interrupted sweep)" if done else "")
+            + f"; wrote {csv_path}, " + ", ".join(paths))
     log("")
     solver_summary(rows, log)
     log("")

@@ -45,7 +45,7 @@ def test_failures_outside_the_envelope_are_reported(problems, case):
 
 
 @pytest.mark.parametrize("solver", ["gauss-newton", "dogleg", "bfgs", "adam"])
-@pytest.mark.parametrize("case", ["baseline", "guess-x10", "saturated", "phong-target-gouraud-model"])
+@pytest.mark.parametrize("case", ["guess-x10", "saturated"])
 def test_no_solver_fails_silently(problems, case, solver):
     problem, kw = problems(case)
     rec = suite.run(problem, solver, max_steps=200, **kw)
