@@ -2,14 +2,16 @@
 resolutions, precisions, tolerances and coarse-to-fine, on the six problems of
 `fitting.suite` (known truths, targets rendered by jaxphong itself).
 
-    python -m benchmarks.speed_accuracy [--quick] [--out results]
+    python -m benchmarks.speed_accuracy [--quick] [--out results] [--repeats 2] [--resume]
+    python -m benchmarks.speed_accuracy --replot results/speed_accuracy.csv
 
 Writes under OUT:
   speed_accuracy.csv              one row per fit: every field of `suite.run`'s record
                                   (problem, solver, size, dtype, status, ok, steps, solve_s,
-                                  compile_s, wall_s, param_error, image_rmse, unidentified,
-                                  warnings, rtol, atol, max_steps, coarse_to_fine,
-                                  learning_rate) plus part (which part of the grid),
+                                  compile_s, wall_s, param_error, stated_error, image_rmse,
+                                  unidentified, warnings, rtol, atol, max_steps,
+                                  coarse_to_fine, learning_rate) plus part (which part of
+                                  the grid),
                                   make_s (building the problem, once per problem/size/dtype,
                                   on its first row), overhead_s, solve_s_runs (every run's
                                   solve time), repeat_note, memory_maps (the process's
@@ -21,7 +23,8 @@ Writes under OUT:
   speed_accuracy_rmse.png         the same for the image RMSE of the fitted render.
   speed_accuracy_by_problem.png   parameter error against solve time, one panel per
                                   problem, each with its own Pareto front.
-  speed_accuracy.txt              everything printed.
+  speed_accuracy.txt              everything printed (a --replot writes
+                                  speed_accuracy_replot.txt instead).
 and prints: a per-solver summary (median solve time, median error, fraction "ok"), the
 Pareto-front runs, the fits that claim success with a wrong answer, the precision,
 tolerance and coarse-to-fine comparisons, and a recommendation of defaults per resolution
@@ -59,10 +62,13 @@ every other:
              are in the grid).
 Solvers other than Adam get the library's max_steps (100). Adam gets ADAM_STEPS (500) at
 the library's learning rate 0.02: it mostly stops at that cap without converging, which is
-a finding about Adam, not an error of the sweep. The full run takes about 25-35 minutes
-on 2 shared cores (measured: see the "sweep took" line it prints). --quick: two problems
+a finding about Adam, not an error of the sweep. The full run (204 fits, 30 problem
+builds) took 27 minutes on 2 cores with light other load, and about 36 under heavy load;
+the "sweep took" line it prints says how long it took. --quick: two problems
 (spot-gouraud-point, teapot-flat-spot) at 64 and 128, every solver (Adam 200 steps),
-float64, a tight tolerance and coarse-to-fine on a few: a few minutes.
+float64, a tight tolerance and coarse-to-fine on a few: 28 fits, about 4 minutes.
+--resume keeps the fits already in OUT/speed_accuracy.csv (it is rewritten after every
+fit) and runs the rest; --replot CSV redraws the charts and summary without fitting.
 """
 
 from __future__ import annotations
@@ -235,6 +241,12 @@ def sweep(specs: list[dict], adam_steps: int, log, csv_path: str | None = None, 
 # ---------------------------------------------------------------- analysis
 
 
+def in_plan_order(rows: list[dict]) -> list[dict]:
+    """Rows by size, problem (suite order), precision; a resumed sweep appends its rows."""
+    order = {n: i for i, n in enumerate(suite.NAMES)}
+    return sorted(rows, key=lambda r: (r["size"], order.get(r["problem"], len(order)), r["dtype"]))
+
+
 def setting(r: dict) -> tuple:
     return (r["solver"], r["dtype"], r["rtol"], r["atol"], bool(r["coarse_to_fine"]))
 
@@ -304,7 +316,9 @@ def print_claims(rows, log) -> None:
     log(f"  ok but param_error >= {GOOD:g} (a silent wrong answer): {len(wrong_ok)}")
     log(f"  status converged but param_error >= {GOOD:g}: {len(wrong_conv)}")
     for r in wrong_conv[:15]:
-        log(f"      {r['problem']} {r['size']} {setting_label(setting(r))}: err {r['param_error']:.2e}, ok {r['ok']}, "
+        stated = r.get("stated_error")
+        log(f"      {r['problem']} {r['size']} {setting_label(setting(r))}: {r['steps']} steps, err {r['param_error']:.2e}"
+            + (f" (its own 3-sigma error {float(stated):.1e})" if stated not in (None, "") else "") + f", ok {r['ok']}, "
             f"unidentified [{r['unidentified']}] warnings [{r['warnings'][:90]}]")
     if len(wrong_conv) > 15:
         log(f"      ... and {len(wrong_conv) - 15} more (see the CSV)")
@@ -503,7 +517,7 @@ def _scatter(ax, rows, key, front=True):
     ax.grid(True, which="both", alpha=0.25)
 
 
-def _legend(ax, rows):
+def _handles(rows):
     from matplotlib.lines import Line2D
     h = [Line2D([], [], ls="", marker="o", color=f"C{i}", label=s) for i, s in enumerate(fitting.SOLVERS)
          if any(r["solver"] == s for r in rows)]
@@ -514,7 +528,7 @@ def _legend(ax, rows):
         h += [Line2D([], [], ls="", marker="o", color="0.6", markeredgecolor="k", markeredgewidth=1.6,
                      label="coarse-to-fine (ring)")]
     h += [Line2D([], [], color="k", alpha=0.7, label="Pareto front")]
-    ax.legend(handles=h, fontsize=7, ncol=2, loc="best")
+    return h
 
 
 def charts(rows, out_dir, machine: str) -> list[str]:
@@ -527,7 +541,7 @@ def charts(rows, out_dir, machine: str) -> list[str]:
                f"in the CSV\n{machine}")
     for key, label, name in (("param_error", "parameter error (max relative, vs truth)", "speed_accuracy.png"),
                              ("image_rmse", "image RMSE of the fitted render", "speed_accuracy_rmse.png")):
-        fig, ax = plt.subplots(figsize=(8.5, 6))
+        fig, ax = plt.subplots(figsize=(10, 6))
         _scatter(ax, rows, key)
         if key == "param_error":
             ax.axhline(GOOD, color="r", ls=":", lw=1)
@@ -535,7 +549,8 @@ def charts(rows, out_dir, machine: str) -> list[str]:
         ax.set_ylabel(label)
         ax.set_title(f"{label} against solve time, {len({r['problem'] for r in rows})} problems pooled\n" + caption,
                      fontsize=8)
-        _legend(ax, rows)
+        # outside the axes: every corner of the plot holds points
+        ax.legend(handles=_handles(rows), fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         fig.tight_layout()
         paths.append(os.path.join(out_dir, name))
         fig.savefig(paths[-1], dpi=120)
@@ -553,9 +568,10 @@ def charts(rows, out_dir, machine: str) -> list[str]:
         ax.set_ylabel("parameter error")
     for ax in list(axes.flat)[len(problems):]:
         ax.axis("off")
-    _legend(axes.flat[0], rows)
+    handles = _handles(rows)
+    fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=len(handles))
     fig.suptitle("Parameter error against solve time per problem, each with its Pareto front; " + caption, fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     paths.append(os.path.join(out_dir, "speed_accuracy_by_problem.png"))
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
@@ -566,7 +582,7 @@ def charts(rows, out_dir, machine: str) -> list[str]:
 
 
 _INT = ("size", "steps", "max_steps", "memory_maps")
-_FLOAT = ("solve_s", "compile_s", "wall_s", "param_error", "image_rmse", "rtol", "atol", "overhead_s", "make_s",
+_FLOAT = ("solve_s", "compile_s", "wall_s", "param_error", "stated_error", "image_rmse", "rtol", "atol", "overhead_s", "make_s",
           "learning_rate")
 _BOOL = ("ok", "coarse_to_fine")
 
@@ -614,7 +630,7 @@ def main(argv=None) -> int:
     machine = common.machine_line(m)
     csv_path = os.path.join(args.out, "speed_accuracy.csv")
     if args.replot:
-        rows = read_csv(args.replot)
+        rows = in_plan_order(read_csv(args.replot))
         log(f"{len(rows)} fits read from {args.replot} (measured by that sweep; replotted on {machine})")
         if os.path.abspath(args.replot) != os.path.abspath(csv_path):
             common.write_csv(csv_path, rows)
@@ -639,6 +655,8 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         rows = sweep(specs, grid["adam_steps"], log, csv_path, max(args.repeats, 1), done)
         took = time.perf_counter() - start
+        rows = in_plan_order(rows)
+        common.write_csv(csv_path, rows)
         paths = charts(rows, args.out, machine)
         log("")
         log(f"sweep took {took / 60:.1f} min for {len(rows) - len(done)} fits"
