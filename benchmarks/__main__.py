@@ -38,18 +38,6 @@ import time
 from . import common
 
 
-class Tee:
-    """Print and keep every line, for report.txt."""
-
-    def __init__(self):
-        self.lines = []
-
-    def __call__(self, *parts):
-        line = " ".join(str(p) for p in parts)
-        print(line, flush=True)
-        self.lines.append(line)
-
-
 def slope(rows, x):
     """Log-log slope of forward_ms against `x` between the two largest values of x."""
     rs = sorted((r for r in rows if r.get("forward_ms")), key=lambda r: r[x])
@@ -171,7 +159,7 @@ def main(argv=None) -> int:
     if unknown:
         p.error(f"--sections: unknown {sorted(unknown)}")
     os.makedirs(args.out, exist_ok=True)
-    log = Tee()
+    log = common.Tee()
     start = time.perf_counter()
     m = common.machine()
     mline = common.machine_line(m)

@@ -94,6 +94,18 @@ def table(rows: list[list], header: list[str], align: str | None = None) -> str:
     return "\n".join(out)
 
 
+class Tee:
+    """Print and keep every line (for a report file written at the end)."""
+
+    def __init__(self):
+        self.lines = []
+
+    def __call__(self, *parts):
+        line = " ".join(str(p) for p in parts)
+        print(line, flush=True)
+        self.lines.append(line)
+
+
 def write_csv(path: str, rows: list[dict]) -> None:
     """Rows of dicts to CSV; columns in first-seen order over all rows."""
     fields: list[str] = []

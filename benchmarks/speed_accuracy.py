@@ -604,16 +604,6 @@ def read_csv(path: str) -> list[dict]:
     return rows
 
 
-class Tee:
-    def __init__(self):
-        self.lines = []
-
-    def __call__(self, *parts):
-        line = " ".join(str(p) for p in parts)
-        print(line, flush=True)
-        self.lines.append(line)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.speed_accuracy", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="two problems at 64 and 128: a few minutes")
@@ -625,7 +615,7 @@ def main(argv=None) -> int:
                                                     "a speed_accuracy.csv of an earlier sweep")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    log = Tee()
+    log = common.Tee()
     m = common.machine()
     machine = common.machine_line(m)
     csv_path = os.path.join(args.out, "speed_accuracy.csv")

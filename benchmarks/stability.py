@@ -15,7 +15,6 @@ relative parameter error below 2%).
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import time
 
@@ -27,13 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import fitting  # noqa: E402
 from fitting import _params, suite  # noqa: E402
 
-
-def write_csv(path, rows):
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+from .common import write_csv  # noqa: E402
 
 
 def show(rec):

@@ -294,16 +294,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                                noise=noise, simplify=simplify, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
-    masks = masks or [None] * len(scenes)
-    weights = weights or [None] * len(scenes)
-    params = tuple(resolve(free, scenes[0]))
-    for s in scenes[1:]:
-        resolve(free, s)  # every scene must have every free parameter
-    # Compile only the lighting terms the scenes use or the free parameters can reach.
-    scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
-              for s in scenes]
-    problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)],
-                      params)
+    problem = _problem(scenes, targets, free, masks, weights, simplify)
     opt = make_solver(solver, rtol, atol, learning_rate)
     u0 = problem.initial()
     f_struct = jax.eval_shape(lambda: _solver_fn(opt, problem)(u0, None)[0])
@@ -403,12 +394,22 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
     return fine
 
 
-def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:
-    """The RMSE of the residual `fit` would minimise, at the scenes' current values."""
-    params = tuple(resolve(free, scenes[0]))
+def _problem(scenes, targets, free, masks=None, weights=None, simplify=True) -> Problem:
+    """The `Problem` `fit` solves: free parameters resolved in every scene, targets made."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
-    problem = Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+    params = tuple(resolve(free, scenes[0]))
+    for s in scenes[1:]:
+        resolve(free, s)  # every scene must have every free parameter
+    # Compile only the lighting terms the scenes use or the free parameters can reach.
+    scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
+              for s in scenes]
+    return Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+
+
+def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:
+    """The RMSE of the residual `fit` would minimise, at the scenes' current values."""
+    problem = _problem(scenes, targets, free, masks, weights)
     return float(np.sqrt(float(_loss(problem, problem.initial())) / max(problem.n_pixels * 3, 1)))
 
 

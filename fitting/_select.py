@@ -132,20 +132,14 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
     return best
 
 
+# The scene fields that hold each term's values: (owner, fields).
+_TERM_FIELDS = {"specular": ("material", ("specular", "shininess")), "ambient": ("material", ("ambient",)),
+                "attenuation": ("lights", ("constant_attenuation", "linear_attenuation", "quadratic_attenuation"))}
+
+
 def _restore(fitted_scenes, originals, term):
     """The fitted scenes with `term` given back its value from the user's scenes."""
-    out = []
-    for fitted, orig in zip(fitted_scenes, originals):
-        if term == "specular":
-            m = eqx.tree_at(lambda m: (m.specular, m.shininess), fitted.material,
-                            (orig.material.specular, orig.material.shininess))
-            out.append(fitted.replace(material=m))
-        elif term == "ambient":
-            out.append(fitted.replace(material=eqx.tree_at(lambda m: m.ambient, fitted.material,
-                                                           orig.material.ambient)))
-        else:
-            l = eqx.tree_at(lambda l: (l.constant_attenuation, l.linear_attenuation, l.quadratic_attenuation),
-                            fitted.lights, (orig.lights.constant_attenuation, orig.lights.linear_attenuation,
-                                            orig.lights.quadratic_attenuation))
-            out.append(fitted.replace(lights=l))
-    return out
+    owner, fields = _TERM_FIELDS[term]
+    get = lambda obj: tuple(getattr(obj, f) for f in fields)
+    return [fitted.replace(**{owner: eqx.tree_at(get, getattr(fitted, owner), get(getattr(orig, owner)))})
+            for fitted, orig in zip(fitted_scenes, originals)]

@@ -45,6 +45,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._lights import Light, Material
@@ -191,7 +192,6 @@ def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Mate
 
 def needed_terms(lights: Light, materials: "list[Material]") -> Terms:
     """The `Terms` that these (concrete, not traced) lights and materials use."""
-    import numpy as np
     pos = np.asarray(lights.position)
     positional = pos[:, 3] != 0
     k = np.stack([np.asarray(lights.constant_attenuation), np.asarray(lights.linear_attenuation),
