@@ -17,14 +17,18 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def median_time(f, repeats: int) -> tuple[float, float, list[float]]:
+def median_time(f, repeats: int, warmup: int = 2) -> tuple[float, float, list[float]]:
     """(first-call seconds, median seconds of `repeats` further calls, all those times).
 
     The first call is timed apart: for a jitted function it is compilation plus one run.
+    Then `warmup` untimed calls: the first few warm calls of an XLA CPU executable run
+    up to 1.7x slower (suzanne 128: 5.2 ms falling to 3.0 ms over five calls).
     """
     t = time.perf_counter()
     f()
     first = time.perf_counter() - t
+    for _ in range(warmup):
+        f()
     times = []
     for _ in range(repeats):
         t = time.perf_counter()

@@ -113,7 +113,7 @@ def adam_baseline(name: str, free: str, truths, guesses, targets, goal_err: floa
     guesses = [jp.simplify(s) for s in guesses]
     params = fitting.resolve(free, guesses[0])
     true = jnp.asarray(truth_vector(free, truths[0]))
-    surfaces = [jax.jit(jp.scene_surface)(s) for s in guesses]  # visibility once, as the fits do
+    surfaces = [jp.jit(jp.scene_surface)(s) for s in guesses]  # visibility once, as the fits do
     targets = [jnp.asarray(t) for t in targets]
     sizes = [len(np.atleast_1d(p.get(guesses[0]))) for p in params]
 
@@ -138,7 +138,7 @@ def adam_baseline(name: str, free: str, truths, guesses, targets, goal_err: floa
     for lr in learning_rates:
         opt = optax.adam(lr)
 
-        @jax.jit
+        @jp.jit  # the same XLA options as the fits it is compared with
         def step(log_x, state):
             loss, g = jax.value_and_grad(loss_fn)(log_x)
             updates, state = opt.update(g, state, log_x)
@@ -189,7 +189,7 @@ def scaling_rows(log=print) -> list[dict]:
     rows = []
     for name in ("bunny", "sphere20k", "sphere328k"):
         truth = scenes.render_scene(name, 256, "phong")
-        target = np.asarray(jax.jit(jp.render)(truth))
+        target = np.asarray(jp.jit(jp.render)(truth))
         m = truth.material
         guess = truth.replace(material=eqx.tree_at(lambda m: (m.diffuse, m.specular, m.shininess), m,
                                                    (jnp.array([0.3, 0.6, 0.5, 1.0]), jnp.array([0.2, 0.2, 0.2, 1.0]),
@@ -209,7 +209,7 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
     """jaxphong LM, DEODR and Mitsuba on the diffuse-colour fit of one sphere scene."""
     truth = scenes.diffuse_scene(256, subdivisions)
     guess = scenes.diffuse_scene(256, subdivisions, diffuse=scenes.DIFFUSE_INIT)
-    render = jax.jit(jp.render)
+    render = jp.jit(jp.render)
     shown = jp.simplify(truth)  # as the forward grid: only the terms the scene uses
     target = np.asarray(render(shown))
     _, forward_s, _ = median_time(lambda: jax.block_until_ready(render(shown)), 2 * repeats)
@@ -265,7 +265,7 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
 
 def run(quick: bool, out_dir: str, log=print) -> dict:
     repeats = 3 if quick else 5
-    render = jax.jit(jp.render)
+    render = jp.jit(jp.render)
     out = {"fit": [], "adam": [], "scaling": [], "diffuse": []}
     for name, free, problem in (("spot kd,ks,shininess", FREE_SPOT, spot_problem),
                                 ("spot kd,ks,shininess,attenuation (2 lamp distances)", FREE_ATT,

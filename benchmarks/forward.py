@@ -18,7 +18,7 @@ import tempfile
 import time
 
 from . import peer_runner
-from .common import REPO, fmt, ratio, run_command, table
+from .common import REPO, fmt, ratio, run_command, table, write_csv
 
 SHADINGS = ("flat", "gouraud", "phong")
 MESH_NAMES = ("suzanne", "spot", "teapot", "bunny", "sphere5k", "sphere20k", "sphere82k", "sphere328k")
@@ -84,6 +84,8 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
         image = _image_path(tmp, case) if case["shading"] == "phong" else None
         row = run_case(case, repeats, 600 if quick else 1800, image)
         rows.append(row)
+        # Kept as they come, so that a long run stopped part-way leaves its figures.
+        write_csv(os.path.join(out_dir, "forward_partial.csv"), rows)
         log(f"  [{i + 1}/{len(cases)}] {case['mesh']} {case['size']} {case['shading']}: "
             + (row.get("error") or f"{fmt(row['forward_ms'])} ms warm, {fmt(row['compile_s'])} s compile, "
                f"peak {fmt(row['forward_peak_mib'], '.0f')} MiB") + f"  ({time.perf_counter() - t0:.0f} s)")

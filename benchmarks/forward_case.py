@@ -13,16 +13,17 @@ does), which drops the spot-cone term these scenes do not use.
 Measured, in this order (the peaks are read after each step, so each includes all before):
   baseline: after importing JAX and jaxphong, loading the mesh and building the scene
       (baseline_peak_mib = ru_maxrss then, baseline_rss_mib = resident set then);
-  forward: `jax.jit(jp.render)`: the first call (compile + one run) apart, then the median
-      of `repeats` warm calls, each ended by `block_until_ready`; forward_peak_mib after;
+  forward: `jp.jit(jp.render)` (equinox.filter_jit with jaxphong's XLA options, as the
+      README shows): the first call (compile + one run) apart, two untimed warm-up calls,
+      then the median of `repeats` warm calls, each ended by `block_until_ready`; forward_peak_mib after;
   with --grad:
-    full gradient: `jax.jit(jax.grad(loss))`, loss = sum of squares of
+    full gradient: `jp.jit(jax.grad(loss))`, loss = sum of squares of
         render(scene with material (kd, ks, shininess)) - target, w.r.t. (kd, ks,
         shininess), evaluated at a perturbed material against the true image; rasterises
         and shades each call (what `jax.grad` of `jp.render` costs); grad_peak_mib after;
     cached visibility: `jp.scene_surface` once (its warm median reported as surface_ms;
-        this is the rasterisation + interpolation share), then `jax.jit(jax.grad)` of the
-        same loss through `jp.shade_scene` only (what `fitting.fit` pays per evaluation),
+        this is the rasterisation + interpolation share), then `jp.jit(jax.grad)` of the
+        same loss through `jp.shade_scene` only (`jp.jit` throughout) (what `fitting.fit` pays per evaluation),
         and the warm forward `shade_ms` of `jp.shade_scene` on the cached surface.
 """
 
@@ -68,7 +69,7 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
            "setup_s": time.perf_counter() - t_start,
            "baseline_rss_mib": rss_mib(), "baseline_peak_mib": peak_mib()}
 
-    render = jax.jit(jp.render)
+    render = jp.jit(jp.render)
     image = None
 
     def forward():
@@ -95,7 +96,7 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
         img = jp.render(scene.replace(material=eqx.tree_at(where, scene.material, p)))
         return jnp.sum((img - target) ** 2)
 
-    g_full = jax.jit(jax.grad(full_loss))
+    g_full = jp.jit(jax.grad(full_loss))
     grads = None
 
     def backward_full():
@@ -107,7 +108,7 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
     out["grad_finite"] = bool(all(np.all(np.isfinite(np.asarray(x))) for x in grads))
     out["grad_peak_mib"] = peak_mib()
 
-    surface_fn = jax.jit(jp.scene_surface)
+    surface_fn = jp.jit(jp.scene_surface)
     surf = None
 
     def surface():
@@ -121,11 +122,11 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
         img = jp.shade_scene(scene.replace(material=eqx.tree_at(where, scene.material, p)), surf)
         return jnp.sum((img - target) ** 2)
 
-    g_cached = jax.jit(jax.grad(cached_loss))
+    g_cached = jp.jit(jax.grad(cached_loss))
     out["cached_grad_compile_s"], g, _ = median_time(
         lambda: jax.block_until_ready(g_cached(guess, scene, surf, target)), repeats)
     out["cached_grad_ms"] = 1e3 * g
-    shade = jax.jit(jp.shade_scene)
+    shade = jp.jit(jp.shade_scene)
     _, s, _ = median_time(lambda: jax.block_until_ready(shade(scene, surf)), repeats)
     out["shade_ms"] = 1e3 * s
     out["total_peak_mib"] = peak_mib()

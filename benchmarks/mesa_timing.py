@@ -28,11 +28,14 @@ def _mesa_gl():
 
 
 def time_in_worker(data: dict, repeats: int) -> dict:
-    """Runs in the worker: first call apart, then the median of `repeats` warm calls."""
+    """Runs in the worker: first call apart, two untimed warm-up calls (as for jaxphong,
+    `common.median_time`), then the median of `repeats` warm calls."""
     mesa_gl = _mesa_gl()
     t = time.perf_counter()
     mesa_gl._render_data(data)
     first = time.perf_counter() - t
+    for _ in range(2):
+        mesa_gl._render_data(data)
     times = []
     for _ in range(repeats):
         t = time.perf_counter()

@@ -35,12 +35,12 @@ def run(quick: bool, log) -> list[dict]:
     repeats = 5 if quick else 15
     rows = []
     for label, scene, free in _cases():
-        surf = jax.jit(jp.scene_surface)(scene)
-        target = np.asarray(jax.jit(jp.render)(scene))
+        surf = jp.jit(jp.scene_surface)(scene)
+        target = np.asarray(jp.jit(jp.render)(scene))
         m = scene.material
         guess = scene.replace(material=eqx.tree_at(lambda m: m.diffuse, m, m.diffuse.at[:3].set(0.4)))
         for variant, s in (("full", scene.replace(terms=jp.Terms())), ("simplified", jp.simplify(scene))):
-            grad = jax.jit(lambda s: jax.grad(lambda mat: jnp.sum(jp.shade_scene(s.replace(material=mat), surf) ** 2))(s.material))
+            grad = jp.jit(lambda s: jax.grad(lambda mat: jnp.sum(jp.shade_scene(s.replace(material=mat), surf) ** 2))(s.material))
             _, g, _ = common.median_time(lambda: jax.block_until_ready(grad(s)), repeats)
             n_eqns = len(jax.make_jaxpr(lambda s: jp.shade_scene(s, surf))(s).jaxpr.eqns)
             results = [fitting.fit(guess, target, free, simplify=variant == "simplified") for _ in range(3)]

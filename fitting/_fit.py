@@ -111,7 +111,7 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
     return Target(scene, jp.select_pixels(surface, pixels), colour, w.reshape(-1)[pixels][:, None], pixels)
 
 
-_scene_surface = eqx.filter_jit(jp.scene_surface)
+_scene_surface = jp.filter_jit(jp.scene_surface)
 
 
 def _residual(clamped, colour_unclamped, target, weight):
@@ -217,13 +217,13 @@ class FitResult:
         return self.converged and not self.unidentified and not self.warnings
 
 
-@eqx.filter_jit
+@jp.filter_jit
 def _init(solver, problem, u, f_struct):
     fn = _solver_fn(solver, problem)
     return solver.init(fn, u, None, {}, f_struct, None, frozenset())
 
 
-@eqx.filter_jit
+@jp.filter_jit
 def _step(solver, problem, u, state):
     fn = _solver_fn(solver, problem)
     new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
@@ -233,7 +233,7 @@ def _step(solver, problem, u, state):
     return new_u, new_state, done, result, jnp.sum(r * r)
 
 
-@eqx.filter_jit
+@jp.filter_jit
 def _loss(problem, u):
     r = problem.residuals(u)
     return jnp.sum(r * r)
@@ -431,7 +431,7 @@ def _named(problem, values) -> dict:
     return {p.name: np.asarray(v, np.float64).tolist() for p, v in zip(problem.params, values)}
 
 
-@eqx.filter_jit
+@jp.filter_jit
 def _jacobian(problem, flat, sizes):
     """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
     def res(x):

@@ -144,7 +144,7 @@ def cmd_demo(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     start = time.perf_counter()
     scenes_true, scenes_guess = demo_problem()
-    render = jax.jit(jp.render)
+    render = jp.jit(jp.render)
     targets = [np.asarray(render(s)) for s in scenes_true]
     print("jaxphong demo: spot.obj, one point light with attenuation, lamp at two distances, "
           f"{scenes_true[0].width}x{scenes_true[0].height}, {scenes_true[0].shading} shading")

@@ -49,7 +49,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._lights import Light, Material
-from ._math import gl_pow, safe_norm, safe_normalize
+from ._math import dot3, gl_pow, safe_norm, safe_normalize
 
 # Smallest attenuation denominator: a light sitting on a surface point with k0 = 0 would
 # divide by zero; this caps its attenuation at 1e6 (then clamped by the colour clamp).
@@ -128,7 +128,7 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
         denom = jnp.where(denom > _MIN_ATTENUATION_DENOMINATOR, denom, _MIN_ATTENUATION_DENOMINATOR)
         factor = jnp.where(directional, 1.0, 1.0 / denom)
     if terms.positional and terms.spot:
-        x = jnp.dot(-L, safe_normalize(light.spot_direction))
+        x = -dot3(L, safe_normalize(light.spot_direction))
         cos_cut = jnp.cos(jnp.deg2rad(light.spot_cutoff))
         inside = x >= cos_cut
         spot = jnp.where(inside, gl_pow(x, light.spot_exponent), 0.0)
@@ -139,7 +139,7 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
         no_spot = (light.spot_cutoff == 180) | directional
         factor = factor * jnp.where(no_spot, 1.0, spot)
 
-    n_dot_l = jnp.dot(normal, L)
+    n_dot_l = dot3(normal, L)
     ambient = material.ambient[:3] * light.ambient[:3]
     # (n.L)+ with the lit side's derivative at n.L = 0 (jnp.maximum would halve it there).
     diffuse = jnp.where(n_dot_l >= 0, n_dot_l, 0.0) * material.diffuse[:3] * light.diffuse[:3]
@@ -151,10 +151,10 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
         else:
             E = jnp.array([0.0, 0.0, 1.0], dtype=point.dtype)
         if specular_model == "blinn":
-            cos_spec = jnp.dot(normal, safe_normalize(L + E))
+            cos_spec = dot3(normal, safe_normalize(L + E))
         else:
             reflected = 2.0 * n_dot_l * normal - L
-            cos_spec = jnp.dot(E, reflected)
+            cos_spec = dot3(E, reflected)
         spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
         colour = colour + spec * material.specular[:3] * light.specular[:3]
     return factor * colour

@@ -4,9 +4,24 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
+def dot3(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "..."]:
+    """Dot product over a last axis of length 3, written out.
+
+    Not `jnp.dot` / `jnp.sum`: XLA's CPU backend turns a batched contraction of length 3
+    into a library call (a "ynn fusion") that costs ~10x the three multiplies; written
+    out, it fuses with its neighbours (shading a 512x512 phong image: 16 ms -> 3 ms).
+    """
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def weighted3(w: Float[Array, "... 3"], x: Float[Array, "... 3 C"]) -> Float[Array, "... C"]:
+    """sum_k w[..., k] * x[..., k, :]: barycentric interpolation, written out (see `dot3`)."""
+    return w[..., 0:1] * x[..., 0, :] + w[..., 1:2] * x[..., 1, :] + w[..., 2:3] * x[..., 2, :]
+
+
 def safe_norm(v: Float[Array, "... 3"]) -> Float[Array, "..."]:
     """Euclidean length over the last axis, with a finite gradient at zero (where it is 0)."""
-    sq = jnp.sum(v * v, axis=-1)
+    sq = dot3(v, v)
     ok = sq > 0
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
@@ -17,7 +32,7 @@ def safe_normalize(v: Float[Array, "... 3"], eps: float = 1e-30) -> Float[Array,
     The mask is per vector, so one zero row cannot leak NaN into the others, and the
     double `where` keeps the gradient at the zero vector finite (it is zero there).
     """
-    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    sq = dot3(v, v)[..., None]
     ok = sq > eps
     return v * jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 

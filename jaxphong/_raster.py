@@ -94,14 +94,26 @@ def _clip_near(cx, cy, cz, cw):
     return poly, running
 
 
+# Edge functions of triangles whose vertices span less than this (1/256 pixel units, so
+# 128 pixels) are exact in plain int32: |dx|, |dy|, |pixel - vertex| < 2^15 at every pixel
+# centre of the box, so each product is < 2^30 and their difference < 2^31.
+_INT32_SPAN = 1 << 15
+
+
 def _setup(xs, ys, zs, ok, width, height):
     """Per-triangle data for the coverage test, from snapped window coordinates.
 
     Args: per-corner lists of three (T,) arrays of window x, y (snapped) and z; ok (T,).
-    Returns: a float table (T, 19) [origin x, y, direction x, y, sign per edge; depth
-    coefficient per edge; 1 / (2 area)], an int table (T, 18) [x0, y0, x1, y1, tie bits,
-    in-band flag, then origin x, y and direction x, y per edge in 1/256 pixel units], and
-    (T,) bools ok and ccw.
+    Returns: a table, a dict of (T,) arrays (one array per column, not one (T, C) array:
+    the columns are built and read one at a time, and stacking them costs a strided copy):
+        x0, y0, x1, y1: int pixel box (inclusive); ties: int bit k set if edge k owns
+        pixel centres on it; in_band, narrow: bool, coordinates within the guard band /
+        spans < 128 px (plain int32 edge test exact); for each edge k (corner k to k+1,
+        counter-clockwise): iox, ioy, idx, idy (int origin and direction in 1/256 px, in
+        canonical order), sg (int +1 or -1: canonical order reverses the edge), fox, foy,
+        fdx, fdy (the same in float pixels, for the out-of-band test) and zc (depth of the
+        opposite corner); inv_area: 1 / (2 * area) in 1/65536 px^2 units (T,);
+    and (T,) bools ok and ccw.
     """
     area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
     ccw = area2 > 0
@@ -110,33 +122,41 @@ def _setup(xs, ys, zs, ok, width, height):
     xs = [xs[0], jnp.where(ccw, xs[1], xs[2]), jnp.where(ccw, xs[2], xs[1])]
     ys = [ys[0], jnp.where(ccw, ys[1], ys[2]), jnp.where(ccw, ys[2], ys[1])]
     zs = [zs[0], jnp.where(ccw, zs[1], zs[2]), jnp.where(ccw, zs[2], zs[1])]
-    cols, icols, ties = [], [], 0
+    ixs, iys = [_to_fixed(v) for v in xs], [_to_fixed(v) for v in ys]
+    tab, ties, span = {}, 0, 0
     for k in range(3):  # edge k runs from corner k to corner k+1, opposite corner k+2
-        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 3], ys[(k + 1) % 3]
-        dx, dy = bx - ax, by - ay
+        a, b = k, (k + 1) % 3
+        dx, dy = xs[b] - xs[a], ys[b] - ys[a]
         tie = (dy < 0) | ((dy == 0) & (dx > 0))  # a left or a bottom edge owns its pixels
-        swap = (ax > bx) | ((ax == bx) & (ay > by))  # canonical order: shared edges agree
-        edge = [jnp.where(swap, bx, ax), jnp.where(swap, by, ay),
-                jnp.where(swap, -dx, dx), jnp.where(swap, -dy, dy)]
-        cols += edge + [jnp.where(swap, -1.0, 1.0)]
-        icols += [_to_fixed(v) for v in edge]
+        swap = (xs[a] > xs[b]) | ((xs[a] == xs[b]) & (ys[a] > ys[b]))  # canonical order: shared edges agree
+        first, second = (lambda u, v: jnp.where(swap, v, u)), (lambda u, v: jnp.where(swap, u, v))
+        tab[f"fox{k}"], tab[f"foy{k}"] = first(xs[a], xs[b]), first(ys[a], ys[b])
+        tab[f"fdx{k}"] = second(xs[a], xs[b]) - tab[f"fox{k}"]
+        tab[f"fdy{k}"] = second(ys[a], ys[b]) - tab[f"foy{k}"]
+        tab[f"iox{k}"], tab[f"ioy{k}"] = first(ixs[a], ixs[b]), first(iys[a], iys[b])
+        tab[f"idx{k}"] = second(ixs[a], ixs[b]) - tab[f"iox{k}"]
+        tab[f"idy{k}"] = second(iys[a], iys[b]) - tab[f"ioy{k}"]
+        tab[f"sg{k}"] = jnp.where(swap, -1, 1).astype(jnp.int32)
+        tab[f"zc{k}"] = zs[(k + 2) % 3]
+        span = jnp.maximum(span, jnp.maximum(jnp.abs(tab[f"idx{k}"]), jnp.abs(tab[f"idy{k}"])))
         ties = ties + (tie.astype(jnp.int32) << k)
     area2 = jnp.abs(area2)
     ok = ok & (area2 > 0)
-    cols += [zs[2], zs[0], zs[1], 1.0 / jnp.where(ok, area2, 1.0)]
+    tab["inv_area"] = 1.0 / (jnp.where(ok, area2, 1.0) * (_SUBPIXEL * _SUBPIXEL))
     lo_x, hi_x = jnp.minimum(jnp.minimum(xs[0], xs[1]), xs[2]), jnp.maximum(jnp.maximum(xs[0], xs[1]), xs[2])
     lo_y, hi_y = jnp.minimum(jnp.minimum(ys[0], ys[1]), ys[2]), jnp.maximum(jnp.maximum(ys[0], ys[1]), ys[2])
     big = float(1 << 24)  # keeps the float -> int conversion in range
-    x0 = jnp.clip(jnp.ceil(jnp.clip(lo_x, -big, big) - 0.5), 0, width).astype(jnp.int32)
-    x1 = jnp.clip(jnp.floor(jnp.clip(hi_x, -big, big) - 0.5), -1, width - 1).astype(jnp.int32)
-    y0 = jnp.clip(jnp.ceil(jnp.clip(lo_y, -big, big) - 0.5), 0, height).astype(jnp.int32)
-    y1 = jnp.clip(jnp.floor(jnp.clip(hi_y, -big, big) - 0.5), -1, height - 1).astype(jnp.int32)
-    ok = ok & (x1 >= x0) & (y1 >= y0)
+    tab["x0"] = jnp.clip(jnp.ceil(jnp.clip(lo_x, -big, big) - 0.5), 0, width).astype(jnp.int32)
+    tab["x1"] = jnp.clip(jnp.floor(jnp.clip(hi_x, -big, big) - 0.5), -1, width - 1).astype(jnp.int32)
+    tab["y0"] = jnp.clip(jnp.ceil(jnp.clip(lo_y, -big, big) - 0.5), 0, height).astype(jnp.int32)
+    tab["y1"] = jnp.clip(jnp.floor(jnp.clip(hi_y, -big, big) - 0.5), -1, height - 1).astype(jnp.int32)
+    ok = ok & (tab["x1"] >= tab["x0"]) & (tab["y1"] >= tab["y0"])
     in_band = jnp.ones_like(ok)
     for v in xs + ys:
         in_band = in_band & (jnp.abs(v) <= _GUARD_BAND)
-    itab = jnp.stack([x0, y0, x1, y1, ties, in_band.astype(jnp.int32)] + icols, axis=1)
-    return jnp.stack(cols, axis=1), itab, ok, ccw
+    tab["ties"], tab["in_band"] = ties, in_band
+    tab["narrow"] = in_band & (span < _INT32_SPAN)
+    return tab, ok, ccw
 
 
 def _to_fixed(v):
@@ -150,7 +170,7 @@ def _sign_of_cross(a, b, c, d):
     The products need 45 bits; they are formed from 12-bit limbs in int32, carries
     propagated, and the sign read from the top limb. This is what makes the coverage
     test agree with llvmpipe's fixed point for pixel centres exactly on (or within
-    float32 rounding of) an edge.
+    float32 rounding of) an edge, for triangles too wide for the plain int32 test.
     """
     a1, a0 = a >> 12, a & 4095
     b1, b0 = b >> 12, b & 4095
@@ -166,43 +186,89 @@ def _sign_of_cross(a, b, c, d):
     return jnp.where(high != 0, jnp.sign(high), ((mid | low) != 0).astype(jnp.int32))
 
 
-def _lanes(ftab, itab, tx, ty, valid, tile, width, n_pix):
+def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
     """Coverage and depth of a batch of tiles.
 
     Args:
-        ftab, itab: (C, 19) and (C, 18) rows of the triangles' tables.
+        tab: the triangles' table (`_setup`), rows gathered to (C,) per column.
         tx, ty: (C,) pixel coordinates of each tile's lower-left pixel.
         valid: (C,) whether the item is real.
         tile: static tile side.
+        wide: static; False when every valid item's triangle is `narrow` (the plain int32
+            edge function is exact), True for the general test (45-bit products from limbs
+            within the guard band, float32 beyond it).
     Returns: (C, tile*tile) flat pixel indices (n_pix where not covered) and depths.
     """
+    col = lambda name: tab[name][:, None]
     off = jnp.arange(tile * tile, dtype=jnp.int32)
     px = tx[:, None] + off % tile
     py = ty[:, None] + off // tile
-    inside = valid[:, None] & (px <= itab[:, 2:3]) & (py <= itab[:, 3:4])
-    cx = px.astype(ftab.dtype) + 0.5
-    cy = py.astype(ftab.dtype) + 0.5
+    inside = valid[:, None] & (px <= col("x1")) & (py <= col("y1"))
     # Pixel centres in 1/256 pixel units: exact integers.
     fx = px * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
     fy = py * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
-    in_band = itab[:, 5:6] == 1
     depth = 0.0
     for k in range(3):
-        ox, oy, dx, dy, sg = (ftab[:, 5 * k + c, None] for c in range(5))
-        e = sg * (dx * (cy - oy) - dy * (cx - ox))
-        iox, ioy, idx, idy = (itab[:, 6 + 4 * k + c, None] for c in range(4))
-        exact = _sign_of_cross(idx, fy - ioy, idy, fx - iox) * sg.astype(jnp.int32)
-        side = jnp.where(in_band, exact, jnp.sign(e).astype(jnp.int32))
-        tie = ((itab[:, 4:5] >> k) & 1) == 1
+        ex, ey = fx - col(f"iox{k}"), fy - col(f"ioy{k}")
+        sg = col(f"sg{k}")
+        if wide:
+            cx, cy = px.astype(tab["inv_area"].dtype) + 0.5, py.astype(tab["inv_area"].dtype) + 0.5
+            e = sg * (col(f"fdx{k}") * (cy - col(f"foy{k}")) - col(f"fdy{k}") * (cx - col(f"fox{k}")))
+            e = e * (_SUBPIXEL * _SUBPIXEL)  # the units of the narrow branch
+            exact = _sign_of_cross(col(f"idx{k}"), ey, col(f"idy{k}"), ex) * sg
+            side = jnp.where(col("in_band"), exact, jnp.sign(e).astype(jnp.int32))
+        else:
+            edge = (col(f"idx{k}") * ey - col(f"idy{k}") * ex) * sg  # exact: see _INT32_SPAN
+            side, e = edge, edge.astype(tab["inv_area"].dtype)
+        tie = ((col("ties") >> k) & 1) == 1
         inside = inside & ((side > 0) | ((side == 0) & tie))
-        depth = depth + e * ftab[:, 15 + k, None]
-    depth = depth * ftab[:, 18, None]
+        depth = depth + e * col(f"zc{k}")
+    depth = depth * col("inv_area")
     hit = inside & (depth < 1.0)  # GL_LESS against a depth buffer cleared to 1
     return jnp.where(hit, py * width + px, n_pix), depth
 
 
+def _triangle_table(cs, faces, width: int, height: int):
+    """The `_setup` table of the 2F sub-triangles that near clipping can make.
+
+    Args: cs (V, 4) clip coordinates (no gradient), faces (F, 3).
+    Returns: (table, ok, ccw) for 2F rows: row f is face f (clipped to its first triangle),
+    row F + f the second triangle of face f where clipping made a quad (else not ok).
+    (Skipping the clip with a `lax.cond` where no vertex is behind the near plane saved
+    nothing measurable, bunny at 512: 50.0 vs 49.8 ms, and cost 0.6 s of compilation.)
+    """
+    n_faces = faces.shape[0]
+    corner = [cs[faces[:, i]] for i in range(3)]
+
+    def window(v, n_poly):
+        inv_w = 1.0 / jnp.where(n_poly >= 3, v[3], 1.0)
+        x = v[0] * inv_w * (width / 2) + (width / 2)
+        y = v[1] * inv_w * (height / 2) + (height / 2)
+        z = v[2] * inv_w * 0.5 + 0.5
+        # llvmpipe snaps to 1/256 pixel before its fixed-point edge tests.
+        return jnp.round(x * _SUBPIXEL) / _SUBPIXEL, jnp.round(y * _SUBPIXEL) / _SUBPIXEL, z
+
+    def setup(wins, ok):
+        xs, ys, zs = ([w[c] for w in wins] for c in range(3))
+        finite = ok
+        for v in xs + ys + zs:
+            finite = finite & jnp.isfinite(v)
+        xs = [jnp.where(finite, v, 0.0) for v in xs]
+        ys = [jnp.where(finite, v, 0.0) for v in ys]
+        return _setup(xs, ys, zs, finite, width, height)
+
+    def clipped():
+        poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)])
+        win = [window(v, n_poly) for v in poly]
+        halves = [(0, 1, 2), (0, 2, 3)]
+        wins = [tuple(jnp.concatenate([win[a][c], win[b][c]]) for c in range(3)) for a, b in zip(*halves)]
+        return setup(wins, jnp.concatenate([n_poly >= 3, n_poly == 4]))
+
+    return clipped()
+
+
 def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
-              small_tile: int = 4, chunk: int = 256) -> Fragments:
+              small_tile: int = 4, chunk: int | None = None) -> Fragments:
     """Find the visible triangle and its barycentrics at every pixel centre.
 
     Args:
@@ -214,6 +280,9 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
             (most of a dense mesh) are tested in one vectorised pass, without the work
             list (static).
         chunk: tiles processed per loop step (static); trades memory for loop overhead.
+            Default: from 128 for meshes under ~16k triangles to 1024 from ~64k on (a
+            step costs ~0.1 ms of overhead; bunny at 1024x1024: 200 ms at 256, 139 ms at
+            1024; suzanne at 128x128: 2.1 ms at 128, 2.5 ms at 1024).
 
     Returns:
         `Fragments` of shape (height, width), row 0 at the top.
@@ -237,45 +306,24 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     clip = eye_h @ proj.T  # (V, 4)
     n_faces = mesh.faces.shape[0]
     n_pix = width * height
+    if chunk is None:
+        chunk = min(1024, max(128, 1 << max(n_faces // 64, 1).bit_length() - 1))
 
     # -------- discrete part: which triangle wins each pixel (no gradient) --------
-    cs = jax.lax.stop_gradient(clip)
-    corner = [cs[mesh.faces[:, i]] for i in range(3)]
-    poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)])
-
-    def window(v):
-        inv_w = 1.0 / jnp.where(n_poly >= 3, v[3], 1.0)
-        x = v[0] * inv_w * (width / 2) + (width / 2)
-        y = v[1] * inv_w * (height / 2) + (height / 2)
-        z = v[2] * inv_w * 0.5 + 0.5
-        # llvmpipe snaps to 1/256 pixel before its fixed-point edge tests.
-        return jnp.round(x * _SUBPIXEL) / _SUBPIXEL, jnp.round(y * _SUBPIXEL) / _SUBPIXEL, z
-
-    win = [window(v) for v in poly]
-    sub = [(0, 1, 2), (0, 2, 3)]
-    xs = [jnp.concatenate([win[a][0], win[b][0]]) for a, b in zip(*sub)]
-    ys = [jnp.concatenate([win[a][1], win[b][1]]) for a, b in zip(*sub)]
-    zs = [jnp.concatenate([win[a][2], win[b][2]]) for a, b in zip(*sub)]
-    ok = jnp.concatenate([n_poly >= 3, n_poly == 4])
-    finite = ok
-    for v in xs + ys + zs:
-        finite = finite & jnp.isfinite(v)
-    xs = [jnp.where(finite, v, 0.0) for v in xs]
-    ys = [jnp.where(finite, v, 0.0) for v in ys]
-    ftab, itab, ok, ccw = _setup(xs, ys, zs, finite, width, height)
+    tab, ok, ccw = _triangle_table(jax.lax.stop_gradient(clip), mesh.faces, width, height)
     n_sub = 2 * n_faces
 
     # Small boxes (most triangles of a dense mesh) in one pass over the first halves.
-    small = ok[:n_faces] & (itab[:n_faces, 2] - itab[:n_faces, 0] < small_tile) \
-        & (itab[:n_faces, 3] - itab[:n_faces, 1] < small_tile)
-    direct = _lanes(ftab[:n_faces], itab[:n_faces], itab[:n_faces, 0], itab[:n_faces, 1],
-                    small, small_tile, width, n_pix)
+    first = {k: v[:n_faces] for k, v in tab.items()}
+    small = ok[:n_faces] & first["narrow"] & (first["x1"] - first["x0"] < small_tile) \
+        & (first["y1"] - first["y0"] < small_tile)
+    direct = _lanes(first, first["x0"], first["y0"], small, small_tile, width, n_pix, wide=False)
     direct_ids = jnp.broadcast_to(jnp.arange(n_faces, dtype=jnp.int32)[:, None], direct[0].shape)
 
     # Everything else through a work list of (triangle, tile) items.
     is_small = jnp.concatenate([small, jnp.zeros(n_faces, bool)])
-    nx = jnp.maximum((itab[:, 2] - itab[:, 0] + tile) // tile, 1)
-    ny = jnp.maximum((itab[:, 3] - itab[:, 1] + tile) // tile, 1)
+    nx = jnp.maximum((tab["x1"] - tab["x0"] + tile) // tile, 1)
+    ny = jnp.maximum((tab["y1"] - tab["y0"] + tile) // tile, 1)
     count = jnp.where(ok & ~is_small, nx * ny, 0)
     ends = jnp.cumsum(count)
     total = ends[-1]
@@ -284,10 +332,16 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
         k = step * chunk + jnp.arange(chunk, dtype=jnp.int32)
         t = jnp.minimum(jnp.searchsorted(ends, k, side="right"), n_sub - 1)
         local = k - (ends[t] - count[t])
-        it = itab[t]
-        tx = it[:, 0] + (local % nx[t]) * tile
-        ty = it[:, 1] + (local // nx[t]) * tile
-        pix, depth = _lanes(ftab[t], it, tx, ty, k < total, tile, width, n_pix)
+        rows = {name: column[t] for name, column in tab.items()}
+        tx = rows["x0"] + (local % nx[t]) * tile
+        ty = rows["y0"] + (local // nx[t]) * tile
+        valid = k < total
+        # The plain int32 test when the whole chunk allows it (almost always); the work
+        # list is in triangle order, so the rare wide triangles share few chunks.
+        pix, depth = jax.lax.cond(
+            jnp.all(rows["narrow"] | ~valid),
+            lambda: _lanes(rows, tx, ty, valid, tile, width, n_pix, wide=False),
+            lambda: _lanes(rows, tx, ty, valid, tile, width, n_pix, wide=True))
         return t, pix, depth
 
     def run(update, init):
@@ -321,14 +375,17 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     pix = jnp.arange(n_pix, dtype=jnp.int32)
     xn = ((pix % width).astype(dtype) + 0.5) * (2.0 / width) - 1.0
     yn = ((pix // width).astype(dtype) + 0.5) * (2.0 / height) - 1.0
-    corners = clip[mesh.faces[jnp.maximum(face, 0)]]  # (P, 3, 4)
-    # The plane point that projects to (xn, yn): sum b_i (X_i - xn W_i) = sum b_i (Y_i - yn W_i) = 0.
-    u = corners[..., 0] - xn[:, None] * corners[..., 3]
-    v = corners[..., 1] - yn[:, None] * corners[..., 3]
-    b = jnp.cross(u, v)
-    s = jnp.sum(b, axis=-1, keepdims=True)
-    good = covered[:, None] & (s != 0)
-    bary = jnp.where(good, b / jnp.where(good, s, 1.0), 0.0)
+    # One gather of each pixel's face row (12 clip coordinates), not faces then vertices.
+    corners = clip[mesh.faces].reshape(n_faces, 12)[jnp.maximum(face, 0)]  # (P, 12): corner i at 4i
+    # The plane point that projects to (xn, yn): sum b_i (X_i - xn W_i) = sum b_i (Y_i - yn W_i) = 0,
+    # so b = u x v; written out (no batched cross / sum: see `_math.dot3`).
+    u = [corners[:, 4 * i] - xn * corners[:, 4 * i + 3] for i in range(3)]
+    v = [corners[:, 4 * i + 1] - yn * corners[:, 4 * i + 3] for i in range(3)]
+    b = [u[(i + 1) % 3] * v[(i + 2) % 3] - u[(i + 2) % 3] * v[(i + 1) % 3] for i in range(3)]
+    s = b[0] + b[1] + b[2]
+    good = covered & (s != 0)
+    inv_s = jnp.where(good, 1.0 / jnp.where(good, s, 1.0), 0.0)
+    bary = jnp.stack([bi * inv_s for bi in b], axis=-1)
 
     def image(x):  # GL rows go bottom-up; images top-down
         return jnp.flip(x.reshape((height, width) + x.shape[1:]), axis=0)

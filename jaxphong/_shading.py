@@ -16,7 +16,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, lighting
 from ._lights import Light, LightModel, Material
-from ._math import safe_normalize
+from ._math import safe_normalize, weighted3
 from ._mesh import Mesh
 from ._raster import Fragments
 
@@ -100,8 +100,8 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
                        view, shading)
     h, w = face.shape
     if shading == "phong":
-        p = jnp.einsum("hwk,hwkc->hwc", weights, points[corners])
-        n = safe_normalize(jnp.einsum("hwk,hwkc->hwc", weights, normals[corners]))
+        p = weighted3(weights, points[corners])
+        n = safe_normalize(weighted3(weights, normals[corners]))
     else:  # flat: the geometric face normal, lit at the provoking (last) vertex
         tri = points[corners]
         n = safe_normalize(jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]))
@@ -178,7 +178,7 @@ def shade_surface_both(surf: Surface, lights: Light, material: Material, light_m
                                                          spot_edge_deg, terms)
     if surf.shading == "gouraud":
         n_vert = surf.points.shape[0]
-        interpolate = lambda c: jnp.einsum("hwk,hwkc->hwc", surf.pixel_weights, c[surf.pixel_vertices])
+        interpolate = lambda c: weighted3(surf.pixel_weights, c[surf.pixel_vertices])
         front = light(surf.points, surf.normals, jnp.ones(n_vert, bool))
         images = [interpolate(_clamp01(front)), interpolate(front)]
         if light_model.two_side:

@@ -59,7 +59,7 @@ def cmd_render(args) -> int:
         changes["width"], changes["height"] = _size(args.size)
     if changes:
         scene = scene.replace(**changes)
-    image = jax.jit(jp.render)(jp.simplify(scene))
+    image = jp.jit(jp.render)(jp.simplify(scene))
     write_image(out, image)
     print(f"wrote {out} ({scene.width}x{scene.height}, {scene.shading} shading, "
           f"{scene.mesh.faces.shape[0]} triangles)")

@@ -155,3 +155,42 @@ def test_degenerate_triangles_and_empty_views_render_without_nan():
         for shading in ("flat", "gouraud", "phong"):
             image = np.asarray(jp.render(scene.replace(shading=shading)))
             assert np.isfinite(image).all()
+
+
+def _reference_coverage(window_xy, faces, size):
+    """Exact coverage of each face (row 0 at the bottom) in Python-side int64 arithmetic:
+    an independent statement of the rule (inside: every counter-clockwise edge function
+    > 0, or = 0 on a left or bottom edge)."""
+    q = np.round(np.asarray(window_xy) * 256).astype(np.int64)
+    py, px = np.mgrid[0:size, 0:size] * 256 + 128
+    out = []
+    for f in faces:
+        a, b, c = q[f]
+        if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) < 0:
+            b, c = c, b
+        inside = np.ones((size, size), bool)
+        for u, v in ((a, b), (b, c), (c, a)):
+            dx, dy = v[0] - u[0], v[1] - u[1]
+            e = dx * (py - u[1]) - dy * (px - u[0])
+            tie = dy < 0 or (dy == 0 and dx > 0)
+            inside &= (e > 0) | ((e == 0) & tie)
+        out.append(inside)
+    return out
+
+
+@pytest.mark.parametrize("radius", [12, 150])  # spans under 128 px (plain int32 test) and over (limbs)
+def test_edge_test_matches_exact_integer_reference(radius):
+    size = 384
+    centre = np.array([192.5, 192.5])
+    angles = np.linspace(0, 2 * np.pi, 10)[:-1] + 0.1
+    rim = np.round((centre + radius * np.c_[np.cos(angles), np.sin(angles)]) * 2) / 2
+    xy = np.vstack([centre, rim])
+    ndc = xy / size * 2 - 1
+    pts = np.c_[ndc * 2, np.zeros(len(xy))]  # on z = 0, seen from z = 2 with fov 90
+    faces = [[0, 1 + i, 1 + (i + 1) % 9] for i in range(9)]
+    camera = ortho_like_camera()
+    frags = jp.rasterize(jp.Mesh(pts, faces), camera, size, size)
+    triangle = np.asarray(frags.triangle)[::-1]
+    expected = _reference_coverage(xy, faces, size)
+    for i, cov in enumerate(expected):
+        assert np.array_equal(triangle == i, cov), f"face {i}: {np.sum((triangle == i) != cov)} pixels differ"

@@ -26,6 +26,17 @@ def test_jit_and_eager_agree(scene):
     assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
 
 
+def test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit(scene):
+    options = jp.compiler_options()
+    assert options in ({}, {"xla_cpu_experimental_ynn_fusion_type": ""})
+    ours = jp.jit(jp.render)
+    # Different fusions, so float32 rounding differs (up to 2e-5 seen, in a highlight).
+    np.testing.assert_allclose(np.asarray(ours(scene)), np.asarray(jax.jit(jp.render)(scene)), atol=1e-4)
+    if options and jax.default_backend() == "cpu":  # the option reached XLA: no library fusion left
+        loss = lambda mat: jnp.sum(jp.render(scene.replace(material=mat)) ** 2)
+        assert "ynn" not in jp.jit(jax.grad(loss)).lower(scene.material).compile().as_text()
+
+
 def test_vmap_over_a_batch_of_materials(scene):
     rng = np.random.default_rng(0)
     diffuse = jnp.asarray(rng.uniform(0.1, 0.9, (5, 4)))

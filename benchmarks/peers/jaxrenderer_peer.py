@@ -288,6 +288,11 @@ def child_command(args: argparse.Namespace) -> int:
         save()
         return 0
 
+    # One untimed warm-up call where it fits the cap (jaxphong and Mesa get two, but their
+    # calls take milliseconds; jaxrenderer's take seconds and vary little).
+    if fits(2 * first):
+        jax.block_until_ready(forward(kd, *scene_args))
+        rec["notes"].append("one untimed warm-up call")
     times = []
     for _ in range(args.repeats):
         if not fits(first):

@@ -1,0 +1,61 @@
+"""`jit`: `equinox.filter_jit` with the XLA options under which jaxphong's code is fast.
+
+Why: XLA's CPU backend (jaxlib 0.5 on) hands small contractions and reductions to a
+library ("ynn fusions"). For this renderer's shapes that is slow: reducing a (16384, 4)
+gradient to (4,) takes 0.36 ms instead of 0.1 ms, and the backward pass of a material
+fit at 128x128 (suzanne, phong) 4.1 ms instead of 0.9 ms, because every parameter that
+all pixels share is summed over them. jaxphong's own forward code writes its length-3
+dot products out (`_math.dot3`) so it does not depend on this; the reductions that
+`jax.grad` emits cannot be written out, so they need the option.
+
+The option is passed per compiled function (jax.jit's `compiler_options`), so nothing
+else in the process changes; `XLA_FLAGS` is left alone. Where the installed jaxlib does
+not know the option (older than the library fusions), `jit` compiles without it.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+_WANTED = {"xla_cpu_experimental_ynn_fusion_type": ""}  # no library fusions on the CPU
+
+
+@functools.cache
+def compiler_options() -> dict:
+    """The XLA compiler options `jit` passes: {} where this jaxlib does not accept them."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_WANTED).lower(jnp.zeros(2)).compile()
+    except Exception:  # an unknown option (older jaxlib) or no compiler_options argument
+        return {}
+    return dict(_WANTED)
+
+
+def jit(fun=None, **jit_kwargs):
+    """`jax.jit(fun, compiler_options=compiler_options(), **jit_kwargs)`.
+
+    Use it as `jp.jit(jp.render)(scene)` or as a decorator. Plain `jax.jit` works too
+    (on the CPU the backward pass is then ~2-4x slower, see the module docstring).
+    """
+    if fun is None:
+        return functools.partial(jit, **jit_kwargs)
+    options = {**compiler_options(), **jit_kwargs.pop("compiler_options", {})}
+    return jax.jit(fun, compiler_options=options or None, **jit_kwargs)
+
+
+def filter_jit(fun):
+    """`equinox.filter_jit` with `compiler_options()`, for functions of pytrees that hold
+    non-array leaves (solvers, problems); built at the first call, so that decorating
+    at import compiles nothing."""
+    compiled = []
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        if not compiled:
+            compiled.append(eqx.filter_jit(fun, compiler_options=compiler_options() or None))
+        return compiled[0](*args, **kwargs)
+
+    return call
