@@ -310,11 +310,20 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     state = _init(opt, problem, u0, f_struct)
     u, best_u, best_loss = u0, u0, loss0
     steps, status, message = 0, "max_steps", f"stopped after {max_steps} steps without converging"
+    # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
+    # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
+    # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
+    rounding_floor = max(problem.n_pixels * 3, 1) * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
+    rejected = 0
     try:
         while steps < max_steps:
             new_u, state, done, result, loss = _step(opt, problem, u, state)
             steps += 1
             loss = float(loss)
+            rejected = rejected + 1 if bool(jnp.array_equal(new_u, u)) else 0
+            if rejected >= 2 and best_loss <= rounding_floor and result == optx.RESULTS.successful:
+                status, message = "converged", "converged (to float rounding: further steps are rejected)"
+                break
             if np.isfinite(loss) and loss <= best_loss:
                 best_u, best_loss = new_u, loss
             if callback is not None:

@@ -37,8 +37,15 @@ def rel(a, b):
 def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     truth = truth_scene(shading)
     target = np.asarray(jax.jit(jp.render)(truth))
-    result = fitting.fit(perturbed(truth), target, "kd,ks,shininess")
+    moves = []
+    result = fitting.fit(perturbed(truth), target, "kd,ks,shininess",
+                         callback=lambda step, loss, move, params: moves.append(move))
     assert result.status == "converged", result.message
+    # At the float rounding floor LM rejects every step; the fit stops after two of them
+    # (the final one ends the loop before the callback) instead of waiting for the trust
+    # radius to shrink below rtol (11 extra steps seen on spot at 256x256).
+    trailing = len(moves) - len(np.trim_zeros(np.asarray(moves) > 0, "b"))
+    assert trailing <= 1, moves
     assert rel(result.params["material.diffuse"], TRUE["diffuse"][:3]) < 1e-4
     assert rel(result.params["material.specular"], TRUE["specular"][:3]) < 1e-4
     assert rel(result.params["material.shininess"], [30.0]) < 1e-4
