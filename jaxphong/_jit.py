@@ -1,6 +1,6 @@
 """`jit`: `equinox.filter_jit` with the XLA options under which jaxphong's code is fast.
 
-Why: XLA's CPU backend (jaxlib 0.5 on) hands small contractions and reductions to a
+Why: recent XLA CPU backends (measured with jaxlib 0.10.2) hand small contractions and reductions to a
 library ("ynn fusions"). For this renderer's shapes that is slow: reducing a (16384, 4)
 gradient to (4,) takes 0.36 ms instead of 0.1 ms, and the backward pass of a material
 fit at 128x128 (suzanne, phong) 4.1 ms instead of 0.9 ms, because every parameter that
