@@ -186,7 +186,7 @@ def report(rows: list[dict]) -> str:
                    fmt(r.get("baseline_peak_mib"), ".0f"), fmt(r.get("forward_peak_mib"), ".0f"),
                    fmt(r.get("mesa_ms")), fmt(r.get("jaxphong_over_mesa"), ".2f"),
                    jr_cell, fmt(r.get("jaxrenderer_over_jaxphong"), ".0f")])
-    text = ["Forward render (warm median; compile = first call of jax.jit(jp.render); peak = ru_maxrss of the "
+    text = ["Forward render (warm median; compile = first call of jp.jit(jp.render); peak = ru_maxrss of the "
             "case's own process, base = same after import + mesh load)",
             table(fw, ["mesh", "tris", "size", "shading", "compile s", "jaxphong ms", "base MiB", "peak MiB",
                        "Mesa ms", "jp/Mesa", "jaxrenderer ms", "jr/jp"])]
