@@ -1,4 +1,4 @@
-"""`jit`: `equinox.filter_jit` with the XLA options under which jaxphong's code is fast.
+"""`jit` and `filter_jit`: `jax.jit` and `equinox.filter_jit` with the XLA options under which jaxphong is fast.
 
 Why: recent XLA CPU backends (measured with jaxlib 0.10.2) hand small contractions and reductions to a
 library ("ynn fusions"). For this renderer's shapes that is slow: reducing a (16384, 4)
