@@ -229,8 +229,11 @@ def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
         inside = inside & ((side > 0) | ((side == 0) & tie))
         depth = depth + e * col(f"zc{k}")
     depth = depth * col("inv_area")
-    hit = inside & (depth < 1.0)  # GL_LESS against a depth buffer cleared to 1
-    return jnp.where(hit, py * width + px, n_pix), depth
+    # GL_LESS against a depth buffer cleared to 1; a miss has depth 2. The pixel index
+    # is read from the depth, not from the edge tests: XLA fuses the tests into each
+    # consumer, so two outputs that both need them would evaluate them twice.
+    depth = jnp.where(inside & (depth < 1.0), depth, 2.0)
+    return jnp.where(depth < 1.0, py * width + px, n_pix), depth
 
 
 def _triangle_table(cs, faces, width: int, height: int):
@@ -330,13 +333,32 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     nx = jnp.maximum((tab["x1"] - tab["x0"] + tile) // tile, 1)
     ny = jnp.maximum((tab["y1"] - tab["y0"] + tile) // tile, 1)
     count = jnp.where(ok & ~is_small, nx * ny, 0)
-    ends = jnp.cumsum(count)
-    total = ends[-1]
+    # The work list: item k is tile k - start[t] of triangle t, over the triangles that
+    # have items, packed in order. A chunk's items then belong to at most `chunk`
+    # consecutive packed triangles, found from a window of their ends with a scatter and
+    # a cumulative sum, where a binary search over all ends was a loop of ~18 steps in
+    # each step (bunny at 1024x1024: 115 -> 101 ms).
+    active = count > 0
+    rank = jnp.cumsum(active.astype(jnp.int32)) - 1
+    slot = jnp.where(active, rank, n_sub)
+    packed = jnp.zeros(n_sub, jnp.int32).at[slot].set(jnp.arange(n_sub, dtype=jnp.int32), mode="drop")
+    packed_count = jnp.where(jnp.arange(n_sub) <= rank[-1], count[packed], 0)
+    packed_ends = jnp.cumsum(packed_count)
+    packed_starts = packed_ends - packed_count
+    total = packed_ends[-1]
+    # Padded so that a window never runs off the end: ends past the last are "never".
+    window_ends = jnp.concatenate([packed_ends, jnp.full(chunk, jnp.iinfo(jnp.int32).max, jnp.int32)])
 
-    def items(step):
-        k = step * chunk + jnp.arange(chunk, dtype=jnp.int32)
-        t = jnp.minimum(jnp.searchsorted(ends, k, side="right"), n_sub - 1)
-        local = k - (ends[t] - count[t])
+    def items(step, first):
+        # `first`: the packed index of the first triangle whose items reach past step*chunk.
+        base = step * chunk
+        ends = jax.lax.dynamic_slice(window_ends, (first,), (chunk,))
+        # Item base + i belongs to packed triangle first + #{j : ends[j] <= base + i}.
+        passed = jnp.zeros(chunk, jnp.int32).at[ends - base].add(1, mode="drop")
+        tp = jnp.minimum(first + jnp.cumsum(passed), n_sub - 1)
+        k = base + jnp.arange(chunk, dtype=jnp.int32)
+        t = packed[tp]
+        local = k - packed_starts[tp]
         rows = {name: column[t] for name, column in tab.items()}
         tx = rows["x0"] + (local % nx[t]) * tile
         ty = rows["y0"] + (local // nx[t]) * tile
@@ -347,14 +369,16 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
             jnp.all(rows["narrow"] | ~valid),
             lambda: _lanes(rows, tx, ty, valid, tile, width, n_pix, wide=False),
             lambda: _lanes(rows, tx, ty, valid, tile, width, n_pix, wide=True))
-        return t, pix, depth
+        return first + jnp.sum(ends <= base + chunk, dtype=jnp.int32), (t, pix, depth)
 
     def run(update, init):
         def body(carry):
-            step, buf = carry
-            return step + 1, update(buf, *items(step))
+            step, first, buf = carry
+            first, work = items(step, first)
+            return step + 1, first, update(buf, *work)
 
-        return jax.lax.while_loop(lambda c: c[0] * chunk < total, body, (jnp.int32(0), init))[1]
+        start = (jnp.int32(0), jnp.int32(0), init)
+        return jax.lax.while_loop(lambda c: c[0] * chunk < total, body, start)[2]
 
     def zmin(buf, t, pix, depth):
         return buf.at[pix.ravel()].min(depth.ravel(), mode="drop")

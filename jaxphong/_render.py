@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+
+import jax
+import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._raster import Fragments, rasterize
@@ -37,11 +41,58 @@ def shade_scene_both(scene: Scene, surf: Surface, *, spot_edge_deg: float = 0.0)
                               background=scene.background, spot_edge_deg=spot_edge_deg, terms=scene.terms)
 
 
+# Shading runs on the covered pixels only, packed into a buffer of a quarter of the image
+# when they fit (a mesh framed in view covers ~15-25% of it), else into the whole image.
+# Each size is a branch of a `lax.switch`, compiled: more sizes would fit better and
+# compile longer (~0.8 s a size for the forward pass, ~1.6 s for its gradient, suzanne).
+_SHADED_FRACTIONS = (4, 1)
+
+
+@functools.cache
+def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
+    """The `lax.switch` branch that shades the first `size` of the packed pixels.
+
+    Built once per (size, clamp, spot_edge_deg), so that the branch is the same function
+    at every call: JAX then reuses its trace and compilation when `render` runs eagerly.
+    """
+    def branch(scene, fragments, order, n_covered):
+        n_pix = order.shape[0]
+        pixels = order[:size]
+        picked = jax.tree.map(lambda x: x.reshape((n_pix,) + x.shape[2:])[pixels][:, None], fragments)
+        colour = shade_scene(scene, scene_surface(scene, picked), clamp=clamp,
+                             spot_edge_deg=spot_edge_deg)[:, 0]
+        target = jnp.where(jnp.arange(size) < n_covered, pixels, n_pix)
+        empty = jnp.broadcast_to(jnp.asarray(scene.background, colour.dtype), (n_pix, 4))
+        return empty.at[target].set(colour, mode="drop", unique_indices=True)
+    return branch
+
+
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
     """Render `scene` to an (H, W, 4) RGBA float image, row 0 at the top.
 
-    Pure and jit-able (`jax.jit(render)` or `eqx.filter_jit(render)`); differentiable
-    with respect to every array in the scene (visibility is held fixed). See
-    `shade_surface` for `clamp` and `spot_edge_deg`.
+    Pure and jit-able (`jp.jit(render)`, `jax.jit(render)` or `eqx.filter_jit(render)`);
+    differentiable with respect to every array in the scene (visibility is held fixed).
+    See `shade_surface` for `clamp` and `spot_edge_deg`.
+
+    The image equals `shade_scene(scene, scene_surface(scene))`. In "phong" and "flat"
+    shading only covered pixels are lit: where they are at most a quarter of the image,
+    they are packed into a buffer that size (at 128x128, suzanne: 3.1 -> 2.3 ms; at
+    1024x1024: 160 -> 85 ms). It is a `lax.switch`; under `jax.vmap` both branches run.
     """
-    return shade_scene(scene, scene_surface(scene), clamp=clamp, spot_edge_deg=spot_edge_deg)
+    fragments = rasterize_scene(scene)
+    if scene.shading == "gouraud":
+        # Per-pixel work is an interpolation of vertex colours: cheaper than the packing.
+        return shade_scene(scene, scene_surface(scene, fragments), clamp=clamp,
+                           spot_edge_deg=spot_edge_deg)
+    h, w = fragments.shape
+    n_pix = h * w
+    covered = fragments.coverage.reshape(-1)
+    n_covered = jnp.sum(covered, dtype=jnp.int32)
+    # The covered pixels' flat indices first, in order.
+    slot = jnp.where(covered, jnp.cumsum(covered, dtype=jnp.int32) - 1, n_pix)
+    order = jnp.zeros(n_pix, jnp.int32).at[slot].set(jnp.arange(n_pix, dtype=jnp.int32), mode="drop")
+    sizes = sorted({-(-n_pix // d) for d in _SHADED_FRACTIONS})
+    which = jnp.sum(jnp.asarray(sizes[:-1]) < n_covered, dtype=jnp.int32)
+    branches = [_packed_shading(size, bool(clamp), float(spot_edge_deg)) for size in sizes]
+    image = jax.lax.switch(which, branches, scene, fragments, order, n_covered)
+    return image.reshape(h, w, 4)

@@ -75,3 +75,44 @@ def test_light_at_a_vertex_and_zero_attenuation_denominator():
                       linear_attenuation=1.0)
     image = np.asarray(jax.jit(jp.render)(scene.replace(lights=lights)))
     assert np.isfinite(image).all()
+
+
+def _framed(shading, fovy):
+    scene = scenes.make("spot", "point", shading, size=(40, 32))
+    return scene.replace(camera=eqx.tree_at(lambda c: c.fovy_deg, scene.camera, jnp.asarray(fovy)))
+
+
+def _whole(scene):  # every pixel lit: what `render` shortcuts
+    return jp.shade_scene(scene, jp.scene_surface(scene))
+
+
+@pytest.mark.parametrize("shading, fovy", [("phong", 45.0), ("phong", 30.0), ("flat", 60.0)])
+def test_render_shades_packed_covered_pixels_exactly_as_the_whole_image(shading, fovy):
+    # `render` lights only the covered pixels, packed into a quarter of the image where
+    # they fit, else into all of it: coverage 15%, 34% and 8% at these fields of view.
+    scene = _framed(shading, fovy)
+    fraction = float(np.mean(np.asarray(jp.rasterize_scene(scene).coverage)))
+    assert (fraction <= 0.25) == (fovy != 30.0), fraction
+    # The same arithmetic, fused differently: float32 rounding (1.4e-6 seen).
+    np.testing.assert_allclose(np.asarray(jax.jit(jp.render)(scene)), np.asarray(jax.jit(_whole)(scene)),
+                               atol=1e-5)
+
+
+def test_render_gradient_through_the_packed_pixels_equals_the_whole_image():
+    scene = _framed("phong", 45.0)
+    target = jax.jit(_whole)(scene.replace(material=eqx.tree_at(lambda m: m.shininess, scene.material,
+                                                               jnp.asarray(7.0))))
+
+    def loss(render):  # of the material, the lights and the vertices
+        def f(p):
+            mat, lights, verts = p
+            mesh = eqx.tree_at(lambda m: m.vertices, scene.mesh, verts)
+            return jnp.sum((render(scene.replace(material=mat, lights=lights, mesh=mesh)) - target) ** 2)
+        return f
+    p = (scene.material, scene.lights, scene.mesh.vertices)
+    g_packed = jax.jit(jax.grad(loss(jp.render)))(p)
+    g_whole = jax.jit(jax.grad(loss(_whole)))(p)
+    assert any(np.abs(np.asarray(g)).max() > 1e-3 for g in jax.tree.leaves(g_whole))
+    # Sums over pixels in a different order: float32 rounding (3e-5 seen on 0.17).
+    for a, b in zip(jax.tree.leaves(g_packed), jax.tree.leaves(g_whole)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-4)
