@@ -27,6 +27,8 @@ for wider ones (chosen per chunk of the work list), float32 beyond the guard ban
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -275,6 +277,22 @@ def _triangle_table(cs, faces, width: int, height: int):
     return clipped()
 
 
+class Visibility(NamedTuple):
+    """What the discrete part of `rasterize` found, per pixel, in OpenGL's row order
+    (pixel index = row counted from the bottom * width + column), before barycentrics.
+
+    Fields: face (P,) int32 visible face, -1 where empty; depth (P,) window depth, 1
+    where empty; front_facing, coverage (P,) bool; clip (V, 4) the vertices' clip
+    coordinates (differentiable), from which `barycentrics` interpolates.
+    """
+
+    face: Int[Array, " P"]
+    depth: Float[Array, " P"]
+    front_facing: Bool[Array, " P"]
+    coverage: Bool[Array, " P"]
+    clip: Float[Array, "V 4"]
+
+
 def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
               small_tile: int = 4, chunk: int | None = None) -> Fragments:
     """Find the visible triangle and its barycentrics at every pixel centre.
@@ -298,6 +316,25 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     Visibility is not differentiable (it is piecewise constant); barycentrics are, with
     respect to vertices and camera, at fixed visibility.
     """
+    vis = visibility(mesh, camera, width, height, tile=tile, small_tile=small_tile, chunk=chunk)
+    width, height = int(width), int(height)
+    bary = barycentrics(vis, mesh.faces, jnp.arange(width * height, dtype=jnp.int32), width, height)
+
+    def image(x):  # GL rows go bottom-up; images top-down
+        return jnp.flip(x.reshape((height, width) + x.shape[1:]), axis=0)
+
+    return Fragments(
+        triangle=image(vis.face),
+        barycentric=image(bary),
+        depth=image(vis.depth),
+        front_facing=image(vis.front_facing),
+        coverage=image(vis.coverage),
+    )
+
+
+def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
+               small_tile: int = 4, chunk: int | None = None) -> Visibility:
+    """The visible face at every pixel centre (the discrete part of `rasterize`; see there)."""
     width, height = int(width), int(height)
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
@@ -400,29 +437,27 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     safe_winner = jnp.where(covered, winner, 0)
     face = jnp.where(covered, safe_winner % n_faces, -1)
     front = covered & ccw[safe_winner]
-    # -------- differentiable part: perspective-correct barycentrics of the face --------
-    pix = jnp.arange(n_pix, dtype=jnp.int32)
-    xn = ((pix % width).astype(dtype) + 0.5) * (2.0 / width) - 1.0
-    yn = ((pix // width).astype(dtype) + 0.5) * (2.0 / height) - 1.0
+    return Visibility(face, zbuf, front, covered, clip)
+
+
+def barycentrics(vis: Visibility, faces: Int[Array, "F 3"], pixels: Int[Array, " N"],
+                 width: int, height: int) -> Float[Array, "N 3"]:
+    """Perspective-correct barycentrics of the visible face at `pixels` (flat OpenGL-order
+    indices, see `Visibility`), zero where nothing is drawn. Differentiable with respect
+    to `vis.clip` (so to vertices and camera), at fixed visibility."""
+    clip, n_faces = vis.clip, faces.shape[0]
+    dtype = clip.dtype
+    face = vis.face[pixels]
+    xn = ((pixels % width).astype(dtype) + 0.5) * (2.0 / width) - 1.0
+    yn = ((pixels // width).astype(dtype) + 0.5) * (2.0 / height) - 1.0
     # One gather of each pixel's face row (12 clip coordinates), not faces then vertices.
-    corners = clip[mesh.faces].reshape(n_faces, 12)[jnp.maximum(face, 0)]  # (P, 12): corner i at 4i
+    corners = clip[faces].reshape(n_faces, 12)[jnp.maximum(face, 0)]  # (N, 12): corner i at 4i
     # The plane point that projects to (xn, yn): sum b_i (X_i - xn W_i) = sum b_i (Y_i - yn W_i) = 0,
     # so b = u x v; written out (no batched cross / sum: see `_math.dot3`).
     u = [corners[:, 4 * i] - xn * corners[:, 4 * i + 3] for i in range(3)]
     v = [corners[:, 4 * i + 1] - yn * corners[:, 4 * i + 3] for i in range(3)]
     b = [u[(i + 1) % 3] * v[(i + 2) % 3] - u[(i + 2) % 3] * v[(i + 1) % 3] for i in range(3)]
     s = b[0] + b[1] + b[2]
-    good = covered & (s != 0)
+    good = (face >= 0) & (s != 0)
     inv_s = jnp.where(good, 1.0 / jnp.where(good, s, 1.0), 0.0)
-    bary = jnp.stack([bi * inv_s for bi in b], axis=-1)
-
-    def image(x):  # GL rows go bottom-up; images top-down
-        return jnp.flip(x.reshape((height, width) + x.shape[1:]), axis=0)
-
-    return Fragments(
-        triangle=image(face),
-        barycentric=image(bary),
-        depth=image(zbuf),
-        front_facing=image(front),
-        coverage=image(covered),
-    )
+    return jnp.stack([bi * inv_s for bi in b], axis=-1)

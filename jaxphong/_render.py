@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._raster import Fragments, rasterize
+from ._raster import Fragments, barycentrics, rasterize, visibility
 from ._scene import Scene
 from ._shading import Surface, shade_surface, shade_surface_both, surface
 
@@ -55,13 +55,19 @@ def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
     Built once per (size, clamp, spot_edge_deg), so that the branch is the same function
     at every call: JAX then reuses its trace and compilation when `render` runs eagerly.
     """
-    def branch(scene, fragments, order, n_covered):
+    def branch(scene, vis, order, n_covered):
         n_pix = order.shape[0]
-        pixels = order[:size]
-        picked = jax.tree.map(lambda x: x.reshape((n_pix,) + x.shape[2:])[pixels][:, None], fragments)
+        pixels = order[:size]  # OpenGL row order
+        column = lambda x: x[pixels][:, None]
+        picked = Fragments(
+            triangle=column(vis.face),
+            barycentric=barycentrics(vis, scene.mesh.faces, pixels, scene.width, scene.height)[:, None],
+            depth=column(vis.depth), front_facing=column(vis.front_facing), coverage=column(vis.coverage))
         colour = shade_scene(scene, scene_surface(scene, picked), clamp=clamp,
                              spot_edge_deg=spot_edge_deg)[:, 0]
-        target = jnp.where(jnp.arange(size) < n_covered, pixels, n_pix)
+        # To image order (row 0 at the top); past the covered pixels, nothing.
+        row, col = pixels // scene.width, pixels % scene.width
+        target = jnp.where(jnp.arange(size) < n_covered, (scene.height - 1 - row) * scene.width + col, n_pix)
         empty = jnp.broadcast_to(jnp.asarray(scene.background, colour.dtype), (n_pix, 4))
         return empty.at[target].set(colour, mode="drop", unique_indices=True)
     return branch
@@ -75,24 +81,21 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     See `shade_surface` for `clamp` and `spot_edge_deg`.
 
     The image equals `shade_scene(scene, scene_surface(scene))`. In "phong" and "flat"
-    shading only covered pixels are lit: where they are at most a quarter of the image,
-    they are packed into a buffer that size (at 128x128, suzanne: 3.1 -> 2.3 ms; at
+    shading only covered pixels get barycentrics and are lit: where they are at most a
+    quarter of the image, they are packed into a buffer that size (at 128x128, suzanne: 3.1 -> 2.3 ms; at
     1024x1024: 160 -> 85 ms). It is a `lax.switch`; under `jax.vmap` both branches run.
     """
-    fragments = rasterize_scene(scene)
     if scene.shading == "gouraud":
         # Per-pixel work is an interpolation of vertex colours: cheaper than the packing.
-        return shade_scene(scene, scene_surface(scene, fragments), clamp=clamp,
-                           spot_edge_deg=spot_edge_deg)
-    h, w = fragments.shape
-    n_pix = h * w
-    covered = fragments.coverage.reshape(-1)
-    n_covered = jnp.sum(covered, dtype=jnp.int32)
-    # The covered pixels' flat indices first, in order.
-    slot = jnp.where(covered, jnp.cumsum(covered, dtype=jnp.int32) - 1, n_pix)
+        return shade_scene(scene, scene_surface(scene), clamp=clamp, spot_edge_deg=spot_edge_deg)
+    vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
+    n_pix = vis.coverage.shape[0]
+    n_covered = jnp.sum(vis.coverage, dtype=jnp.int32)
+    # The covered pixels' flat indices first, in order; only they get barycentrics.
+    slot = jnp.where(vis.coverage, jnp.cumsum(vis.coverage, dtype=jnp.int32) - 1, n_pix)
     order = jnp.zeros(n_pix, jnp.int32).at[slot].set(jnp.arange(n_pix, dtype=jnp.int32), mode="drop")
     sizes = sorted({-(-n_pix // d) for d in _SHADED_FRACTIONS})
     which = jnp.sum(jnp.asarray(sizes[:-1]) < n_covered, dtype=jnp.int32)
     branches = [_packed_shading(size, bool(clamp), float(spot_edge_deg)) for size in sizes]
-    image = jax.lax.switch(which, branches, scene, fragments, order, n_covered)
-    return image.reshape(h, w, 4)
+    image = jax.lax.switch(which, branches, scene, vis, order, n_covered)
+    return image.reshape(scene.height, scene.width, 4)
