@@ -17,12 +17,16 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def median_time(f, repeats: int, warmup: int = 2) -> tuple[float, float, list[float]]:
-    """(first-call seconds, median seconds of `repeats` further calls, all those times).
+def median_time(f, repeats: int, warmup: int = 2, min_seconds: float = 0.0,
+                max_repeats: int = 500) -> tuple[float, float, list[float]]:
+    """(first-call seconds, median seconds of the further timed calls, all those times).
 
     The first call is timed apart: for a jitted function it is compilation plus one run.
     Then `warmup` untimed calls: the first few warm calls of an XLA CPU executable run
-    up to 1.7x slower (suzanne 128: 5.2 ms falling to 3.0 ms over five calls).
+    up to 1.7x slower (suzanne 128: 5.2 ms falling to 3.0 ms over five calls). Then at
+    least `repeats` timed calls, and more until they add up to `min_seconds` (at most
+    `max_repeats`): on a shared machine the median of five 3 ms calls moves by ~20%
+    from run to run, the median of a second's worth by a few percent.
     """
     t = time.perf_counter()
     f()
@@ -30,11 +34,17 @@ def median_time(f, repeats: int, warmup: int = 2) -> tuple[float, float, list[fl
     for _ in range(warmup):
         f()
     times = []
-    for _ in range(repeats):
+    while len(times) < repeats or (sum(times) < min_seconds and len(times) < max_repeats):
         t = time.perf_counter()
         f()
         times.append(time.perf_counter() - t)
     return first, statistics.median(times), times
+
+
+def spread(times_s: list[float]) -> str:
+    """'p25-p75' of a list of seconds, in milliseconds: the figure beside a median."""
+    q = statistics.quantiles(times_s, n=4) if len(times_s) > 1 else [times_s[0]] * 3
+    return f"{1e3 * q[0]:.3g}-{1e3 * q[2]:.3g}"
 
 
 def cpu_model() -> str:

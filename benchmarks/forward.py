@@ -42,10 +42,11 @@ def grid(quick: bool) -> list[dict]:
     return cases
 
 
-def run_case(case: dict, repeats: int, timeout_s: float, save_image: str | None = None) -> dict:
+def run_case(case: dict, repeats: int, timeout_s: float, save_image: str | None = None,
+             min_seconds: float = 1.0) -> dict:
     """One jaxphong case in a fresh interpreter; its JSON, or an error row."""
     cmd = [sys.executable, "-m", "benchmarks.forward_case", case["mesh"], str(case["size"]), case["shading"],
-           "--repeats", str(repeats)] + (["--grad"] if case["grad"] else [])
+           "--repeats", str(repeats), "--min-seconds", str(min_seconds)] + (["--grad"] if case["grad"] else [])
     if save_image:
         cmd += ["--save-image", save_image]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")])))
@@ -75,6 +76,9 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
     from . import mesa_timing, scenes
 
     repeats = 3 if quick else 5
+    # Fast cases are timed for at least this long (the median of many calls): jaxphong's
+    # and Mesa's alike. jaxrenderer's calls take 0.4 s and more, so its repeats suffice.
+    min_seconds = 0.3 if quick else 1.0
     cap_s = 20 if quick else 60
     cases = grid(quick)
     rows = []
@@ -82,7 +86,7 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
     for i, case in enumerate(cases):
         # jaxphong's phong image goes to jaxrenderer's peer, which reports the silhouettes' IoU.
         image = _image_path(tmp, case) if case["shading"] == "phong" else None
-        row = run_case(case, repeats, 600 if quick else 1800, image)
+        row = run_case(case, repeats, 600 if quick else 1800, image, min_seconds)
         rows.append(row)
         # Kept as they come, so that a long run stopped part-way leaves its figures.
         write_csv(os.path.join(out_dir, "forward_partial.csv"), rows)
@@ -101,7 +105,7 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
             continue
         scene = scenes.render_scene(row["mesh"], row["size"], row["shading"], mesh=mesh(row["mesh"]))
         try:
-            row.update(mesa_timing.time_scene(scene, repeats))
+            row.update(mesa_timing.time_scene(scene, repeats, min_seconds))
             row["mesa_skipped"] = None
         except Exception as e:  # a GL error on one case must not end the run
             row["mesa_skipped"] = f"{type(e).__name__}: {e}"
@@ -151,12 +155,12 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
 
 
 FORWARD_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "covered_pixels", "repeats",
-                  "compile_s", "forward_ms", "forward_times_ms", "baseline_rss_mib", "baseline_peak_mib",
-                  "forward_peak_mib", "mesa_renderer", "mesa_first_ms", "mesa_ms", "mesa_times_ms",
+                  "compile_s", "forward_ms", "forward_n", "forward_iqr_ms", "baseline_rss_mib", "baseline_peak_mib",
+                  "forward_peak_mib", "mesa_renderer", "mesa_first_ms", "mesa_ms", "mesa_n", "mesa_iqr_ms",
                   "jaxphong_over_mesa", "mesa_skipped", "jaxrenderer_version", "jaxrenderer_cap_s",
                   "jaxrenderer_compile_s", "jaxrenderer_forward_ms", "jaxrenderer_over_jaxphong",
                   "jaxrenderer_coverage_iou", "jaxrenderer_skipped", "terms", "error")
-GRADIENT_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "repeats", "grad_compile_s", "grad_ms",
+GRADIENT_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "repeats", "grad_compile_s", "grad_ms", "grad_n", "grad_iqr_ms",
                    "grad_finite", "grad_peak_mib", "surface_compile_s", "surface_ms", "cached_grad_compile_s",
                    "cached_grad_ms", "shade_ms", "total_peak_mib", "forward_ms", "jaxrenderer_backward_ms",
                    "jaxrenderer_grad_finite", "jaxrenderer_grad_over_jaxphong", "jaxrenderer_skipped", "error")

@@ -1,6 +1,7 @@
 """One forward (and gradient) benchmark case of jaxphong, in a fresh process.
 
-    python -m benchmarks.forward_case MESH SIZE SHADING [--repeats 5] [--grad] [--save-image IMG.npy]
+    python -m benchmarks.forward_case MESH SIZE SHADING [--repeats 5] [--min-seconds 1] [--grad]
+        [--save-image IMG.npy]
 
 Prints one JSON object on its last stdout line. The driver (`benchmarks.forward`) runs
 every case in its own process so that `ru_maxrss` (the process's peak resident set, which
@@ -15,7 +16,9 @@ Measured, in this order (the peaks are read after each step, so each includes al
       (baseline_peak_mib = ru_maxrss then, baseline_rss_mib = resident set then);
   forward: `jp.jit(jp.render)` (equinox.filter_jit with jaxphong's XLA options, as the
       README shows): the first call (compile + one run) apart, two untimed warm-up calls,
-      then the median of `repeats` warm calls, each ended by `block_until_ready`; forward_peak_mib after;
+      then the median of at least `repeats` warm calls, and of as many as fill
+      `min_seconds` (forward_n of them; forward_iqr_ms their quartiles), each ended by
+      `block_until_ready`; forward_peak_mib after;
   with --grad:
     full gradient: `jp.jit(jax.grad(loss))`, loss = sum of squares of
         render(scene with material (kd, ks, shininess)) - target, w.r.t. (kd, ks,
@@ -48,7 +51,8 @@ def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
 
 
-def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_image: str | None = None) -> dict:
+def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_image: str | None = None,
+        min_seconds: float = 1.0) -> dict:
     t_start = time.perf_counter()
     import equinox as eqx
     import jax
@@ -57,7 +61,10 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
 
     import jaxphong as jp
     from benchmarks import scenes
-    from benchmarks.common import median_time
+    from benchmarks.common import median_time as timed, spread
+
+    def median_time(f, n):  # the same rule for every figure of the case
+        return timed(f, n, min_seconds=min_seconds)
 
     # jp.simplify, as `jaxphong render` does: the compiled renderer keeps only the terms
     # the scene's values use (here: no spot cone; attenuation and specular stay).
@@ -78,7 +85,7 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
 
     out["compile_s"], fwd, times = median_time(forward, repeats)
     out["forward_ms"] = 1e3 * fwd
-    out["forward_times_ms"] = [1e3 * t for t in times]
+    out["forward_n"], out["forward_iqr_ms"] = len(times), spread(times)
     out["forward_peak_mib"] = peak_mib()
     out["covered_pixels"] = int(np.asarray(image[..., 3] > 0).sum())
     if save_image:  # after the forward figures, so the peak above does not include it
@@ -103,8 +110,9 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
         nonlocal grads
         grads = jax.block_until_ready(g_full(guess, scene, target))
 
-    out["grad_compile_s"], g, _ = median_time(backward_full, repeats)
+    out["grad_compile_s"], g, times = median_time(backward_full, repeats)
     out["grad_ms"] = 1e3 * g
+    out["grad_n"], out["grad_iqr_ms"] = len(times), spread(times)
     out["grad_finite"] = bool(all(np.all(np.isfinite(np.asarray(x))) for x in grads))
     out["grad_peak_mib"] = peak_mib()
 
@@ -139,10 +147,12 @@ def main(argv=None) -> int:
     p.add_argument("size", type=int)
     p.add_argument("shading")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--min-seconds", type=float, default=1.0,
+                   help="time further warm calls until they add up to this (median of all)")
     p.add_argument("--grad", action="store_true")
     p.add_argument("--save-image", help="also write the rendered (H, W, 4) image here, .npy")
     a = p.parse_args(argv)
-    result = run(a.mesh, a.size, a.shading, a.repeats, a.grad, a.save_image)
+    result = run(a.mesh, a.size, a.shading, a.repeats, a.grad, a.save_image, a.min_seconds)
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 

@@ -27,9 +27,10 @@ def _mesa_gl():
     return mesa_gl
 
 
-def time_in_worker(data: dict, repeats: int) -> dict:
-    """Runs in the worker: first call apart, two untimed warm-up calls (as for jaxphong,
-    `common.median_time`), then the median of `repeats` warm calls."""
+def time_in_worker(data: dict, repeats: int, min_seconds: float = 0.0) -> dict:
+    """Runs in the worker: first call apart, two untimed warm-up calls, then at least
+    `repeats` warm calls and more until they add up to `min_seconds` (the rule of
+    `common.median_time`, restated here: this module must not import the package)."""
     mesa_gl = _mesa_gl()
     t = time.perf_counter()
     mesa_gl._render_data(data)
@@ -37,12 +38,13 @@ def time_in_worker(data: dict, repeats: int) -> dict:
     for _ in range(2):
         mesa_gl._render_data(data)
     times = []
-    for _ in range(repeats):
+    while len(times) < repeats or (sum(times) < min_seconds and len(times) < 500):
         t = time.perf_counter()
         mesa_gl._render_data(data)
         times.append(time.perf_counter() - t)
+    q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
     return {"mesa_first_ms": 1e3 * first, "mesa_ms": 1e3 * statistics.median(times),
-            "mesa_times_ms": [1e3 * x for x in times]}
+            "mesa_n": len(times), "mesa_iqr_ms": f"{1e3 * q[0]:.3g}-{1e3 * q[2]:.3g}"}
 
 
 def available() -> tuple[bool, str, str]:
@@ -55,7 +57,7 @@ def available() -> tuple[bool, str, str]:
     return ok, mesa_gl.why_unavailable(), mesa_gl.renderer_string()
 
 
-def time_scene(scene, repeats: int) -> dict:
+def time_scene(scene, repeats: int, min_seconds: float = 0.0) -> dict:
     """Time a jaxphong `Scene` drawn by Mesa (called in the driver; work done in the worker)."""
     mesa_gl = _mesa_gl()
-    return mesa_gl._worker().apply(time_in_worker, (mesa_gl.scene_data(scene), repeats))
+    return mesa_gl._worker().apply(time_in_worker, (mesa_gl.scene_data(scene), repeats, min_seconds))

@@ -80,14 +80,12 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     differentiable with respect to every array in the scene (visibility is held fixed).
     See `shade_surface` for `clamp` and `spot_edge_deg`.
 
-    The image equals `shade_scene(scene, scene_surface(scene))`. In "phong" and "flat"
-    shading only covered pixels get barycentrics and are lit: where they are at most a
-    quarter of the image, they are packed into a buffer that size (at 128x128, suzanne: 3.1 -> 2.3 ms; at
-    1024x1024: 160 -> 85 ms). It is a `lax.switch`; under `jax.vmap` both branches run.
+    The image equals `shade_scene(scene, scene_surface(scene))`, but only covered pixels
+    get barycentrics and are lit (in "gouraud" shading, interpolated): where they are at
+    most a quarter of the image, they are packed into a buffer that size (phong, suzanne:
+    3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a `lax.switch`; under
+    `jax.vmap` both branches run.
     """
-    if scene.shading == "gouraud":
-        # Per-pixel work is an interpolation of vertex colours: cheaper than the packing.
-        return shade_scene(scene, scene_surface(scene), clamp=clamp, spot_edge_deg=spot_edge_deg)
     vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = vis.coverage.shape[0]
     n_covered = jnp.sum(vis.coverage, dtype=jnp.int32)

@@ -177,8 +177,10 @@ def test_cached_fragments_gradient_equals_full_render():
         fragments, scene.mesh, scene.camera, set_params(scene, p).lights, set_params(scene, p).material,
         set_params(scene, p).light_model, shading=scene.shading, specular_model=scene.specular_model,
         background=scene.background)))(get_params(scene))
+    # `render` sums over its packed covered pixels, in another order: float32 rounding
+    # (3.7e-5 relative seen).
     for k in PARAMS:
-        np.testing.assert_allclose(np.asarray(full[k]), np.asarray(cached[k]), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(full[k]), np.asarray(cached[k]), rtol=1e-4, atol=1e-5)
 
 
 # ----------------------------------------------------------------------------- kinks

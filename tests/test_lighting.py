@@ -101,7 +101,8 @@ def test_spot_cone_edge_and_exponent(cutoff, exponent):
     scene = plane_scene(material, lights, {"ambient": [0, 0, 0, 1]})
     expected = expect(material, lights, {"ambient": [0, 0, 0, 1]})
     assert (expected[..., 0] == 0).mean() > 0.2 and (expected[..., 0] > 0).mean() > 0.05
-    check(scene, expected)
+    # x^30 multiplies float32's relative rounding of x by 30: 2.5e-6 seen at 0.95.
+    check(scene, expected, tol=2e-6 * max(1.0, exponent / 10))
 
 
 @pytest.mark.parametrize("local_viewer", [False, True])

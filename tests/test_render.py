@@ -86,9 +86,9 @@ def _whole(scene):  # every pixel lit: what `render` shortcuts
     return jp.shade_scene(scene, jp.scene_surface(scene))
 
 
-@pytest.mark.parametrize("shading, fovy", [("phong", 45.0), ("phong", 30.0), ("flat", 60.0)])
+@pytest.mark.parametrize("shading, fovy", [("phong", 45.0), ("phong", 30.0), ("flat", 60.0), ("gouraud", 45.0)])
 def test_render_shades_packed_covered_pixels_exactly_as_the_whole_image(shading, fovy):
-    # `render` lights only the covered pixels, packed into a quarter of the image where
+    # `render` shades only the covered pixels, packed into a quarter of the image where
     # they fit, else into all of it: coverage 15%, 34% and 8% at these fields of view.
     scene = _framed(shading, fovy)
     fraction = float(np.mean(np.asarray(jp.rasterize_scene(scene).coverage)))

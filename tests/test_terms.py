@@ -11,6 +11,19 @@ import scenes
 MATTE = {"ambient": [0.2, 0.2, 0.2, 1], "diffuse": [0.7, 0.4, 0.3, 1], "specular": [0, 0, 0, 1]}
 
 
+def _equations(jaxpr) -> int:
+    """Equations in a jaxpr, those of the jaxprs inside it (switch branches, loops) too."""
+    total = 0
+    for eqn in jaxpr.eqns:
+        total += 1
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    total += _equations(inner)
+    return total
+
+
 @pytest.mark.parametrize("lights,material,expected", [
     ("directional", None, jp.Terms(positional=False, attenuation=False, spot=False, specular=True)),
     ("point", None, jp.Terms(positional=True, attenuation=True, spot=False, specular=True)),
@@ -25,8 +38,8 @@ def test_simplify_reads_the_terms_off_the_values_and_renders_the_same(lights, ma
     full, cut = np.asarray(jax.jit(jp.render)(scene)), np.asarray(jax.jit(jp.render)(simple))
     np.testing.assert_allclose(cut, full, atol=2e-6)
     if expected != jp.Terms():  # less work: fewer operations in the compiled graph
-        count = lambda s: len(jax.make_jaxpr(jp.render)(s).jaxpr.eqns)
-        assert count(simple) < count(scene)
+        size = lambda s: _equations(jax.make_jaxpr(jp.render)(s).jaxpr)
+        assert size(simple) < size(scene)
 
 
 def test_dropping_a_term_the_values_use_changes_the_image():
