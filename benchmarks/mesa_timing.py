@@ -1,6 +1,6 @@
 """Mesa llvmpipe timing, run inside `tests/mesa_gl.py`'s worker process.
 
-This module imports only NumPy, time and mesa_gl (never JAX): the worker must keep
+This module imports only mesa_gl (with NumPy) and `common` (never JAX): the worker must keep
 Mesa's LLVM apart from XLA's. The scene's arrays travel to the worker once per case
 (`mesa_gl.scene_data`); the worker then times `mesa_gl._render_data` — the very drawing
 code the conformance tests compare against — so the figure is what one image costs a
@@ -13,9 +13,9 @@ The first call (context start, shader compilation, llvmpipe's JIT) is reported a
 from __future__ import annotations
 
 import os
-import statistics
 import sys
-import time
+
+from .common import median_time, spread
 
 _TESTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests")
 
@@ -28,23 +28,13 @@ def _mesa_gl():
 
 
 def time_in_worker(data: dict, repeats: int, min_seconds: float = 0.0) -> dict:
-    """Runs in the worker: first call apart, two untimed warm-up calls, then at least
-    `repeats` warm calls and more until they add up to `min_seconds` (the rule of
-    `common.median_time`, restated here: this module must not import the package)."""
+    """Runs in the worker: the timing rule of jaxphong's figures (`common.median_time`:
+    first call apart, two untimed warm-up calls, then at least `repeats` warm calls and
+    more until they add up to `min_seconds`)."""
     mesa_gl = _mesa_gl()
-    t = time.perf_counter()
-    mesa_gl._render_data(data)
-    first = time.perf_counter() - t
-    for _ in range(2):
-        mesa_gl._render_data(data)
-    times = []
-    while len(times) < repeats or (sum(times) < min_seconds and len(times) < 500):
-        t = time.perf_counter()
-        mesa_gl._render_data(data)
-        times.append(time.perf_counter() - t)
-    q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
-    return {"mesa_first_ms": 1e3 * first, "mesa_ms": 1e3 * statistics.median(times),
-            "mesa_n": len(times), "mesa_iqr_ms": f"{1e3 * q[0]:.3g}-{1e3 * q[2]:.3g}"}
+    first, median, times = median_time(lambda: mesa_gl._render_data(data), repeats, min_seconds=min_seconds)
+    return {"mesa_first_ms": 1e3 * first, "mesa_ms": 1e3 * median,
+            "mesa_n": len(times), "mesa_iqr_ms": spread(times)}
 
 
 def available() -> tuple[bool, str, str]:

@@ -166,6 +166,17 @@ def _setup(xs, ys, zs, ok, width, height):
     return tab, ok, ccw
 
 
+def packed_indices(mask: Bool[Array, " N"]) -> tuple[Int[Array, " N"], Int[Array, ""]]:
+    """(indices of the true entries of `mask`, in order, then zeros; how many are true).
+
+    A cumulative sum and one scatter: the static-shape `jnp.nonzero(mask, size=N)`.
+    """
+    n = mask.shape[0]
+    slot = jnp.where(mask, jnp.cumsum(mask, dtype=jnp.int32) - 1, n)
+    order = jnp.zeros(n, jnp.int32).at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+    return order, jnp.sum(mask, dtype=jnp.int32)
+
+
 def _to_fixed(v):
     """Pixels -> integer 1/256 pixel units (exact for snapped, in-band values)."""
     return jnp.round(jnp.clip(v, -2 * _GUARD_BAND, 2 * _GUARD_BAND) * _SUBPIXEL).astype(jnp.int32)
@@ -375,11 +386,8 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
     # consecutive packed triangles, found from a window of their ends with a scatter and
     # a cumulative sum, where a binary search over all ends was a loop of ~18 steps in
     # each step (bunny at 1024x1024: 115 -> 101 ms).
-    active = count > 0
-    rank = jnp.cumsum(active.astype(jnp.int32)) - 1
-    slot = jnp.where(active, rank, n_sub)
-    packed = jnp.zeros(n_sub, jnp.int32).at[slot].set(jnp.arange(n_sub, dtype=jnp.int32), mode="drop")
-    packed_count = jnp.where(jnp.arange(n_sub) <= rank[-1], count[packed], 0)
+    packed, n_active = packed_indices(count > 0)
+    packed_count = jnp.where(jnp.arange(n_sub) < n_active, count[packed], 0)
     packed_ends = jnp.cumsum(packed_count)
     packed_starts = packed_ends - packed_count
     total = packed_ends[-1]

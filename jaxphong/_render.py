@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._raster import Fragments, barycentrics, rasterize, visibility
+from ._raster import Fragments, barycentrics, packed_indices, rasterize, visibility
 from ._scene import Scene
 from ._shading import Surface, shade_surface, shade_surface_both, surface
 
@@ -88,10 +88,8 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     """
     vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = vis.coverage.shape[0]
-    n_covered = jnp.sum(vis.coverage, dtype=jnp.int32)
     # The covered pixels' flat indices first, in order; only they get barycentrics.
-    slot = jnp.where(vis.coverage, jnp.cumsum(vis.coverage, dtype=jnp.int32) - 1, n_pix)
-    order = jnp.zeros(n_pix, jnp.int32).at[slot].set(jnp.arange(n_pix, dtype=jnp.int32), mode="drop")
+    order, n_covered = packed_indices(vis.coverage)
     sizes = sorted({-(-n_pix // d) for d in _SHADED_FRACTIONS})
     which = jnp.sum(jnp.asarray(sizes[:-1]) < n_covered, dtype=jnp.int32)
     branches = [_packed_shading(size, bool(clamp), float(spot_edge_deg)) for size in sizes]
