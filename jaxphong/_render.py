@@ -45,7 +45,10 @@ def shade_scene_both(scene: Scene, surf: Surface, *, spot_edge_deg: float = 0.0)
 # when they fit (a mesh framed in view covers ~15-25% of it), else into the whole image.
 # Each size is a branch of a `lax.switch`, compiled: more sizes would fit better and
 # compile longer (~0.8 s a size for the forward pass, ~1.6 s for its gradient, suzanne).
+# Below 128x128 the quarter buffer saves microseconds and costs that compilation, so small
+# images get the whole-image buffer alone (no switch).
 _SHADED_FRACTIONS = (4, 1)
+_PACK_MIN_PIXELS = 128 * 128
 
 
 @functools.cache
@@ -82,15 +85,16 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
 
     The image equals `shade_scene(scene, scene_surface(scene))`, but only covered pixels
     get barycentrics and are lit (in "gouraud" shading, interpolated): where they are at
-    most a quarter of the image, they are packed into a buffer that size (phong, suzanne:
-    3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a `lax.switch`; under
-    `jax.vmap` both branches run.
+    most a quarter of an image of 128x128 or more, they are packed into a buffer that size
+    (phong, suzanne: 3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a
+    `lax.switch`; under `jax.vmap` both branches run.
     """
     vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = vis.coverage.shape[0]
     # The covered pixels' flat indices first, in order; only they get barycentrics.
     order, n_covered = packed_indices(vis.coverage)
-    sizes = sorted({-(-n_pix // d) for d in _SHADED_FRACTIONS})
+    fractions = _SHADED_FRACTIONS if n_pix >= _PACK_MIN_PIXELS else (1,)
+    sizes = sorted({-(-n_pix // d) for d in fractions})
     which = jnp.sum(jnp.asarray(sizes[:-1]) < n_covered, dtype=jnp.int32)
     branches = [_packed_shading(size, bool(clamp), float(spot_edge_deg)) for size in sizes]
     image = jax.lax.switch(which, branches, scene, vis, order, n_covered)

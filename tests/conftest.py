@@ -23,3 +23,28 @@ def mesa():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+# Every XLA CPU executable keeps its LLVM-JIT memory mappings while JAX caches it (a render
+# ~1,200, a fit ~850). One pytest worker compiles hundreds, and past Linux's
+# vm.max_map_count (65,530 here) XLA's next compilation fails and the worker segfaults
+# (CI: "worker 'gw0' crashed" at the suite's last test). Clearing the caches returns the
+# mappings; doing it only near the limit keeps the reuse of compilations between tests.
+_MAPS = "/proc/self/maps"
+_MAPS_CLEAR_AT = 30_000
+
+
+def _mappings() -> int:
+    with open(_MAPS) as f:
+        return sum(1 for _ in f)
+
+
+@pytest.fixture(autouse=True)
+def _bounded_jit_mappings():
+    yield
+    if os.path.exists(_MAPS) and _mappings() > _MAPS_CLEAR_AT:
+        import gc
+
+        import jax
+        jax.clear_caches()
+        gc.collect()

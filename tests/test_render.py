@@ -78,7 +78,9 @@ def test_light_at_a_vertex_and_zero_attenuation_denominator():
 
 
 def _framed(shading, fovy):
-    scene = scenes.make("spot", "point", shading, size=(40, 32))
+    # At least 128x128 pixels: smaller images are shaded whole, never packed to a quarter.
+    scene = scenes.make("spot", "point", shading, size=(160, 128))
+    assert scene.width * scene.height >= jp._render._PACK_MIN_PIXELS
     return scene.replace(camera=eqx.tree_at(lambda c: c.fovy_deg, scene.camera, jnp.asarray(fovy)))
 
 
