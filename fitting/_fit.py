@@ -230,7 +230,9 @@ def _step(solver, problem, u, state):
     done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
     result = optx.RESULTS.where(jnp.all(jnp.isfinite(new_u)), result, optx.RESULTS.nonfinite)
     r = problem.residuals(new_u)
-    return new_u, new_state, done, result, jnp.sum(r * r)
+    # Whether the solver kept u (a rejected step), computed here: an eager comparison
+    # after the call would be one more dispatch and host sync per step.
+    return new_u, new_state, done, result, jnp.sum(r * r), jnp.array_equal(new_u, u)
 
 
 @jp.filter_jit
@@ -317,10 +319,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     rejected = 0
     try:
         while steps < max_steps:
-            new_u, state, done, result, loss = _step(opt, problem, u, state)
+            new_u, state, done, result, loss, kept = _step(opt, problem, u, state)
             steps += 1
             loss = float(loss)
-            rejected = rejected + 1 if bool(jnp.array_equal(new_u, u)) else 0
+            rejected = rejected + 1 if bool(kept) else 0
             if rejected >= 2 and best_loss <= rounding_floor and result == optx.RESULTS.successful:
                 status, message = "converged", "converged (to float rounding: further steps are rejected)"
                 break
