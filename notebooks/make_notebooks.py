@@ -18,7 +18,6 @@ recover the diffuse colour k_d, the specular colour k_s and the shininess with
 Levenberg-Marquardt (optimistix). The renderer reproduces OpenGL's fixed-function lighting,
 so a target rendered by OpenGL itself could be fitted the same way."""),
     ("code", """import equinox as eqx
-import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
@@ -30,7 +29,7 @@ import jaxphong as jp"""),
 The shipped example scene: a point light with attenuation, a local viewer, Phong
 (per-pixel) shading. We render it at 128x128 to keep the notebook quick."""),
     ("code", """truth = jp.load_scene(jp.example_path("spot.json")).replace(width=128, height=128)
-target = np.asarray(jax.jit(jp.render)(truth))
+target = np.asarray(jp.jit(jp.render)(truth))
 print("true k_d", np.asarray(truth.material.diffuse[:3]), "k_s", np.asarray(truth.material.specular[:3]),
       "shininess", float(truth.material.shininess))"""),
     ("md", """## A poor initial guess
@@ -40,7 +39,7 @@ highlight."""),
     ("code", """guess_material = eqx.tree_at(lambda m: (m.diffuse, m.specular, m.shininess), truth.material,
                              (jnp.array([0.3, 0.6, 0.5, 1.0]), jnp.array([0.15, 0.15, 0.15, 1.0]), jnp.asarray(10.0)))
 guess = truth.replace(material=guess_material)
-initial = np.asarray(jax.jit(jp.render)(guess))"""),
+initial = np.asarray(jp.jit(jp.render)(guess))"""),
     ("md", """## Fit
 
 `fitting.fit` rasterises once per target and only re-shades at every step. Parameters are
@@ -55,7 +54,7 @@ print("not determined by the image:", result.unidentified or "nothing")"""),
 np.testing.assert_allclose(result.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-3)
 np.testing.assert_allclose(result.params["material.shininess"], [float(truth.material.shininess)], rtol=1e-3)"""),
     ("md", "## Compare"),
-    ("code", """fitted = np.asarray(jax.jit(jp.render)(result.scenes[0]))
+    ("code", """fitted = np.asarray(jp.jit(jp.render)(result.scenes[0]))
 panels = {"target": target, "initial guess": initial, "fit": fitted,
           "|fit - target| x 1000": np.clip(np.abs(fitted - target) * 1000, 0, 1)}
 fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
