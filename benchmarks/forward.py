@@ -68,7 +68,7 @@ def run(quick: bool, out_dir: str, log=print) -> list[dict]:
         return _run(quick, out_dir, tmp, log)
 
 
-def _image_path(tmp: str, row: dict) -> str:
+def image_path(tmp: str, row: dict) -> str:
     return os.path.join(tmp, f"jaxphong_{row['mesh']}_{row['size']}_{row['shading']}.npy")
 
 
@@ -85,7 +85,7 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
     t0 = time.perf_counter()
     for i, case in enumerate(cases):
         # jaxphong's phong image goes to jaxrenderer's peer, which reports the silhouettes' IoU.
-        image = _image_path(tmp, case) if case["shading"] == "phong" else None
+        image = image_path(tmp, case) if case["shading"] == "phong" else None
         row = run_case(case, repeats, 600 if quick else 1800, image, min_seconds)
         rows.append(row)
         # Kept as they come, so that a long run stopped part-way leaves its figures.
@@ -115,8 +115,6 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
     # jaxrenderer on the phong cases, smallest first, within its time cap.
     over_cap = []  # (triangles, pixels) of cases already over the cap
     peer_dir = os.path.join(out_dir, "peers")
-    takes_reference = "--reference" in open(peer_runner.paths("jaxrenderer")[1]).read() \
-        if os.path.exists(peer_runner.paths("jaxrenderer")[1]) else False
     for row in rows:
         if row["shading"] != "phong":
             row["jaxrenderer_skipped"] = "not run: jaxrenderer is compared on phong shading"
@@ -129,29 +127,41 @@ def _run(quick: bool, out_dir: str, tmp: str, log) -> list[dict]:
             row["jaxrenderer_skipped"] = (f"not run: a smaller case ({bigger[0][0]} triangles, "
                                           f"{bigger[0][1]} pixels) was already over the {cap_s} s cap")
             continue
-        scene = scenes.render_scene(row["mesh"], row["size"], "phong", mesh=mesh(row["mesh"]))
-        npz = os.path.join(tmp, f"{row['mesh']}_{row['size']}.npz")
-        scenes.export_npz(scene, npz)
-        args = ["render", npz, "--cap-s", str(cap_s), "--repeats", str(repeats)]
-        if row.get("grad_ms") is not None:
-            args.append("--grad")
-        if takes_reference and os.path.exists(_image_path(tmp, row)):
-            args += ["--reference", _image_path(tmp, row)]
-        label = f"jaxrenderer_{row['mesh']}_{row['size']}_phong"
-        res = peer_runner.run_peer("jaxrenderer", args, os.path.join(tmp, label + ".json"),
-                                   timeout_s=4 * cap_s + 180, copy_dir=peer_dir, label=label)
-        row["jaxrenderer_skipped"] = res.get("skipped")
-        row["jaxrenderer_version"] = res.get("version")
-        row["jaxrenderer_cap_s"] = res.get("cap_s", cap_s)
-        for k in ("compile_s", "forward_ms", "backward_ms", "grad_finite", "coverage_iou"):
-            row[f"jaxrenderer_{k}"] = res.get(k)
+        res = jaxrenderer_row(row, tmp, cap_s, repeats, peer_dir, mesh=mesh(row["mesh"]))
         if res.get("skipped") and peer_runner.SETUP_HINT not in res["skipped"] and res.get("forward_ms") is None:
             over_cap.append((tris, row["pixels"]))
-        row["jaxrenderer_over_jaxphong"] = ratio(res.get("forward_ms"), row.get("forward_ms"))
-        row["jaxrenderer_grad_over_jaxphong"] = ratio(res.get("backward_ms"), row.get("grad_ms"))
         log(f"  jaxrenderer {row['mesh']} {row['size']}: "
             + (res.get("skipped") or f"{fmt(res.get('forward_ms'))} ms") + f"  ({time.perf_counter() - t0:.0f} s)")
     return rows
+
+
+def jaxrenderer_row(row: dict, tmp: str, cap_s: float, repeats: int, peer_dir: str | None, mesh=None) -> dict:
+    """Run jaxrenderer's peer on `row`'s phong scene and put its figures in `row`.
+
+    The scene is exported from the same `scenes.render_scene` jaxphong rendered; with the
+    gradient when `row` has jaxphong's, and jaxphong's image (`image_path`, if saved) as
+    the reference for the silhouettes' IoU. Returns the peer's raw result."""
+    from . import scenes
+
+    scene = scenes.render_scene(row["mesh"], row["size"], "phong", mesh=mesh)
+    npz = os.path.join(tmp, f"{row['mesh']}_{row['size']}.npz")
+    scenes.export_npz(scene, npz)
+    args = ["render", npz, "--cap-s", str(cap_s), "--repeats", str(repeats)]
+    if row.get("grad_ms") is not None:
+        args.append("--grad")
+    if os.path.exists(image_path(tmp, row)):
+        args += ["--reference", image_path(tmp, row)]
+    label = f"jaxrenderer_{row['mesh']}_{row['size']}_phong"
+    res = peer_runner.run_peer("jaxrenderer", args, os.path.join(tmp, label + ".json"),
+                               timeout_s=4 * cap_s + 180, copy_dir=peer_dir, label=label)
+    row["jaxrenderer_skipped"] = res.get("skipped")
+    row["jaxrenderer_version"] = res.get("version")
+    row["jaxrenderer_cap_s"] = res.get("cap_s", cap_s)
+    for k in ("compile_s", "forward_ms", "backward_ms", "grad_finite", "coverage_iou"):
+        row[f"jaxrenderer_{k}"] = res.get(k)
+    row["jaxrenderer_over_jaxphong"] = ratio(res.get("forward_ms"), row.get("forward_ms"))
+    row["jaxrenderer_grad_over_jaxphong"] = ratio(res.get("backward_ms"), row.get("grad_ms"))
+    return res
 
 
 FORWARD_FIELDS = ("mesh", "triangles", "size", "pixels", "shading", "covered_pixels", "repeats",

@@ -33,6 +33,7 @@ Measured, in this order (the peaks are read after each step, so each includes al
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import resource
 import sys
@@ -61,10 +62,9 @@ def run(mesh_name: str, size: int, shading: str, repeats: int, grad: bool, save_
 
     import jaxphong as jp
     from benchmarks import scenes
-    from benchmarks.common import median_time as timed, spread
+    from benchmarks.common import median_time, spread
 
-    def median_time(f, n):  # the same rule for every figure of the case
-        return timed(f, n, min_seconds=min_seconds)
+    median_time = functools.partial(median_time, min_seconds=min_seconds)  # one rule for every figure
 
     # jp.simplify, as `jaxphong render` does: the compiled renderer keeps only the terms
     # the scene's values use (here: no spot cone; attenuation and specular stay).

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 
-from . import forward, peer_runner, scenes
+from . import forward
 
 
 def main(argv=None) -> int:
@@ -27,15 +26,9 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="jaxphong-side-")
     for case in a.cases:
         mesh, size = case.split(":")[0], int(case.split(":")[1])
-        image = os.path.join(tmp, f"{mesh}_{size}.npy")
-        row = forward.run_case({"mesh": mesh, "size": size, "shading": "phong", "grad": True}, 5, 900, image, 1.0)
-        npz = os.path.join(tmp, f"{mesh}_{size}.npz")
-        scenes.export_npz(scenes.render_scene(mesh, size, "phong"), npz)
-        res = peer_runner.run_peer("jaxrenderer", ["render", npz, "--cap-s", "60", "--repeats", "5", "--grad",
-                                                   "--reference", image],
-                                   os.path.join(tmp, f"jaxrenderer_{mesh}_{size}.json"), timeout_s=420,
-                                   copy_dir=None, label=f"jaxrenderer_{mesh}_{size}")
-        ratio = lambda a, b: a / b if a and b else None
+        case = {"mesh": mesh, "size": size, "shading": "phong", "grad": True}
+        row = forward.run_case(case, 5, 900, forward.image_path(tmp, case), 1.0)
+        res = forward.jaxrenderer_row(row, tmp, 60, 5, None)
         print(json.dumps({
             "case": f"{mesh} {size}x{size} phong", "error": row.get("error"),
             "jaxphong_forward_ms": row.get("forward_ms"), "forward_n": row.get("forward_n"),
@@ -44,8 +37,8 @@ def main(argv=None) -> int:
             "grad_compile_s": row.get("grad_compile_s"),
             "jaxrenderer_forward_ms": res.get("forward_ms"), "jaxrenderer_backward_ms": res.get("backward_ms"),
             "jaxrenderer_coverage_iou": res.get("coverage_iou"), "jaxrenderer_skipped": res.get("skipped"),
-            "forward_ratio": ratio(res.get("forward_ms"), row.get("forward_ms")),
-            "grad_ratio": ratio(res.get("backward_ms"), row.get("grad_ms"))}), flush=True)
+            "forward_ratio": row["jaxrenderer_over_jaxphong"],
+            "grad_ratio": row["jaxrenderer_grad_over_jaxphong"]}), flush=True)
     return 0
 
 
