@@ -12,9 +12,11 @@ Problems (targets are jaxphong's own renders of the true scene, so a perfect fit
          DIFFUSE_INIT, LM; the peers fit the same scene exported with `scenes.export_npz`.
 
 Timed (`FitResult.seconds`: the solve loop, after `fitting.fit` has compiled and run one
-warm-up step; `compile_seconds` reported apart; each fit includes its own rasterisation
-of the target, which `fitting.fit` does before the loop, outside `seconds`): median over
-repeats of the whole fit; per-step time = seconds / steps. Error: max over parameter
+warm-up step; `compile_seconds` reported apart): median over repeats of the solve;
+per-step time = seconds / steps. Outside `seconds`, and recorded apart for the solver
+rows (`setup_s`, `report_s`: medians over the warm repeats): building the problem, which
+rasterises each target's visibility once, and the identifiability report after the loop.
+The Adam baseline and the peers are timed the same way: their loops only. Error: max over parameter
 components of |estimate - truth| / |truth| (the diffuse fit: max |kd - truth|, the
 peers' measure).
 
@@ -98,6 +100,10 @@ def solver_rows(name: str, free: str, truths, guesses, targets, repeats: int, ad
                      "seconds_all": " ".join(f"{x.seconds:.4f}" for x in results),
                      "per_step_ms": 1e3 * statistics.median(x.seconds / max(x.steps, 1) for x in results),
                      "compile_s": results[0].compile_seconds, "repeats": n,
+                     # The rest of each warm call: the problem (visibility, tracing) before
+                     # the loop, the identifiability report after it.
+                     "setup_s": statistics.median(x.setup_seconds for x in results[1:] or results),
+                     "report_s": statistics.median(x.report_seconds for x in results[1:] or results),
                      "max_rel_err": max_rel_err(estimate_vector(free, truths[0], r), true),
                      "rmse": r.rmse})
         log(f"  {name} {solver}: {r.status}, {r.steps} steps, {rows[-1]['seconds']:.3f} s, "

@@ -174,7 +174,7 @@ class FitResult:
     message: a human-readable reason.
     steps: solver steps taken.
     seconds: wall time of the solve, after compilation.
-    compile_seconds: wall time of compiling (and one warm-up evaluation).
+    compile_seconds: wall time of compiling the solver's step (and one warm-up evaluation).
     rmse: root mean square residual over fitted pixel channels, at the result.
     n_residuals: how many pixel channels the residual has.
     initial_rmse: the same at the initial guess.
@@ -188,6 +188,10 @@ class FitResult:
         parameter pinned at a bound of its range.
     scenes: the fitted scenes, one per target.
     selection: with free="auto", one entry per model tried (see `fitting.select_model`).
+    setup_seconds: wall time of building the problem before that: resolving the free
+        parameters and each target's visibility (compiled and run once).
+    report_seconds: wall time after the solve: the identifiability Jacobian and warnings.
+        A fit's whole wall time is setup + compile + seconds + report.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -207,6 +211,8 @@ class FitResult:
     warnings: list
     scenes: list
     selection: list = dataclasses.field(default_factory=list)
+    setup_seconds: float = 0.0
+    report_seconds: float = 0.0
 
     @property
     def converged(self) -> bool:
@@ -233,6 +239,11 @@ def _step(solver, problem, u, state):
     # Whether the solver kept u (a rejected step), computed here: an eager comparison
     # after the call would be one more dispatch and host sync per step.
     return new_u, new_state, done, result, jnp.sum(r * r), jnp.array_equal(new_u, u)
+
+
+@eqx.filter_jit  # only ever traced, by jax.eval_shape (which refuses compiler options)
+def _residuals(problem, u):
+    return problem.residuals(u)
 
 
 @jp.filter_jit
@@ -296,10 +307,15 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                                noise=noise, simplify=simplify, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
+    start = time.perf_counter()
     problem = _problem(scenes, targets, free, masks, weights, simplify)
     opt = make_solver(solver, rtol, atol, learning_rate)
     u0 = problem.initial()
-    f_struct = jax.eval_shape(lambda: _solver_fn(opt, problem)(u0, None)[0])
+    # The solver's output shape, from a traced function JAX caches (a fresh lambda here
+    # was re-traced on every fit: ~60 ms of a warm 0.27 s fit at 256x256).
+    r_struct = jax.eval_shape(_residuals, problem, u0)
+    f_struct = jax.ShapeDtypeStruct((), r_struct.dtype) if isinstance(opt, optx.AbstractMinimiser) else r_struct
+    setup_seconds = time.perf_counter() - start
 
     start = time.perf_counter()
     warm = _init(opt, problem, u0, f_struct)
@@ -343,6 +359,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {steps} steps"
     seconds = time.perf_counter() - start
+    start = time.perf_counter()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
     values = problem.natural(best_u)
@@ -350,13 +367,15 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     report = identifiability(problem, values, best_loss, n_res)
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
+    fitted = [problem.scene_with(t, values) for t in problem.targets]
+    report_seconds = time.perf_counter() - start
     return FitResult(
         status=status, message=message, steps=steps, seconds=seconds,
         compile_seconds=compile_seconds,
         rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
-        warnings=warnings, scenes=[problem.scene_with(t, values) for t in problem.targets],
+        warnings=warnings, scenes=fitted, setup_seconds=setup_seconds, report_seconds=report_seconds,
     )
 
 
@@ -400,6 +419,8 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
     fine.steps += coarse.steps
     fine.seconds += coarse.seconds
     fine.compile_seconds += coarse.compile_seconds
+    fine.setup_seconds += coarse.setup_seconds
+    fine.report_seconds += coarse.report_seconds
     fine.initial_rmse = fit_rmse_at(scenes, targets, free, masks, weights)
     fine.message += f" (after {coarse.steps} steps at {small_scenes[0].width}x{small_scenes[0].height}, {coarse.status})"
     return fine

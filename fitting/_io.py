@@ -79,6 +79,8 @@ def result_to_dict(result: FitResult, scene_paths=None) -> dict:
         "steps": result.steps,
         "seconds": result.seconds,
         "compile_seconds": result.compile_seconds,
+        "setup_seconds": result.setup_seconds,
+        "report_seconds": result.report_seconds,
         "rmse": result.rmse,
         "initial_rmse": result.initial_rmse,
         "params": result.params,

@@ -1,5 +1,7 @@
 """Recovering materials and attenuation from images (issue 4)."""
 
+import time
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -37,9 +39,11 @@ def rel(a, b):
 def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     truth = truth_scene(shading)
     target = np.asarray(jax.jit(jp.render)(truth))
-    moves = []
-    result = fitting.fit(perturbed(truth), target, "kd,ks,shininess",
+    moves, guess = [], perturbed(truth)
+    wall = time.perf_counter()
+    result = fitting.fit(guess, target, "kd,ks,shininess",
                          callback=lambda step, loss, move, params: moves.append(move))
+    wall = time.perf_counter() - wall
     assert result.status == "converged", result.message
     # At the float rounding floor LM rejects every step; the fit stops after two of them
     # (the final one ends the loop before the callback) instead of waiting for the trust
@@ -52,6 +56,10 @@ def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     assert result.unidentified == []
     assert result.rmse < 1e-4 < result.initial_rmse
     assert result.compile_seconds > 0 and result.seconds > 0 and result.steps > 0
+    # The parts account for the fit's wall time (argument checks aside).
+    parts = result.setup_seconds + result.compile_seconds + result.seconds + result.report_seconds
+    assert result.setup_seconds > 0 and result.report_seconds > 0
+    assert 0.9 * wall <= parts <= wall, (parts, wall)
 
 
 def test_eight_bit_png_targets(tmp_path):
