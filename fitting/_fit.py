@@ -242,8 +242,8 @@ def _step(solver, problem, u, state):
 
 
 @eqx.filter_jit  # only ever traced, by jax.eval_shape (which refuses compiler options)
-def _residuals(problem, u):
-    return problem.residuals(u)
+def _solver_value(solver, problem, u):
+    return _solver_fn(solver, problem)(u, None)[0]
 
 
 @jp.filter_jit
@@ -313,8 +313,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     u0 = problem.initial()
     # The solver's output shape, from a traced function JAX caches (a fresh lambda here
     # was re-traced on every fit: ~60 ms of a warm 0.27 s fit at 256x256).
-    r_struct = jax.eval_shape(_residuals, problem, u0)
-    f_struct = jax.ShapeDtypeStruct((), r_struct.dtype) if isinstance(opt, optx.AbstractMinimiser) else r_struct
+    f_struct = jax.eval_shape(lambda u: _solver_value(opt, problem, u), u0)
     setup_seconds = time.perf_counter() - start
 
     start = time.perf_counter()
