@@ -23,22 +23,22 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("cases", nargs="*", default=["suzanne:128", "suzanne:512"])
     a = p.parse_args(argv)
-    tmp = tempfile.mkdtemp(prefix="jaxphong-side-")
-    for case in a.cases:
-        mesh, size = case.split(":")[0], int(case.split(":")[1])
-        case = {"mesh": mesh, "size": size, "shading": "phong", "grad": True}
-        row = forward.run_case(case, 5, 900, forward.image_path(tmp, case), 1.0)
-        res = forward.jaxrenderer_row(row, tmp, 60, 5, None)
-        print(json.dumps({
-            "case": f"{mesh} {size}x{size} phong", "error": row.get("error"),
-            "jaxphong_forward_ms": row.get("forward_ms"), "forward_n": row.get("forward_n"),
-            "forward_iqr_ms": row.get("forward_iqr_ms"), "jaxphong_grad_ms": row.get("grad_ms"),
-            "grad_iqr_ms": row.get("grad_iqr_ms"), "compile_s": row.get("compile_s"),
-            "grad_compile_s": row.get("grad_compile_s"),
-            "jaxrenderer_forward_ms": res.get("forward_ms"), "jaxrenderer_backward_ms": res.get("backward_ms"),
-            "jaxrenderer_coverage_iou": res.get("coverage_iou"), "jaxrenderer_skipped": res.get("skipped"),
-            "forward_ratio": row["jaxrenderer_over_jaxphong"],
-            "grad_ratio": row["jaxrenderer_grad_over_jaxphong"]}), flush=True)
+    with tempfile.TemporaryDirectory(prefix="jaxphong-side-") as tmp:
+        for case in a.cases:
+            mesh, size = case.split(":")[0], int(case.split(":")[1])
+            case = {"mesh": mesh, "size": size, "shading": "phong", "grad": True}
+            row = forward.run_case(case, 5, 900, forward.image_path(tmp, case), 1.0)
+            res = forward.jaxrenderer_row(row, tmp, 60, 5, None)
+            print(json.dumps({
+                "case": f"{mesh} {size}x{size} phong", "error": row.get("error"),
+                "jaxphong_forward_ms": row.get("forward_ms"), "forward_n": row.get("forward_n"),
+                "forward_iqr_ms": row.get("forward_iqr_ms"), "jaxphong_grad_ms": row.get("grad_ms"),
+                "grad_iqr_ms": row.get("grad_iqr_ms"), "compile_s": row.get("compile_s"),
+                "grad_compile_s": row.get("grad_compile_s"),
+                "jaxrenderer_forward_ms": res.get("forward_ms"), "jaxrenderer_backward_ms": res.get("backward_ms"),
+                "jaxrenderer_coverage_iou": res.get("coverage_iou"), "jaxrenderer_skipped": res.get("skipped"),
+                "forward_ratio": row["jaxrenderer_over_jaxphong"],
+                "grad_ratio": row["jaxrenderer_grad_over_jaxphong"]}), flush=True)
     return 0
 
 
