@@ -11,8 +11,8 @@ Problems (targets are jaxphong's own renders of the true scene, so a perfect fit
   diffuse sphere: kd (RGB) of `scenes.diffuse_scene(256, subdivisions)` from
          DIFFUSE_INIT, LM; the peers fit the same scene exported with `scenes.export_npz`.
 
-Timed (`FitResult.seconds`: the solve loop, after `fitting.fit` has compiled and run one
-warm-up step; `compile_seconds` reported apart): median over repeats of the solve;
+Timed (`FitResult.seconds`: the solve loop, less any compilation in it; the first call's
+`compile_seconds` and `trace_seconds` recorded apart as compile_s, trace_s): median over repeats of the solve;
 per-step time = seconds / steps. Outside `seconds`, and recorded apart for the solver
 rows (`setup_s`, `report_s`: medians over the warm repeats): building the problem, which
 rasterises each target's visibility once, and the identifiability report after the loop.
@@ -99,7 +99,8 @@ def solver_rows(name: str, free: str, truths, guesses, targets, repeats: int, ad
                      "seconds": statistics.median(x.seconds for x in results),
                      "seconds_all": " ".join(f"{x.seconds:.4f}" for x in results),
                      "per_step_ms": 1e3 * statistics.median(x.seconds / max(x.steps, 1) for x in results),
-                     "compile_s": results[0].compile_seconds, "repeats": n,
+                     "compile_s": results[0].compile_seconds, "trace_s": results[0].trace_seconds,
+                     "repeats": n,
                      # The rest of each warm call: the problem (visibility, tracing) before
                      # the loop, the identifiability report after it.
                      "setup_s": statistics.median(x.setup_seconds for x in results[1:] or results),
@@ -206,7 +207,7 @@ def scaling_rows(log=print) -> list[dict]:
                      "covered_pixels": int((target[..., 3] > 0).sum()), "status": r.status, "steps": r.steps,
                      "seconds": statistics.median(x.seconds for x in results),
                      "per_step_ms": 1e3 * statistics.median(x.seconds / max(x.steps, 1) for x in results),
-                     "compile_s": results[0].compile_seconds})
+                     "compile_s": results[0].compile_seconds, "trace_s": results[0].trace_seconds})
         log(f"  per-step scaling {name}: {rows[-1]['per_step_ms']:.1f} ms/step")
     return rows
 
@@ -240,6 +241,7 @@ def diffuse_rows(subdivisions: int, repeats: int, out_dir: str, quick: bool, log
     rows = [{**base, "tool": "jaxphong", "version": jp.__version__, "optimiser": "fitting.fit lm",
              "learning_rate": None, "status": r.status, "iterations": r.steps, "seconds": seconds,
              "iteration_ms": 1e3 * per_step, "compile_s": results[0].compile_seconds,
+             "trace_s": results[0].trace_seconds,
              "iters_to_1e-2": seen.get(1e-2), "seconds_to_1e-2": seen.get(1e-2) and seen[1e-2] * per_step,
              "iters_to_1e-3": seen.get(1e-3), "seconds_to_1e-3": seen.get(1e-3) and seen[1e-3] * per_step,
              "final_error": err, "forward_ms": 1e3 * forward_s, "skipped": None,

@@ -22,6 +22,7 @@ import optax
 import optimistix as optx
 
 import jaxphong as jp
+from jaxphong._render import surface_at, visibility_stage
 
 from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
 
@@ -58,18 +59,31 @@ def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate
 
 
 class Target(eqx.Module):
-    """One image to fit, reduced to the N pixels that count: its scene (everything but
-    the free parameters), its cached surface at those pixels, their target colours
-    (N, 1, 3), weights (N, 1) and flat pixel indices (N,)."""
+    """One image to fit, reduced to the pixels that count and padded to a shape bucket.
+
+    Fields:
+        scene: the target's shading state (lights, materials, light model, background,
+            lighting terms). Its geometry is all in `surface`, so the mesh is dropped and
+            the image size set to 1x1: targets of other meshes, cameras and image sizes
+            whose pixel counts fall in one bucket then share every compiled solver step.
+        surface: the `Surface` at the N fitted pixels, as an (N, 1) image; in gouraud
+            shading with only the vertices those pixels use (their count padded too).
+        colour: (N, 1, 3) target colours; weight: (N, 1) weights, 0 on the padding;
+        pixels: (N,) flat pixel indices (row * W + column, row 0 at the top).
+        count: () int, how many of the N are real pixels (the rest repeat one of them with
+            weight 0: their residual and its derivatives are exactly 0).
+    N is `jaxphong.bucket_size(count)`.
+    """
 
     scene: jp.Scene
     surface: jp.Surface
     colour: jax.Array
     weight: jax.Array
     pixels: jax.Array
+    count: jax.Array
 
 
-def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
+def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool = True) -> Target:
     """Prepare one target: rasterise once, and decide which pixels count.
 
     Args:
@@ -78,40 +92,75 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None) -> Target:
             marks pixels where the target shows no mesh.
         mask: optional (H, W) bool, pixels to use.
         weight: optional (H, W) float >= 0, per-pixel weights.
+        buckets: pad the mesh, the pixel count and (gouraud) the vertex count to
+            `jaxphong.bucket_size`, so that problems of similar size share compiled code;
+            False uses the exact sizes (each new size compiles anew).
 
     Raises:
         FitError: on a size mismatch, non-finite values, or an empty set of pixels.
+
+    Rasterising is compiled once per image size and mesh size (bucket), and shared with
+    `jaxphong.render`; the pixels are selected on the host, so that another pixel count
+    in the same bucket compiles nothing.
     """
-    image = jnp.asarray(image, dtype=scene.mesh.vertices.dtype)
+    size = jp.bucket_size if buckets else int
+    dtype = np.dtype(scene.mesh.vertices.dtype)
+    image = np.asarray(image, dtype=dtype)
     if image.ndim != 3 or image.shape[2] not in (3, 4):
         raise FitError(f"target must have shape (H, W, 3) or (H, W, 4), got {image.shape}")
     if image.shape[:2] != (scene.height, scene.width):
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
-    if not bool(jnp.all(jnp.isfinite(image))):
+    if not np.all(np.isfinite(image)):
         raise FitError("target contains values that are not finite")
-    surface = _scene_surface(scene)
-    w = surface.coverage.astype(image.dtype)
+    geometry = jp.pad_scene(scene) if buckets else scene
+    vis, _, _ = visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
+    w = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width)).astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
     for name, extra in (("mask", mask), ("weight", weight)):
         if extra is None:
             continue
-        extra = jnp.asarray(extra, image.dtype)
+        extra = np.asarray(extra, dtype)
         if extra.shape != image.shape[:2]:
             raise FitError(f"{name} is {extra.shape[1]}x{extra.shape[0]}, target is "
                            f"{image.shape[1]}x{image.shape[0]}")
-        w = w * (extra > 0 if name == "mask" else jnp.maximum(extra, 0))
-    if not bool(jnp.any(w > 0)):
-        raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
+        w = w * (extra > 0 if name == "mask" else np.maximum(extra, 0))
     # Only covered pixels with weight enter the residual: shading the rest would cost
     # time and tell nothing.
-    pixels = jnp.asarray(np.flatnonzero(np.asarray(w) > 0), jnp.int32)
+    real = np.flatnonzero(w.reshape(-1) > 0).astype(np.int32)
+    if real.size == 0:
+        raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
+    n = size(real.size)
+    pixels = np.concatenate([real, np.full(n - real.size, real[0], np.int32)])
+    pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
+    row, col = np.divmod(pixels, scene.width)
+    gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
+    at = surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
+                    scene.width, scene.height, scene.shading)
+    points, normals = np.asarray(at.points), np.asarray(at.normals)
+    corners = np.asarray(at.pixel_vertices)
+    if scene.shading == "gouraud":
+        # Light only the vertices the fitted pixels use, numbered afresh.
+        used, corners = np.unique(corners, return_inverse=True)
+        corners = corners.reshape(n, 1, 3).astype(np.int32)
+        keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
+        points, normals = points[keep], normals[keep]
+    surface = jp.Surface(*jax.device_put([points, normals, corners, np.asarray(at.pixel_weights),
+                                          np.asarray(at.front_facing), np.asarray(at.coverage),
+                                          np.asarray(at.view)]), scene.shading)
+    shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
-    return Target(scene, jp.select_pixels(surface, pixels), colour, w.reshape(-1)[pixels][:, None], pixels)
+    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
+                                                           np.int32(real.size)]))
 
 
-_scene_surface = jp.filter_jit(jp.scene_surface)
+def _coverage(scene: jp.Scene) -> np.ndarray:
+    """(H, W) bool, the pixels the mesh covers, row 0 at the top."""
+    geometry = jp.pad_scene(scene)
+    vis, _, _ = visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+    return np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
 
 
 def _residual(clamped, colour_unclamped, target, weight):
@@ -137,8 +186,8 @@ class Problem(eqx.Module):
             start += n
         return out
 
-    def scene_with(self, target: Target, values: Sequence[jax.Array]) -> jp.Scene:
-        scene = target.scene
+    def scene_with(self, scene: jp.Scene, values: Sequence[jax.Array]) -> jp.Scene:
+        """`scene` with the free parameters set to `values` (scene units)."""
         for p, v in zip(self.params, values):
             scene = p.set(scene, v)
         return scene
@@ -146,7 +195,7 @@ class Problem(eqx.Module):
     def residuals_natural(self, values) -> jax.Array:
         parts = []
         for t in self.targets:
-            scene = self.scene_with(t, values)
+            scene = self.scene_with(t.scene, values)
             # Both images from one lighting evaluation: in gouraud shading OpenGL clamps
             # each vertex's colour before interpolating, so where a vertex saturates
             # clip(unclamped) is not the image.
@@ -155,14 +204,23 @@ class Problem(eqx.Module):
         return jnp.concatenate(parts)
 
     def residuals(self, u, args=None) -> jax.Array:
-        return self.residuals_natural(self.natural(u))
+        return _residuals(self, u)
 
     def initial(self) -> jax.Array:
         return jnp.concatenate([to_unconstrained(p, p.get(self.targets[0].scene)) for p in self.params])
 
     @property
     def n_pixels(self) -> int:
-        return sum(int(t.pixels.shape[0]) for t in self.targets)
+        """Fitted pixels over all targets (without the padding)."""
+        return sum(int(t.count) for t in self.targets)
+
+
+@jax.jit
+def _residuals(problem: Problem, u: jax.Array) -> jax.Array:
+    # A jit inside the solver's programs: the solver evaluates the residual (and its
+    # derivatives) several times a step, and JAX traces a jitted function once per input
+    # shape, so each later use reuses that trace (less tracing in a new process).
+    return problem.residuals_natural(problem.natural(u))
 
 
 @dataclasses.dataclass
@@ -173,8 +231,12 @@ class FitResult:
         loss above the start) or "failed" (the solver stopped with an error; see message).
     message: a human-readable reason.
     steps: solver steps taken.
-    seconds: wall time of the solve, after compilation.
-    compile_seconds: wall time of compiling the solver's step (and one warm-up evaluation).
+    seconds: wall time of the solve loop, less the compilation in it.
+    compile_seconds: wall time of XLA compiling during the call (or loading compiled
+        programs from the persistent cache, `jaxphong.enable_cache`): visibility, the
+        solver's step, the identifiability Jacobian. 0 when everything was compiled before.
+    trace_seconds: wall time of JAX tracing and lowering during the call (not kept on
+        disk: a new process pays it even when the cache has the compiled programs).
     rmse: root mean square residual over fitted pixel channels, at the result.
     n_residuals: how many pixel channels the residual has.
     initial_rmse: the same at the initial guess.
@@ -188,10 +250,11 @@ class FitResult:
         parameter pinned at a bound of its range.
     scenes: the fitted scenes, one per target.
     selection: with free="auto", one entry per model tried (see `fitting.select_model`).
-    setup_seconds: wall time of building the problem before that: resolving the free
-        parameters and each target's visibility (compiled and run once).
-    report_seconds: wall time after the solve: the identifiability Jacobian and warnings.
-        A fit's whole wall time is setup + compile + seconds + report.
+    setup_seconds: wall time of building the problem before the solve: resolving the
+        free parameters and each target's visibility (run once), less compilation.
+    report_seconds: wall time after the solve: the identifiability Jacobian and warnings,
+        less compilation.
+        A fit's whole wall time is setup + seconds + report + compile + trace.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -213,6 +276,7 @@ class FitResult:
     selection: list = dataclasses.field(default_factory=list)
     setup_seconds: float = 0.0
     report_seconds: float = 0.0
+    trace_seconds: float = 0.0
 
     @property
     def converged(self) -> bool:
@@ -224,9 +288,12 @@ class FitResult:
 
 
 @jp.filter_jit
-def _init(solver, problem, u, f_struct):
+def _init(solver, problem, u):
+    """The solver's state at `u` and the sum of squared residuals there, in one program."""
     fn = _solver_fn(solver, problem)
-    return solver.init(fn, u, None, {}, f_struct, None, frozenset())
+    value = fn(u, None)[0]  # the residual vector, or half its sum of squares (a minimiser)
+    state = solver.init(fn, u, None, {}, jax.ShapeDtypeStruct(value.shape, value.dtype), None, frozenset())
+    return state, (2 * value if value.ndim == 0 else jnp.sum(value * value))
 
 
 @jp.filter_jit
@@ -241,15 +308,81 @@ def _step(solver, problem, u, state):
     return new_u, new_state, done, result, jnp.sum(r * r), jnp.array_equal(new_u, u)
 
 
-@eqx.filter_jit  # only ever traced, by jax.eval_shape (which refuses compiler options)
-def _solver_value(solver, problem, u):
-    return _solver_fn(solver, problem)(u, None)[0]
-
-
 @jp.filter_jit
 def _loss(problem, u):
     r = problem.residuals(u)
     return jnp.sum(r * r)
+
+
+@jp.filter_jit
+def _initial(problem):
+    return problem.initial()
+
+
+@jp.filter_jit
+def _natural(problem, u):
+    return problem.natural(u)
+
+
+class _CompileClock:
+    """The spans of time JAX spends, in this process, tracing and lowering (`trace`) and
+    compiling with XLA or loading from the persistent cache (`compile`), from its
+    monitoring events (start and end of each).
+
+    Spans nest (a jitted function traced inside another; a constant computed, so
+    compiled, while tracing): `_Parts` counts the union of all spans, and of that the
+    union of the compile spans as compilation, the rest as tracing.
+    """
+
+    _KINDS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration": "trace",
+              "/jax/core/compile/backend_compile_duration": "compile"}
+    spans: list = []
+    _listening = False
+
+    @classmethod
+    def _record(cls, event: str, start: float, end: float, **_) -> None:
+        kind = cls._KINDS.get(event)
+        if kind is not None:
+            cls.spans.append((kind, start, end))
+
+    @classmethod
+    def start(cls) -> int:
+        """Listen (on first use, not at import: importing changes nothing); the index of
+        the next span."""
+        if not cls._listening:
+            jax.monitoring.register_event_time_span_listener(cls._record)
+            cls._listening = True
+        return len(cls.spans)
+
+
+def _union(spans) -> float:
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(spans):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+class _Parts:
+    """Wall time of consecutive parts of a call, less the tracing and compilation in them
+    (which are summed apart, in `trace` and `compile`)."""
+
+    def __init__(self):
+        self.first = _CompileClock.start()
+        self.wall = time.perf_counter()
+        self.trace = self.compile = 0.0
+
+    def lap(self) -> float:
+        now = time.perf_counter()
+        spans = _CompileClock.spans[self.first:]
+        busy = _union([(a, b) for _, a, b in spans])
+        compiling = _union([(a, b) for kind, a, b in spans if kind == "compile"])
+        self.compile += compiling
+        self.trace += busy - compiling
+        wall, self.wall, self.first = now - self.wall, now, len(_CompileClock.spans)
+        return max(wall - busy, 0.0)
 
 
 def _solver_fn(solver, problem):
@@ -261,7 +394,7 @@ def _solver_fn(solver, problem):
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
-        callback: Callable | None = None) -> FitResult:
+        buckets: bool = True, callback: Callable | None = None) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
@@ -281,6 +414,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             times it is reported in `warnings`.
         simplify: compile only the lighting terms the scenes use or the free parameters
             can reach (`jaxphong.simplify`); False compiles the whole equation.
+        buckets: pad mesh, pixel and vertex counts to `jaxphong.bucket_size` (default),
+            so that a fit of another mesh or camera of similar size reuses the compiled
+            solver; the padding changes no value. False compiles for the exact sizes:
+            up to ~1.5x less work a step, but every new size compiles anew.
         coarse_to_fine: first fit at a quarter (or half) of the resolution, on block
             averages of the targets, then refine at full resolution from there. Applies
             when width and height divide by the factor and the coarse image keeps at
@@ -304,33 +441,24 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     if coarse_to_fine:
         return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
                                max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,
-                               noise=noise, simplify=simplify, callback=callback)
+                               noise=noise, simplify=simplify, buckets=buckets, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
-    start = time.perf_counter()
-    problem = _problem(scenes, targets, free, masks, weights, simplify)
+    parts = _Parts()
+    problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
     opt = make_solver(solver, rtol, atol, learning_rate)
-    u0 = problem.initial()
-    # The solver's output shape, from a traced function JAX caches (a fresh lambda here
-    # was re-traced on every fit: ~60 ms of a warm 0.27 s fit at 256x256).
-    f_struct = jax.eval_shape(lambda u: _solver_value(opt, problem, u), u0)
-    setup_seconds = time.perf_counter() - start
+    u0 = _initial(problem)
+    setup_seconds = parts.lap()
 
-    start = time.perf_counter()
-    warm = _init(opt, problem, u0, f_struct)
-    jax.block_until_ready(_step(opt, problem, u0, warm))
-    jax.block_until_ready(_loss(problem, u0))
-    compile_seconds = time.perf_counter() - start
-
-    start = time.perf_counter()
-    loss0 = float(_loss(problem, u0))
-    state = _init(opt, problem, u0, f_struct)
+    state, loss0 = _init(opt, problem, u0)
+    loss0 = float(loss0)
     u, best_u, best_loss = u0, u0, loss0
     steps, status, message = 0, "max_steps", f"stopped after {max_steps} steps without converging"
     # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
     # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
     # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
-    rounding_floor = max(problem.n_pixels * 3, 1) * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
+    n_res = max(problem.n_pixels * 3, 1)
+    rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
     try:
         while steps < max_steps:
@@ -345,7 +473,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                 best_u, best_loss = new_u, loss
             if callback is not None:
                 callback(steps, loss, float(jnp.linalg.norm(new_u - u)),
-                         _named(problem, problem.natural(new_u)))
+                         _named(problem, _natural(problem, new_u)))
             u = new_u
             if result != optx.RESULTS.successful:
                 text = optx.RESULTS[result] or "solver error"
@@ -357,20 +485,18 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                 break
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {steps} steps"
-    seconds = time.perf_counter() - start
-    start = time.perf_counter()
+    seconds = parts.lap()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
-    values = problem.natural(best_u)
-    n_res = max(problem.n_pixels * 3, 1)
+    values = _natural(problem, best_u)
     report = identifiability(problem, values, best_loss, n_res)
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
-    fitted = [problem.scene_with(t, values) for t in problem.targets]
-    report_seconds = time.perf_counter() - start
+    fitted = [problem.scene_with(s, values) for s in scenes]
+    report_seconds = parts.lap()
     return FitResult(
         status=status, message=message, steps=steps, seconds=seconds,
-        compile_seconds=compile_seconds,
+        compile_seconds=parts.compile, trace_seconds=parts.trace,
         rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
@@ -403,7 +529,7 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
         t = np.asarray(t, np.float64)
         # Only blocks the mesh covers entirely (in the full-resolution render, in the
         # target's alpha, and in the mask) count: an edge block mixes in the background.
-        full = np.asarray(_scene_surface(s).coverage, np.float64)
+        full = _coverage(s).astype(np.float64)
         if t.shape[2] == 4:
             full = full * (t[..., 3] > 0)
         if masks and masks[i] is not None:
@@ -418,6 +544,7 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
     fine.steps += coarse.steps
     fine.seconds += coarse.seconds
     fine.compile_seconds += coarse.compile_seconds
+    fine.trace_seconds += coarse.trace_seconds
     fine.setup_seconds += coarse.setup_seconds
     fine.report_seconds += coarse.report_seconds
     fine.initial_rmse = fit_rmse_at(scenes, targets, free, masks, weights)
@@ -425,8 +552,10 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
     return fine
 
 
-def _problem(scenes, targets, free, masks=None, weights=None, simplify=True) -> Problem:
-    """The `Problem` `fit` solves: free parameters resolved in every scene, targets made."""
+def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
+             buckets=True) -> tuple[Problem, list]:
+    """The `Problem` `fit` solves (free parameters resolved in every scene, targets made),
+    and the scenes as fitted (simplified), whose geometry the targets no longer hold."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
     params = tuple(resolve(free, scenes[0]))
@@ -435,13 +564,15 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True) -> 
     # Compile only the lighting terms the scenes use or the free parameters can reach.
     scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
               for s in scenes]
-    return Problem([make_target(s, t, m, w) for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+    problem = Problem([make_target(s, t, m, w, buckets=buckets)
+                       for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+    return problem, scenes
 
 
 def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:
     """The RMSE of the residual `fit` would minimise, at the scenes' current values."""
-    problem = _problem(scenes, targets, free, masks, weights)
-    return float(np.sqrt(float(_loss(problem, problem.initial())) / max(problem.n_pixels * 3, 1)))
+    problem, _ = _problem(scenes, targets, free, masks, weights)
+    return float(np.sqrt(float(_loss(problem, _initial(problem))) / max(problem.n_pixels * 3, 1)))
 
 
 def _warnings(problem, values, rmse: float, noise: float) -> list[str]:

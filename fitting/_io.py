@@ -79,6 +79,7 @@ def result_to_dict(result: FitResult, scene_paths=None) -> dict:
         "steps": result.steps,
         "seconds": result.seconds,
         "compile_seconds": result.compile_seconds,
+        "trace_seconds": result.trace_seconds,
         "setup_seconds": result.setup_seconds,
         "report_seconds": result.report_seconds,
         "rmse": result.rmse,

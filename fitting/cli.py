@@ -92,7 +92,7 @@ def cmd_fit(args) -> int:
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0].material)
     print(f"{result.status}: {result.message}; {result.steps} steps, {result.seconds:.3f} s "
-          f"(+{result.compile_seconds:.1f} s compile), rmse {result.rmse:.3g}; wrote {args.out}")
+          f"(+{result.compile_seconds:.1f} s compile, {result.trace_seconds:.1f} s trace), rmse {result.rmse:.3g}; wrote {args.out}")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
     for w in result.warnings:
@@ -108,7 +108,8 @@ def cmd_fit(args) -> int:
 def demo_problem():
     """The demo's truth, two targets (the lamp at two distances) and a poor initial guess."""
     import equinox as eqx
-    import jax.numpy as jnp
+    import jax
+    import numpy as np
 
     import jaxphong as jp
 
@@ -116,23 +117,24 @@ def demo_problem():
     near = truth.lights
     # The same lamp moved along its direction to 2.2x the distance: with one distance
     # linear and quadratic attenuation are nearly collinear; two make them identifiable.
-    target_point = jnp.array([0.0, 0.1, 0.15])
-    far_pos = target_point + 2.2 * (near.position[0, :3] - target_point)
-    far = eqx.tree_at(lambda l: l.position, near, near.position.at[0, :3].set(far_pos))
+    # (Built in NumPy: each eager jax.numpy operation would be one more compiled program.)
+    target_point = np.array([0.0, 0.1, 0.15], np.float32)
+    position = np.array(near.position)
+    position[0, :3] = target_point + 2.2 * (position[0, :3] - target_point)
+    far = eqx.tree_at(lambda l: l.position, near, jax.device_put(position))
     scenes_true = [truth, truth.replace(lights=far)]
     m = truth.material
-    guess_material = eqx.tree_at(lambda m: (m.diffuse, m.specular, m.shininess), m,
-                                 (jnp.array([0.3, 0.6, 0.5, 1.0]), jnp.array([0.15, 0.15, 0.15, 1.0]),
-                                  jnp.asarray(10.0)))
+    guess_material = jp.Material(ambient=m.ambient, diffuse=[0.3, 0.6, 0.5, 1.0], specular=[0.15, 0.15, 0.15, 1.0],
+                                 emission=m.emission, shininess=10.0)
+
     def guess(scene):
         lights = eqx.tree_at(lambda l: (l.linear_attenuation, l.quadratic_attenuation), scene.lights,
-                             (jnp.array([0.4]), jnp.array([0.01])))
+                             tuple(jax.device_put(np.array([v], np.float32)) for v in (0.4, 0.01)))
         return scene.replace(material=guess_material, lights=lights)
     return scenes_true, [guess(s) for s in scenes_true]
 
 
 def cmd_demo(args) -> int:
-    import jax
     import numpy as np
 
     import jaxphong as jp
@@ -144,8 +146,10 @@ def cmd_demo(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     start = time.perf_counter()
     scenes_true, scenes_guess = demo_problem()
-    render = jp.jit(jp.render)
-    targets = [np.asarray(render(s)) for s in scenes_true]
+    # Every scene with the lighting terms it uses (the same for all four renders below), so
+    # that they share one compiled renderer, and the visibility program with the fit.
+    render = lambda scene: np.asarray(jp.render(jp.simplify(scene)))
+    targets = [render(s) for s in scenes_true]
     print("jaxphong demo: spot.obj, one point light with attenuation, lamp at two distances, "
           f"{scenes_true[0].width}x{scenes_true[0].height}, {scenes_true[0].shading} shading")
     free = "kd,ks,shininess,attenuation"
@@ -159,13 +163,13 @@ def cmd_demo(args) -> int:
         print(f"{p.name:34s} {fmt(true):>22s} {fmt(init):>22s} {fmt(result.params[p.name]):>22s} "
               f"{max(result.stderr[p.name]):12.2g}")
     print(f"\n{result.status} in {result.steps} steps: solve {result.seconds:.3f} s, compile "
-          f"{result.compile_seconds:.1f} s; rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}")
+          f"{result.compile_seconds:.1f} s, trace {result.trace_seconds:.1f} s; rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
     for w in result.warnings:
         print("warning: " + w)
-    initial = np.asarray(render(scenes_guess[0]))
-    fitted = np.asarray(render(result.scenes[0]))
+    initial = render(scenes_guess[0])
+    fitted = render(result.scenes[0])
     error = np.clip(np.abs(fitted - targets[0]) * 100, 0, 1)
     error[..., 3] = 1
     panel = np.concatenate([targets[0], initial, fitted, error], axis=1)

@@ -16,6 +16,8 @@ from ._shading import Surface as Surface, shade as shade, shade_surface as shade
 from ._shading import shade_surface_both as shade_surface_both
 from ._shading import select_pixels as select_pixels, surface as surface
 from ._examples import example_path as example_path
+from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
+from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
 from ._jit import compiler_options as compiler_options, filter_jit as filter_jit, jit as jit
 
 __version__ = "0.1.0"

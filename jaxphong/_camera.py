@@ -6,6 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._arrays import as_float
 from ._math import safe_normalize
 
 
@@ -31,12 +32,12 @@ class Camera(eqx.Module):
 
     def __init__(self, eye=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
                  fovy_deg=45.0, near=0.1, far=100.0):
-        self.eye = jnp.asarray(eye, dtype=float)
-        self.target = jnp.asarray(target, dtype=float)
-        self.up = jnp.asarray(up, dtype=float)
-        self.fovy_deg = jnp.asarray(fovy_deg, dtype=float)
-        self.near = jnp.asarray(near, dtype=float)
-        self.far = jnp.asarray(far, dtype=float)
+        self.eye = as_float(eye)
+        self.target = as_float(target)
+        self.up = as_float(up)
+        self.fovy_deg = as_float(fovy_deg)
+        self.near = as_float(near)
+        self.far = as_float(far)
         for name in ("eye", "target", "up"):
             if getattr(self, name).shape != (3,):
                 raise ValueError(f"Camera.{name} must have shape (3,), got {getattr(self, name).shape}")

@@ -7,13 +7,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
-def _rgba(x, name: str, lead: tuple[int, ...] = ()) -> Array:
-    x = jnp.asarray(x, dtype=float)
-    if x.shape[-1:] == (3,):
-        x = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
-    if x.shape[-1:] != (4,):
-        raise ValueError(f"{name} must have 3 or 4 colour channels, got shape {x.shape}")
-    return x
+from ._arrays import as_float, broadcast, rgba as _rgba
 
 
 class Light(eqx.Module):
@@ -52,25 +46,26 @@ class Light(eqx.Module):
                  quadratic_attenuation=0.0):
         # The number of lights L comes from `position`; every other field broadcasts to it,
         # so `Light(position=[[...], [...]])` gives two default-coloured lights.
-        position = jnp.asarray(position, dtype=float)
+        position = as_float(position)
         if position.ndim not in (1, 2) or position.shape[-1] != 4:
             raise ValueError(f"Light.position must have shape (4,) or (L, 4), got {position.shape}")
-        position = jnp.atleast_2d(position)
+        if position.ndim == 1:
+            position = position[None]
         n_lights = position.shape[0]
 
         def vec(x, name, n):
-            x = jnp.asarray(x, dtype=float)
+            x = as_float(x)
             if n == 4:
                 x = _rgba(x, f"Light.{name}")
             if x.shape[-1:] != (n,) or x.ndim > 2:
                 raise ValueError(f"Light.{name} must have shape ({n},) or (L, {n}), got {x.shape}")
-            return jnp.broadcast_to(x, (n_lights, n))
+            return broadcast(x, (n_lights, n))
 
         def scalar(x, name):
-            x = jnp.asarray(x, dtype=float)
+            x = as_float(x)
             if x.ndim > 1 or (x.ndim == 1 and x.shape[0] not in (1, n_lights)):
                 raise ValueError(f"Light.{name} must be a number or have shape (L,), got {x.shape}")
-            return jnp.broadcast_to(x, (n_lights,))
+            return broadcast(x, (n_lights,))
 
         self.position = position
         self.ambient = vec(ambient, "ambient", 4)
@@ -142,4 +137,4 @@ class Material(eqx.Module):
         self.diffuse = _rgba(diffuse, "Material.diffuse")
         self.specular = _rgba(specular, "Material.specular")
         self.emission = _rgba(emission, "Material.emission")
-        self.shininess = jnp.asarray(shininess, dtype=float)
+        self.shininess = as_float(shininess)

@@ -9,6 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._arrays import as_float, as_int32
+
 
 class MeshError(ValueError):
     """A mesh file that cannot be used: missing, unreadable, empty or with bad indices."""
@@ -30,15 +32,15 @@ class Mesh(eqx.Module):
     normals: Float[Array, "V 3"]
 
     def __init__(self, vertices, faces, normals=None):
-        vertices = jnp.asarray(vertices, dtype=float)
-        faces = jnp.asarray(faces, dtype=jnp.int32)
+        vertices = as_float(vertices)
+        faces = as_int32(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
             raise ValueError(f"Mesh vertices must have shape (V, 3), got {vertices.shape}")
         if faces.ndim != 2 or faces.shape[1] != 3:
             raise ValueError(f"Mesh faces must have shape (F, 3), got {faces.shape}")
         if normals is None:
             normals = smooth_normals(np.asarray(vertices), np.asarray(faces))
-        normals = jnp.asarray(normals, dtype=vertices.dtype)
+        normals = as_float(normals, vertices.dtype)
         if normals.shape != vertices.shape:
             raise ValueError(
                 f"Mesh normals must have the vertices' shape {vertices.shape}, got {normals.shape}"

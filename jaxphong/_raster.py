@@ -27,6 +27,8 @@ for wider ones (chosen per chunk of the work list), float32 beyond the guard ban
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import equinox as eqx
@@ -204,6 +206,7 @@ def _sign_of_cross(a, b, c, d):
     return jnp.where(high != 0, jnp.sign(high), ((mid | low) != 0).astype(jnp.int32))
 
 
+@functools.partial(jax.jit, static_argnames=("tile", "width", "n_pix", "wide"))
 def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
     """Coverage and depth of a batch of tiles.
 
@@ -216,6 +219,9 @@ def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
             edge function is exact), True for the general test (45-bit products from limbs
             within the guard band, float32 beyond it).
     Returns: (C, tile*tile) flat pixel indices (n_pix where not covered) and depths.
+
+    Jitted although it is only called inside `visibility`: JAX traces a jitted function
+    once per input shape, and both depth passes call it with the same shapes.
     """
     col = lambda name: tab[name][:, None]
     off = jnp.arange(tile * tile, dtype=jnp.int32)

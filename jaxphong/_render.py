@@ -8,7 +8,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._raster import Fragments, barycentrics, packed_indices, rasterize, visibility
+from ._buckets import bucket_size, pad_scene
+from ._jit import jit
+from ._raster import Fragments, Visibility, barycentrics, packed_indices, rasterize, visibility
 from ._scene import Scene
 from ._shading import Surface, shade_surface, shade_surface_both, surface
 
@@ -61,11 +63,7 @@ def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
     def branch(scene, vis, order, n_covered):
         n_pix = order.shape[0]
         pixels = order[:size]  # OpenGL row order
-        column = lambda x: x[pixels][:, None]
-        picked = Fragments(
-            triangle=column(vis.face),
-            barycentric=barycentrics(vis, scene.mesh.faces, pixels, scene.width, scene.height)[:, None],
-            depth=column(vis.depth), front_facing=column(vis.front_facing), coverage=column(vis.coverage))
+        picked = _picked(vis, scene.mesh.faces, pixels, scene.width, scene.height)
         colour = shade_scene(scene, scene_surface(scene, picked), clamp=clamp,
                              spot_edge_deg=spot_edge_deg)[:, 0]
         # To image order (row 0 at the top); past the covered pixels, nothing.
@@ -76,6 +74,42 @@ def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
     return branch
 
 
+def _picked(vis: Visibility, faces, pixels, width: int, height: int) -> Fragments:
+    """`Fragments` at some pixels (flat OpenGL-order indices), as an (N, 1) image."""
+    column = lambda x: x[pixels][:, None]
+    return Fragments(
+        triangle=column(vis.face),
+        barycentric=barycentrics(vis, faces, pixels, width, height)[:, None],
+        depth=column(vis.depth), front_facing=column(vis.front_facing), coverage=column(vis.coverage))
+
+
+@functools.partial(jit, static_argnames=("width", "height"))
+def visibility_stage(mesh, camera, width: int, height: int):
+    """`visibility`, and the covered pixels packed first (`packed_indices`): the discrete
+    part of a render, compiled on its own, so that renders and fits of one mesh size and
+    image size share it whatever their lights, materials and shading."""
+    vis = visibility(mesh, camera, width, height)
+    order, n_covered = packed_indices(vis.coverage)
+    return vis, order, n_covered
+
+
+@functools.partial(jit, static_argnames=("size", "clamp", "spot_edge_deg"))
+def _shade_stage(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge_deg: float):
+    image = _packed_shading(size, clamp, spot_edge_deg)(scene, vis, order, n_covered)
+    return image.reshape(scene.height, scene.width, 4)
+
+
+@functools.partial(jit, static_argnames=("width", "height", "shading"))
+def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
+    """The `Surface` at some pixels (flat OpenGL-order indices), as an (N, 1) image, from
+    `visibility_stage`'s result: what a fit needs, without lighting the rest."""
+    return surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+
+
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
     """Render `scene` to an (H, W, 4) RGBA float image, row 0 at the top.
 
@@ -83,12 +117,24 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     differentiable with respect to every array in the scene (visibility is held fixed).
     See `shade_surface` for `clamp` and `spot_edge_deg`.
 
+    Called outside a transformation (no `jit`, `grad`, `vmap`), it runs as two compiled
+    programs that JAX keeps: visibility (per image size and mesh size bucket, see
+    `pad_mesh`), then the lighting of the covered pixels in a buffer of `bucket_size` of
+    their count. Eager calls are then as fast as jitted ones, and a new mesh, camera or
+    light of similar size compiles nothing new. Under `jax.jit` it is one program, as
+    below.
+
     The image equals `shade_scene(scene, scene_surface(scene))`, but only covered pixels
     get barycentrics and are lit (in "gouraud" shading, interpolated): where they are at
     most a quarter of an image of 128x128 or more, they are packed into a buffer that size
     (phong, suzanne: 3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a
     `lax.switch`; under `jax.vmap` both branches run.
     """
+    if not _traced(scene):
+        padded = pad_scene(scene)
+        vis, order, n_covered = visibility_stage(padded.mesh, padded.camera, scene.width, scene.height)
+        size = min(bucket_size(int(n_covered)), scene.width * scene.height)
+        return _shade_stage(padded, vis, order, n_covered, size, bool(clamp), float(spot_edge_deg))
     vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = vis.coverage.shape[0]
     # The covered pixels' flat indices first, in order; only they get barycentrics.

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._arrays import as_float, float_dtype
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import Light, LightModel, Material
@@ -245,8 +246,8 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
             mesh = load_obj(full)
         except MeshError as e:
             r.fail("mesh.path", str(e))
-    dt = dtype or jnp.zeros(()).dtype
-    arr = lambda x: jnp.asarray(x, dtype=dt)
+    dt = dtype or float_dtype()
+    arr = lambda x: as_float(x, dt)
     mesh = Mesh(arr(mesh.vertices), mesh.faces, arr(mesh.normals))
     stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
     return Scene(

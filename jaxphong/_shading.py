@@ -103,9 +103,13 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
         p = weighted3(weights, points[corners])
         n = safe_normalize(weighted3(weights, normals[corners]))
     else:  # flat: the geometric face normal, lit at the provoking (last) vertex
-        tri = points[corners]
-        n = safe_normalize(jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]))
-        p = tri[..., 2, :]
+        p = points[corners][..., 2, :]
+        # The edges are taken in world coordinates and the normal moved to eye space as
+        # normals are: eye-space points carry the view's translation, and on a small
+        # triangle far from the eye their differences lose most of their digits to it.
+        tri = mesh.vertices[corners]
+        n = jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])
+        n = safe_normalize(n @ jnp.linalg.inv(rot))
     zeros = jnp.zeros_like(corners)
     return Surface(p.reshape(h * w, 3), n.reshape(h * w, 3), zeros, jnp.zeros_like(weights),
                    fragments.front_facing, covered, view, shading)

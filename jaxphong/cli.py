@@ -3,8 +3,10 @@
     jaxphong render [SCENE.json] --out OUT.png|OUT.npy [--shading S] [--size WxH]
     jaxphong fit --scene S.json --target T.png ... --free kd,ks,shininess --out RESULT.json
     jaxphong demo [--out DIR]
+    jaxphong cache [--clear]
 
-Errors in the input are one readable line on stderr and exit code 2.
+Compiled programs are kept on disk between runs (see `jaxphong cache`); `--no-cache` or
+JAXPHONG_CACHE=off turns that off. Errors in the input are one readable line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -59,15 +61,35 @@ def cmd_render(args) -> int:
         changes["width"], changes["height"] = _size(args.size)
     if changes:
         scene = scene.replace(**changes)
-    image = jp.jit(jp.render)(jp.simplify(scene))
+    # Padded to a size bucket: another mesh of similar size reuses the compiled renderer.
+    image = jp.jit(jp.render)(jp.pad_scene(jp.simplify(scene)))
     write_image(out, image)
     print(f"wrote {out} ({scene.width}x{scene.height}, {scene.shading} shading, "
           f"{scene.mesh.faces.shape[0]} triangles)")
     return 0
 
 
+def cmd_cache(args) -> int:
+    from jaxphong._cache import cache_info, clear_cache, disabled_by_environment
+
+    if args.clear:
+        freed = clear_cache()
+        print(f"cleared {cache_info().root} ({freed / 2**20:.1f} MiB freed)")
+        return 0
+    info = cache_info()
+    state = "off (JAXPHONG_CACHE=off)" if disabled_by_environment() else "on"
+    print(f"compilation cache: {state}\n"
+          f"  location: {info.root}\n"
+          f"  this machine and JAX version: {os.path.basename(info.path)} ({info.entries} programs)\n"
+          f"  size on disk: {info.bytes / 2**20:.1f} MiB (all versions; at most "
+          f"JAXPHONG_CACHE_MAX_MB per version, default 2048)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxphong", description=__doc__.split("\n")[0])
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="render a scene file to PNG or .npy")
     r.add_argument("scene", nargs="?", help="scene JSON (default: the shipped spot example)")
@@ -75,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--shading", help="flat | gouraud | phong (overrides the file)")
     r.add_argument("--size", help="WIDTHxHEIGHT (overrides the file)")
     r.set_defaults(func=cmd_render)
+    c = sub.add_parser("cache", help="show where compiled programs are kept, and their size")
+    c.add_argument("--clear", action="store_true", help="remove every kept program")
+    c.set_defaults(func=cmd_cache)
     try:
         from fitting import cli as fit_cli
     except ImportError:
@@ -100,6 +125,10 @@ def main(argv=None) -> int:
     parser = build_parser()
     # argparse's own usage errors exit 2 with its message; that is one readable line too.
     args = parser.parse_args(argv)
+    if args.command != "cache" and not args.no_cache:
+        from jaxphong._cache import disabled_by_environment, enable_cache
+        if not disabled_by_environment():
+            enable_cache()  # on failure: one line on stderr, and the run goes on
     try:
         return args.func(args)
     except (CliError, jp.SceneError, MeshError) + _fit_errors() as e:

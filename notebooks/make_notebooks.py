@@ -23,7 +23,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import fitting
-import jaxphong as jp"""),
+import jaxphong as jp
+
+jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling"""),
     ("md", """## The scene and the target
 
 The shipped example scene: a point light with attenuation, a local viewer, Phong
@@ -85,7 +87,10 @@ the README)."""),
     ("code", """import matplotlib.pyplot as plt
 import numpy as np
 
+import jaxphong as jp
 from fitting import suite
+
+jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 
 for case, what in suite.STRESS.items():
     print(f"{case:28s} {what}")"""),

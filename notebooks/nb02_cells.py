@@ -36,6 +36,7 @@ import fitting
 import jaxphong as jp
 from fitting import suite
 
+jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 print("jax", jax.__version__, jax.default_backend(), "| jaxphong", getattr(jp, "__version__", ""))"""),
     ("md", """## The sweep
 

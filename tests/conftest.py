@@ -8,6 +8,17 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 import mesa_gl  # noqa: E402
 
+# The suite keeps what it compiles in a cache directory of its own (not the user's), shared
+# by the pytest workers and by the processes the tests start (the CLI, notebook kernels,
+# which inherit JAXPHONG_CACHE_DIR): a program compiled once in the run is loaded, not
+# compiled again, wherever else it is needed. It lives in pytest's cache folder, so a
+# fresh clone starts empty and a developer's next run starts warm.
+os.environ.setdefault("JAXPHONG_CACHE_DIR", os.path.join(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__))), ".pytest_cache", "jaxphong-compilation"))
+import jaxphong  # noqa: E402
+
+jaxphong.enable_cache()
+
 
 @pytest.fixture(scope="session")
 def mesa():

@@ -43,7 +43,7 @@ def test_fit_png_writes_result_and_mtl(files):
             "--out", str(d / "result.json"), "--mtl", str(d / "out.mtl"))
     assert r.returncode == 0, r.stderr
     result = json.loads((d / "result.json").read_text())
-    for key in ("status", "steps", "seconds", "compile_seconds", "setup_seconds", "report_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):
+    for key in ("status", "steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):
         assert key in result
     assert result["status"] == "converged"
     np.testing.assert_allclose(result["params"]["material.diffuse"], [0.7, 0.35, 0.2], atol=3e-3)

@@ -38,7 +38,7 @@ def rel(a, b):
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
 def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     truth = truth_scene(shading)
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     moves, guess = [], perturbed(truth)
     wall = time.perf_counter()
     result = fitting.fit(guess, target, "kd,ks,shininess",
@@ -55,9 +55,10 @@ def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     assert rel(result.params["material.shininess"], [30.0]) < 1e-4
     assert result.unidentified == []
     assert result.rmse < 1e-4 < result.initial_rmse
-    assert result.compile_seconds > 0 and result.seconds > 0 and result.steps > 0
+    assert result.compile_seconds > 0 and result.trace_seconds > 0 and result.seconds > 0 and result.steps > 0
     # The parts account for the fit's wall time (argument checks aside).
-    parts = result.setup_seconds + result.compile_seconds + result.seconds + result.report_seconds
+    parts = (result.setup_seconds + result.compile_seconds + result.trace_seconds + result.seconds
+             + result.report_seconds)
     assert result.setup_seconds > 0 and result.report_seconds > 0
     assert 0.9 * wall <= parts <= wall, (parts, wall)
 
@@ -69,7 +70,7 @@ def test_eight_bit_png_targets(tmp_path):
 
     truth = truth_scene("phong", size=(128, 128))
     path = tmp_path / "t.png"
-    write_image(path, jax.jit(jp.render)(truth))
+    write_image(path, jp.render(truth))
     target = iio.imread(path) / 255.0
     result = fitting.fit(perturbed(truth), target, "kd,ks,shininess")
     assert result.status == "converged", result.message
@@ -106,7 +107,7 @@ def _guess_attenuation(scene):
 def test_attenuation_from_two_distances():
     truth = truth_scene("phong", size=(96, 96))
     truths = [_lamp_at(truth, 1.0), _lamp_at(truth, 2.5)]
-    targets = [np.asarray(jax.jit(jp.render)(s)) for s in truths]
+    targets = [np.asarray(jp.render(s)) for s in truths]
     guesses = [_guess_attenuation(perturbed(s)) for s in truths]
     result = fitting.fit(guesses, targets, "kd,ks,shininess,attenuation")
     assert result.status == "converged", result.message
@@ -119,7 +120,7 @@ def test_attenuation_from_two_distances():
 
 def test_attenuation_from_one_image_is_reported_poorly_determined():
     truth = truth_scene("phong", size=(96, 96))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     result = fitting.fit(_guess_attenuation(perturbed(truth)), target, "kd,ks,shininess,attenuation")
     assert any("attenuation" in u for u in result.unidentified), result.unidentified
 
@@ -128,7 +129,7 @@ def test_shininess_without_a_visible_highlight_is_undetermined():
     # A matte target: no highlight anywhere, so nothing in the images fixes shininess.
     material = {**TRUE, "specular": [0.0, 0.0, 0.0, 1], "shininess": 30}
     truth = truth_scene("phong", material=material)
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     result = fitting.fit(perturbed(truth, ks=(0.05, 0.05, 0.05), shininess=40.0), target, "kd,ks,shininess")
     assert "material.shininess" in result.unidentified, result.unidentified
     assert 0 < result.params["material.shininess"][0] < 128
@@ -138,7 +139,7 @@ def test_shininess_without_a_visible_highlight_is_undetermined():
 @pytest.mark.parametrize("solver", ["gauss-newton", "dogleg", "bfgs", "adam"])
 def test_every_solver_has_the_same_signature_and_reports_honestly(solver):
     truth = truth_scene("gouraud", size=(64, 64))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     guess = perturbed(truth, ks=TRUE["specular"][:3], shininess=TRUE["shininess"])  # only kd is off
     result = fitting.fit(guess, target, "kd", solver=solver, max_steps=200)
     assert result.status in ("converged", "max_steps")
@@ -150,7 +151,7 @@ def test_every_solver_has_the_same_signature_and_reports_honestly(solver):
 
 def test_max_steps_is_reported_not_claimed_as_success():
     truth = truth_scene("gouraud", size=(64, 64))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     result = fitting.fit(perturbed(truth), target, "kd,ks,shininess", max_steps=2)
     assert result.status == "max_steps" and result.steps == 2 and not result.converged
 
@@ -159,7 +160,7 @@ def test_saturated_target_pixels_are_censored():
     bright = {**TRUE, "diffuse": [0.95, 0.4, 0.2, 1], "specular": [0.9, 0.9, 0.9, 1]}
     lights = jp.Light(position=[1.5, 2.0, 2.5, 1], diffuse=[2.0, 2.0, 2.0, 1])
     truth = truth_scene("phong", material=bright, lights=lights)
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     assert (target[..., 0] >= 1).mean() > 0.05
     result = fitting.fit(perturbed(truth), target, "kd,ks,shininess")
     assert result.status == "converged"
@@ -189,7 +190,7 @@ def test_bad_targets():
 
 def test_interrupt_returns_best_so_far():
     truth = truth_scene("gouraud", size=(64, 64))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     losses = []
 
     def stop_at_three(step, loss, step_size, values):
@@ -205,14 +206,14 @@ def test_interrupt_returns_best_so_far():
 
 def test_auto_keeps_specular_for_a_shiny_target_and_drops_it_for_a_matte_one():
     truth = scenes.make("spot", "directional", "gouraud", size=(64, 48))
-    shiny = np.asarray(jax.jit(jp.render)(truth))
+    shiny = np.asarray(jp.render(truth))
     r = fitting.fit(truth, shiny, "auto")
     kept = r.selection[-1]["kept"]
     assert "specular" in kept and r.converged
     np.testing.assert_allclose(r.params["material.specular"], np.asarray(truth.material.specular[:3]), rtol=1e-3)
     m = truth.material
     matte_truth = truth.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
-    matte = np.asarray(jax.jit(jp.render)(matte_truth))
+    matte = np.asarray(jp.render(matte_truth))
     r = fitting.fit(truth, matte, "auto")
     assert "specular" in r.selection[-1]["dropped"]
     assert "material.specular" not in r.params
@@ -221,7 +222,7 @@ def test_auto_keeps_specular_for_a_shiny_target_and_drops_it_for_a_matte_one():
 
 def test_coarse_to_fine_reaches_the_same_answer():
     truth = scenes.make("spot", "point", "phong", size=(128, 96))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     m = truth.material
     guess = truth.replace(material=eqx.tree_at(lambda m: (m.diffuse, m.specular), m,
                                                (m.diffuse.at[:3].set(0.4), m.specular.at[:3].set(0.2))))
@@ -232,7 +233,7 @@ def test_coarse_to_fine_reaches_the_same_answer():
 
 def test_a_wrong_model_is_warned_about_not_returned_as_success():
     truth = scenes.make("spot", "point", "phong", size=(64, 48))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     r = fitting.fit(truth.replace(shading="flat"), target, "kd,ks,shininess")
     assert r.warnings and "noise level" in r.warnings[0] and not r.ok
     # The same residual is no warning when the stated noise explains it.

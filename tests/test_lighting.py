@@ -62,7 +62,7 @@ def expect(material, lights, light_model=None, eye_z=EYE_Z, specular="blinn", no
 
 
 def check(scene, expected, tol=2e-6):
-    image = np.asarray(jax.jit(jp.render)(scene))
+    image = np.asarray(jp.render(scene))
     assert np.asarray(jp.rasterize_scene(scene).coverage).all()
     np.testing.assert_allclose(image, expected, atol=tol)
 

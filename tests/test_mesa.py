@@ -21,7 +21,7 @@ import pytest
 import jaxphong as jp
 import scenes
 
-render = jax.jit(jp.render)
+render = jp.render  # two compiled programs, visibility shared by the scenes of one mesh and size
 
 
 def _any_near(mask: np.ndarray) -> np.ndarray:

@@ -18,11 +18,13 @@ def scene(request):
 
 def test_jit_and_eager_agree(scene):
     eager = np.asarray(jp.render(scene))
-    jitted = np.asarray(jax.jit(jp.render)(scene))
-    # Same pixels exactly; colours to float32 rounding (XLA fuses differently under jit).
+    # Eagerly, `render` runs as two programs compiled with `jp.jit`'s options: the same
+    # image as the one program of `jp.jit(render)`, exactly. (Plain `jax.jit` compiles
+    # with other XLA options: see test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit.)
+    jitted = np.asarray(jp.jit(jp.render)(scene))
     np.testing.assert_array_equal(np.asarray(jp.rasterize_scene(scene).triangle),
                                   np.asarray(jax.jit(jp.rasterize_scene)(scene).triangle))
-    np.testing.assert_allclose(eager, jitted, atol=1e-5)
+    np.testing.assert_array_equal(eager, jitted)
     assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
 
 
@@ -47,7 +49,9 @@ def test_vmap_over_a_batch_of_materials(scene):
         m = eqx.tree_at(lambda m: (m.diffuse, m.shininess), scene.material, (d, s))
         return jp.shade_scene(scene.replace(material=m), surf)
 
-    batch = np.asarray(jax.jit(jax.vmap(one))(diffuse, shininess))
+    # jp.jit, as eager `render` compiles with its options (plain jax.jit's differ by up to
+    # ~2e-5 at a flat-shaded sliver, where the face normal's cross product cancels).
+    batch = np.asarray(jp.jit(jax.vmap(one))(diffuse, shininess))
     for i in range(5):
         m = eqx.tree_at(lambda m: (m.diffuse, m.shininess), scene.material, (diffuse[i], shininess[i]))
         np.testing.assert_allclose(batch[i], np.asarray(jp.render(scene.replace(material=m))), atol=1e-5)
@@ -55,9 +59,13 @@ def test_vmap_over_a_batch_of_materials(scene):
 
 def test_shading_cached_fragments_equals_render(scene):
     fragments = jp.rasterize_scene(scene)
-    via_cache = jp.shade(fragments, scene.mesh, scene.camera, scene.lights, scene.material,
-                         scene.light_model, shading=scene.shading, specular_model=scene.specular_model,
-                         background=scene.background)
+
+    @jp.jit  # compiled as eager `render` is (see test_vmap_over_a_batch_of_materials)
+    def via_cache(fragments, scene):
+        return jp.shade(fragments, scene.mesh, scene.camera, scene.lights, scene.material,
+                        scene.light_model, shading=scene.shading, specular_model=scene.specular_model,
+                        background=scene.background)
+    via_cache = via_cache(fragments, scene)
     np.testing.assert_allclose(np.asarray(via_cache), np.asarray(jp.render(scene)), atol=1e-5)
 
 
@@ -98,6 +106,8 @@ def test_render_shades_packed_covered_pixels_exactly_as_the_whole_image(shading,
     # The same arithmetic, fused differently: float32 rounding (1.4e-6 seen).
     np.testing.assert_allclose(np.asarray(jax.jit(jp.render)(scene)), np.asarray(jax.jit(_whole)(scene)),
                                atol=1e-5)
+    # Eagerly, the buffer is the bucket of the covered count (not a quarter or the whole).
+    np.testing.assert_allclose(np.asarray(jp.render(scene)), np.asarray(jp.jit(jp.render)(scene)), atol=1e-5)
 
 
 def test_render_gradient_through_the_packed_pixels_equals_the_whole_image():

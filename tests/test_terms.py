@@ -35,7 +35,7 @@ def test_simplify_reads_the_terms_off_the_values_and_renders_the_same(lights, ma
     scene = scenes.make("spot", lights, "phong", size=(48, 40), material=material)
     simple = jp.simplify(scene)
     assert simple.terms == expected
-    full, cut = np.asarray(jax.jit(jp.render)(scene)), np.asarray(jax.jit(jp.render)(simple))
+    full, cut = np.asarray(jp.render(scene)), np.asarray(jp.render(simple))
     np.testing.assert_allclose(cut, full, atol=2e-6)
     if expected != jp.Terms():  # less work: fewer operations in the compiled graph
         size = lambda s: _equations(jax.make_jaxpr(jp.render)(s).jaxpr)
@@ -57,7 +57,7 @@ def test_a_fit_keeps_the_terms_its_free_parameters_need():
     """Specular starting at zero with ks free: simplify alone would drop the specular term
     (and its gradient); the fit keeps it and recovers ks."""
     truth = scenes.make("spot", "directional", "phong", size=(64, 48))
-    target = np.asarray(jax.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     guess = truth.replace(material=truth.material.__class__(
         ambient=truth.material.ambient, diffuse=truth.material.diffuse,
         specular=(0.0, 0.0, 0.0, 1.0), emission=truth.material.emission,

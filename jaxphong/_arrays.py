@@ -1,0 +1,67 @@
+"""Building arrays from user values without compiling anything.
+
+`jnp.asarray(x, dtype=float)` on a Python list or a float64 NumPy array, and
+`jnp.broadcast_to` / `jnp.concatenate` on concrete arrays, each compile a small XLA program
+the first time they meet a shape (tens of milliseconds with tracing and lowering, in every
+new process). Loading a scene made about 70 of them. Concrete values are therefore
+converted and shaped in NumPy and moved to the device with `jax.device_put` (which,
+unlike `jnp.asarray` in current JAX, compiles nothing); values being traced (inside
+`jax.jit`, `jax.grad`, ...) go through `jax.numpy` as before.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def float_dtype():
+    """JAX's default float type: float32, or float64 under `jax_enable_x64`."""
+    return jnp.dtype(jax.dtypes.canonicalize_dtype(float))
+
+
+def as_float(x, dtype=None):
+    """`jnp.asarray(x, dtype)` (default: the default float), computed on the host."""
+    dtype = float_dtype() if dtype is None else jnp.dtype(dtype)
+    if _traced(x):
+        return jnp.asarray(x, dtype=dtype)
+    if isinstance(x, jax.Array) and x.dtype == dtype:
+        return x
+    return jax.device_put(np.asarray(x, dtype=dtype))
+
+
+def as_int32(x):
+    """`jnp.asarray(x, jnp.int32)`, computed on the host."""
+    if _traced(x):
+        return jnp.asarray(x, dtype=jnp.int32)
+    if isinstance(x, jax.Array) and x.dtype == jnp.int32:
+        return x
+    return jax.device_put(np.asarray(x, dtype=np.int32))
+
+
+def broadcast(x, shape):
+    """`jnp.broadcast_to(x, shape)`, computed on the host for concrete `x`."""
+    if _traced(x):
+        return jnp.broadcast_to(x, shape)
+    if tuple(np.shape(x)) == tuple(shape):
+        return x
+    return jax.device_put(np.ascontiguousarray(np.broadcast_to(np.asarray(x), shape)))
+
+
+def rgba(x, name: str):
+    """A colour with 3 or 4 channels (last axis) as RGBA, alpha 1 where it is missing."""
+    x = as_float(x)
+    if x.shape[-1:] == (3,):
+        if _traced(x):
+            x = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
+        else:
+            host = np.asarray(x)
+            x = jax.device_put(np.concatenate([host, np.ones(host.shape[:-1] + (1,), host.dtype)], axis=-1))
+    if x.shape[-1:] != (4,):
+        raise ValueError(f"{name} must have 3 or 4 colour channels, got shape {x.shape}")
+    return x

@@ -1,0 +1,142 @@
+"""The persistent compilation cache: where it lives, who can read it, and that it is used."""
+
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+import jaxphong as jp
+
+
+def python(code: str, env: dict, timeout=300):
+    full = {k: v for k, v in os.environ.items() if not k.startswith(("JAXPHONG_CACHE", "XDG_CACHE"))}
+    full.update(env)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          env=full, timeout=timeout)
+
+
+def cli(*args, env: dict):
+    full = {k: v for k, v in os.environ.items() if not k.startswith(("JAXPHONG_CACHE", "XDG_CACHE"))}
+    full.update(env)
+    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True, text=True,
+                          env=full, timeout=300)
+
+
+# One compiled function, and how many programs JAX loaded from the disk cache for it.
+_COMPILE_ONE = """
+    import jax, jax.numpy as jnp, jaxphong as jp
+    hits = []
+    jax.monitoring.register_event_listener(lambda e, **k: hits.append(e) if e == "/jax/compilation_cache/cache_hits" else None)
+    print("enabled", jp.enable_cache())
+    jax.block_until_ready(jax.jit(lambda x: jnp.sin(x) * 2 + 1)(jnp.arange(7.0)))
+    print("hits", len(hits))
+    info = jp.cache_info()
+    print("path", info.path)
+    print("entries", info.entries)
+"""
+
+
+def _lines(out: str) -> dict:
+    return dict(line.split(" ", 1) for line in out.strip().splitlines())
+
+
+def test_cache_is_private_keyed_by_machine_and_reused_by_the_next_process(tmp_path):
+    env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    first = python(_COMPILE_ONE, env)
+    assert first.returncode == 0, first.stderr
+    got = _lines(first.stdout)
+    assert got["enabled"] == "True" and got["hits"] == "0" and int(got["entries"]) >= 1
+    root = tmp_path / "xdg" / "jaxphong"
+    folder = os.path.basename(got["path"])
+    import jax
+    import jaxlib
+    assert os.path.dirname(got["path"]) == str(root)
+    assert folder.startswith(f"jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-")
+    for d in (root, root / folder):
+        assert stat.S_IMODE(os.stat(d).st_mode) == 0o700, oct(os.stat(d).st_mode)
+    second = python(_COMPILE_ONE, env)
+    assert second.returncode == 0, second.stderr
+    assert _lines(second.stdout)["hits"] == got["entries"]  # every program came from the disk
+
+
+def test_a_cache_directory_others_can_write_is_made_private(tmp_path):
+    root = tmp_path / "shared"
+    root.mkdir()
+    os.chmod(root, 0o777)
+    r = python(_COMPILE_ONE, {"JAXPHONG_CACHE_DIR": str(root)})
+    assert r.returncode == 0, r.stderr
+    assert stat.S_IMODE(os.stat(root).st_mode) == 0o700
+
+
+def test_an_unusable_cache_directory_is_one_line_and_the_run_goes_on(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    env = {"JAXPHONG_CACHE_DIR": str(blocker / "cache")}
+    r = python(_COMPILE_ONE, env)
+    assert r.returncode == 0, r.stderr
+    assert _lines(r.stdout)["enabled"] == "False"
+    assert r.stderr.count("\n") == 1 and "compilation cache not used" in r.stderr, r.stderr
+    out = tmp_path / "x.npy"
+    r = cli("render", "--size", "32x24", "--out", str(out), env=env)
+    assert r.returncode == 0 and out.exists(), r.stderr
+    assert "compilation cache not used" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_importing_changes_no_jax_setting(tmp_path):
+    r = python("""
+        import jax
+        before = dict(jax.config.values)
+        import jaxphong, fitting
+        changed = {k for k in before if jax.config.values.get(k) != before[k]}
+        print("changed", sorted(changed))
+    """, {"XDG_CACHE_HOME": str(tmp_path)})
+    assert r.returncode == 0, r.stderr
+    assert _lines(r.stdout)["changed"] == "[]"
+    assert not (tmp_path / "jaxphong").exists()
+
+
+def test_cli_cache_command_shows_and_clears_and_can_be_switched_off(tmp_path):
+    env = {"JAXPHONG_CACHE_DIR": str(tmp_path / "c")}
+    assert python(_COMPILE_ONE, env).returncode == 0
+    shown = cli("cache", env=env)
+    assert shown.returncode == 0, shown.stderr
+    assert str(tmp_path / "c") in shown.stdout and " 0 programs" not in shown.stdout
+    folder = next((tmp_path / "c").iterdir())
+    assert any(folder.iterdir())
+    cleared = cli("cache", "--clear", env=env)
+    assert cleared.returncode == 0 and "cleared" in cleared.stdout
+    assert list((tmp_path / "c").iterdir()) == []
+    # Switched off, a command does not even create the directory (it would, before its
+    # work starts, when on: the bad input below is found after that).
+    for extra_env, flag in (({"JAXPHONG_CACHE": "off"}, ()), ({}, ("--no-cache",)), ({}, ())):
+        shutil.rmtree(tmp_path / "c", ignore_errors=True)
+        r = cli(*flag, "render", str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.npy"),
+                env={**env, **extra_env})
+        assert r.returncode == 2 and "scene file not found" in r.stderr, r.stderr
+        assert (tmp_path / "c").exists() == (not extra_env and not flag)
+
+
+def test_clear_removes_only_what_jaxphong_made(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    (tmp_path / "jax-0-jaxlib-0-x-y").mkdir()
+    (tmp_path / "jax-0-jaxlib-0-x-y" / "k-cache").write_bytes(b"1234")
+    assert jp.clear_cache(str(tmp_path)) == 4
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_a_bad_size_bound_is_refused_clearly(tmp_path):
+    r = python(_COMPILE_ONE, {"JAXPHONG_CACHE_DIR": str(tmp_path), "JAXPHONG_CACHE_MAX_MB": "lots"})
+    assert r.returncode == 0, r.stderr
+    assert "JAXPHONG_CACHE_MAX_MB" in r.stderr and _lines(r.stdout)["enabled"] == "False"
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_size_bound_must_be_positive(value, monkeypatch):
+    from jaxphong import _cache
+    monkeypatch.setenv("JAXPHONG_CACHE_MAX_MB", value)
+    with pytest.raises(ValueError, match="positive"):
+        _cache._max_bytes()
