@@ -303,9 +303,11 @@ def _step(solver, problem, u, state):
     done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
     result = optx.RESULTS.where(jnp.all(jnp.isfinite(new_u)), result, optx.RESULTS.nonfinite)
     r = problem.residuals(new_u)
-    # Whether the solver kept u (a rejected step), computed here: an eager comparison
-    # after the call would be one more dispatch and host sync per step.
-    return new_u, new_state, done, result, jnp.sum(r * r), jnp.array_equal(new_u, u)
+    # Whether the solver kept u (a rejected step) and whether it succeeded, computed here:
+    # an eager comparison after the call would be one more dispatch (and in a new process
+    # one more compiled program) per step.
+    return (new_u, new_state, done, result, result == optx.RESULTS.successful, jnp.sum(r * r),
+            jnp.array_equal(new_u, u))
 
 
 @jp.filter_jit
@@ -462,11 +464,11 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     rejected = 0
     try:
         while steps < max_steps:
-            new_u, state, done, result, loss, kept = _step(opt, problem, u, state)
+            new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
             steps += 1
-            loss = float(loss)
+            loss, succeeded = float(loss), bool(succeeded)
             rejected = rejected + 1 if bool(kept) else 0
-            if rejected >= 2 and best_loss <= rounding_floor and result == optx.RESULTS.successful:
+            if rejected >= 2 and best_loss <= rounding_floor and succeeded:
                 status, message = "converged", "converged (to float rounding: further steps are rejected)"
                 break
             if np.isfinite(loss) and loss <= best_loss:
@@ -475,7 +477,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                 callback(steps, loss, float(jnp.linalg.norm(new_u - u)),
                          _named(problem, _natural(problem, new_u)))
             u = new_u
-            if result != optx.RESULTS.successful:
+            if not succeeded:
                 text = optx.RESULTS[result] or "solver error"
                 status = "diverged" if result in (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence) else "failed"
                 message = text
@@ -583,8 +585,8 @@ def _warnings(problem, values, rmse: float, noise: float) -> list[str]:
                    "wrong mesh or lights, a poor local minimum, or noisier images than stated: "
                    "pass noise=)")
     for p, v in zip(problem.params, values):
-        if p.transform == "logit128" and float(jnp.max(v)) > 0.99 * MAX_SHININESS:
-            out.append(f"{p.name} = {float(jnp.max(v)):.4g} is at OpenGL's limit {MAX_SHININESS:g}: "
+        if p.transform == "logit128" and float(np.max(np.asarray(v))) > 0.99 * MAX_SHININESS:
+            out.append(f"{p.name} = {float(np.max(np.asarray(v))):.4g} is at OpenGL's limit {MAX_SHININESS:g}: "
                        "the highlight is sharper than the model can express")
     return out
 
@@ -616,11 +618,11 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     reported, and so is any direction of the scaled Jacobian whose singular value is that
     weak, as a combination of the parameters that make it up.
     """
-    flat = jnp.concatenate([jnp.ravel(v) for v in values])
+    flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
     sizes = [int(np.size(v)) for v in values]
     names = [c for p in problem.params for c in p.components]
 
-    J = np.asarray(_jacobian(problem, flat, tuple(sizes)), np.float64)
+    J = np.asarray(_jacobian(problem, jax.device_put(flat), tuple(sizes)), np.float64)
     n_par = J.shape[1]
     sigma2 = ssr / max(n_res - n_par, 1)
     JtJ_pinv = np.linalg.pinv(J.T @ J, rcond=1e-12)

@@ -9,6 +9,7 @@ import re
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import jaxphong as jp
 
@@ -70,6 +71,18 @@ class Param:
 
     def set(self, scene, value) -> "jp.Scene":
         full = self._where(scene)
+        if not any(isinstance(x, jax.core.Tracer) for x in (full, value)):
+            # Concrete values (a fit's result): set on the host, compiling nothing.
+            new, value = np.array(full), np.asarray(value)
+            if self.light is not None and new.ndim == 1:
+                new[self.light] = value.reshape(())
+            elif self.light is not None:
+                new[self.light][self.index] = value.reshape(new[self.light][self.index].shape)
+            elif new.ndim:
+                new[self.index] = value.reshape(new[self.index].shape)
+            else:
+                new = value.reshape(()).astype(new.dtype)
+            return eqx.tree_at(self._where, scene, jax.device_put(new))
         if self.light is not None:
             row = full[self.light]
             row = row.at[self.index].set(value.reshape(row[self.index].shape)) if row.ndim else value.reshape(())

@@ -131,7 +131,8 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     `lax.switch`; under `jax.vmap` both branches run.
     """
     if not _traced(scene):
-        padded = pad_scene(scene)
+        # (mesh_path is a static field: it would make each mesh file its own program)
+        padded = pad_scene(scene).replace(mesh_path=None)
         vis, order, n_covered = visibility_stage(padded.mesh, padded.camera, scene.width, scene.height)
         size = min(bucket_size(int(n_covered)), scene.width * scene.height)
         return _shade_stage(padded, vis, order, n_covered, size, bool(clamp), float(spot_edge_deg))

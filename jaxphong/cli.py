@@ -61,8 +61,9 @@ def cmd_render(args) -> int:
         changes["width"], changes["height"] = _size(args.size)
     if changes:
         scene = scene.replace(**changes)
-    # Padded to a size bucket: another mesh of similar size reuses the compiled renderer.
-    image = jp.jit(jp.render)(jp.pad_scene(jp.simplify(scene)))
+    # Eagerly: two programs, visibility (the mesh padded to its size bucket) and lighting,
+    # each reused by any scene of similar size (and kept on disk, see `jaxphong cache`).
+    image = jp.render(jp.simplify(scene))
     write_image(out, image)
     print(f"wrote {out} ({scene.width}x{scene.height}, {scene.shading} shading, "
           f"{scene.mesh.faces.shape[0]} triangles)")

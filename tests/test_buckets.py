@@ -2,7 +2,6 @@
 
 import jax
 import numpy as np
-import pytest
 import trimesh
 
 import fitting
@@ -22,15 +21,15 @@ def test_the_ladder_rounds_up_by_at_most_half():
 
 
 def test_a_padded_mesh_renders_the_same_image_and_gradient():
-    scene = make("suzanne", "several", "phong", size=(96, 72))
+    # (Eager `render` pads every mesh, so test_render.py's test_jit_and_eager_agree also
+    # compares padded and unpadded images, exactly, in all three shadings.) Gouraud is
+    # the shading that lights every vertex, the padded ones too.
+    scene = make("suzanne", "several", "gouraud", size=(64, 48))
     padded = jp.pad_scene(scene)
     assert padded.mesh.faces.shape[0] == jp.bucket_size(scene.mesh.faces.shape[0]) > scene.mesh.faces.shape[0]
     assert padded.mesh.vertices.shape[0] == jp.bucket_size(scene.mesh.vertices.shape[0])
     render = jp.jit(jp.render)
     np.testing.assert_array_equal(np.asarray(render(padded)), np.asarray(render(scene)))
-    for shading in ("flat", "gouraud"):
-        a, b = scene.replace(shading=shading), padded.replace(shading=shading)
-        np.testing.assert_array_equal(np.asarray(render(b)), np.asarray(render(a)))
 
     def loss(material, s):
         return jax.numpy.sum(jp.render(s.replace(material=material)) ** 2)
@@ -40,9 +39,9 @@ def test_a_padded_mesh_renders_the_same_image_and_gradient():
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-6, atol=0)
 
 
-@pytest.mark.parametrize("shading", ["gouraud", "phong"])
-def test_padding_a_fit_changes_no_value(shading):
-    truth = make("spot", "point", shading, size=(64, 48))
+def test_padding_a_fit_changes_no_value():
+    # Gouraud: both paddings, of the pixels and of the vertices they use.
+    truth = make("spot", "point", "gouraud", size=(64, 48))
     target = np.asarray(jp.jit(jp.render)(truth))
     # Noise, so that the standard errors are set by it, not by float rounding.
     noisy = target.copy()

@@ -17,6 +17,7 @@ def scene(request):
 
 
 def test_jit_and_eager_agree(scene):
+    assert jp.pad_scene(scene).mesh.faces.shape[0] > scene.mesh.faces.shape[0]  # eager pads it
     eager = np.asarray(jp.render(scene))
     # Eagerly, `render` runs as two programs compiled with `jp.jit`'s options: the same
     # image as the one program of `jp.jit(render)`, exactly. (Plain `jax.jit` compiles
