@@ -22,6 +22,7 @@ import optax
 import optimistix as optx
 
 import jaxphong as jp
+from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
 from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
@@ -287,17 +288,31 @@ class FitResult:
         return self.converged and not self.unidentified and not self.warnings
 
 
-@jp.filter_jit
-def _init(solver, problem, u):
-    """The solver's state at `u` and the sum of squared residuals there, in one program."""
+def _init_state(solver, problem, u):
     fn = _solver_fn(solver, problem)
     value = fn(u, None)[0]  # the residual vector, or half its sum of squares (a minimiser)
     state = solver.init(fn, u, None, {}, jax.ShapeDtypeStruct(value.shape, value.dtype), None, frozenset())
     return state, (2 * value if value.ndim == 0 else jnp.sum(value * value))
 
 
-@jp.filter_jit
-def _step(solver, problem, u, state):
+def _init_parts(solver, problem, u):
+    state, loss = _init_state(solver, problem, u)
+    return (loss, *jax.tree.leaves(eqx.filter(state, eqx.is_array)))
+
+
+def _init(solver, problem, u):
+    """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
+    there, in one program (kept: see `jaxphong._kept`)."""
+    loss, *state = kept_call("fit-init", _init_parts, solver, problem, u)
+    return tuple(state), loss
+
+
+def _step_parts(solver, problem, u, state_arrays):
+    # The state travels between steps as its arrays alone (so that a kept program needs no
+    # Python structure from the host); its structure comes from tracing init abstractly.
+    template = eqx.filter_eval_shape(_init_state, solver, problem, u)[0]
+    shapes, fixed = eqx.partition(template, lambda x: isinstance(x, jax.ShapeDtypeStruct))
+    state = eqx.combine(jax.tree.unflatten(jax.tree.structure(shapes), state_arrays), fixed)
     fn = _solver_fn(solver, problem)
     new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
     done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
@@ -306,24 +321,30 @@ def _step(solver, problem, u, state):
     # Whether the solver kept u (a rejected step) and whether it succeeded, computed here:
     # an eager comparison after the call would be one more dispatch (and in a new process
     # one more compiled program) per step.
-    return (new_u, new_state, done, result, result == optx.RESULTS.successful, jnp.sum(r * r),
-            jnp.array_equal(new_u, u))
+    return (new_u, done, *jax.tree.leaves(result), result == optx.RESULTS.successful, jnp.sum(r * r),
+            jnp.array_equal(new_u, u), *jax.tree.leaves(eqx.filter(new_state, eqx.is_array)))
 
 
-@jp.filter_jit
+_RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
+
+
+def _step(solver, problem, u, state):
+    """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
+    new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
+                                                                   u, tuple(state))
+    return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
+
+
 def _loss(problem, u):
-    r = problem.residuals(u)
-    return jnp.sum(r * r)
+    return kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
 
 
-@jp.filter_jit
 def _initial(problem):
-    return problem.initial()
+    return kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
 
 
-@jp.filter_jit
 def _natural(problem, u):
-    return problem.natural(u)
+    return list(kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
 
 
 class _CompileClock:
@@ -595,16 +616,19 @@ def _named(problem, values) -> dict:
     return {p.name: np.asarray(v, np.float64).tolist() for p, v in zip(problem.params, values)}
 
 
-@jp.filter_jit
-def _jacobian(problem, flat, sizes):
-    """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
+def _jacobian_parts(problem, flat, sizes):
     def res(x):
         parts, start = [], 0
         for p, n in zip(problem.params, sizes):
             parts.append(x[start:start + n])
             start += n
         return problem.residuals_natural(parts)
-    return jax.jacfwd(res)(flat)
+    return (jax.jacfwd(res)(flat),)
+
+
+def _jacobian(problem, flat, sizes):
+    """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
+    return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
 def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:

@@ -26,6 +26,10 @@ def atomic_write_text(path, text: str) -> None:
     _atomic(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
+def atomic_write_bytes(path, data: bytes) -> None:
+    _atomic(path, lambda fh: fh.write(data))
+
+
 def write_image(path, image) -> None:
     """Write an (H, W, 3|4) float image in [0, 1]: 8-bit PNG, or float32 .npy for `.npy`."""
     import imageio.v3 as iio

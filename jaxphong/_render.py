@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._buckets import bucket_size, pad_scene
-from ._jit import jit
+from ._kept import kept_call
 from ._raster import Fragments, Visibility, barycentrics, packed_indices, rasterize, visibility
 from ._scene import Scene
 from ._shading import Surface, shade_surface, shade_surface_both, surface
@@ -83,27 +83,39 @@ def _picked(vis: Visibility, faces, pixels, width: int, height: int) -> Fragment
         depth=column(vis.depth), front_facing=column(vis.front_facing), coverage=column(vis.coverage))
 
 
-@functools.partial(jit, static_argnames=("width", "height"))
+def _visibility_parts(mesh, camera, width: int, height: int):
+    vis = visibility(mesh, camera, width, height)
+    order, n_covered = packed_indices(vis.coverage)
+    return (*vis, order, n_covered)
+
+
 def visibility_stage(mesh, camera, width: int, height: int):
     """`visibility`, and the covered pixels packed first (`packed_indices`): the discrete
     part of a render, compiled on its own, so that renders and fits of one mesh size and
-    image size share it whatever their lights, materials and shading."""
-    vis = visibility(mesh, camera, width, height)
-    order, n_covered = packed_indices(vis.coverage)
-    return vis, order, n_covered
+    image size share it whatever their lights, materials and shading.
+
+    Returns (Visibility, order, n_covered).
+    """
+    out = kept_call("visibility", _visibility_parts, mesh, camera, int(width), int(height))
+    return Visibility(*out[:5]), out[5], out[6]
 
 
-@functools.partial(jit, static_argnames=("size", "clamp", "spot_edge_deg"))
-def _shade_stage(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge_deg: float):
+def _shade_parts(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge_deg: float):
     image = _packed_shading(size, clamp, spot_edge_deg)(scene, vis, order, n_covered)
-    return image.reshape(scene.height, scene.width, 4)
+    return (image.reshape(scene.height, scene.width, 4),)
 
 
-@functools.partial(jit, static_argnames=("width", "height", "shading"))
+def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: str):
+    surf = surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
+    return (surf.points, surf.normals, surf.pixel_vertices, surf.pixel_weights, surf.front_facing,
+            surf.coverage, surf.view)
+
+
 def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
     """The `Surface` at some pixels (flat OpenGL-order indices), as an (N, 1) image, from
     `visibility_stage`'s result: what a fit needs, without lighting the rest."""
-    return surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
+    out = kept_call("surface", _surface_parts, mesh, camera, vis, pixels, int(width), int(height), str(shading))
+    return Surface(*out, shading)
 
 
 def _traced(tree) -> bool:
@@ -131,11 +143,11 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     `lax.switch`; under `jax.vmap` both branches run.
     """
     if not _traced(scene):
-        # (mesh_path is a static field: it would make each mesh file its own program)
-        padded = pad_scene(scene).replace(mesh_path=None)
+        padded = pad_scene(scene).replace(mesh_path=None)  # (a static field: it would key the program)
         vis, order, n_covered = visibility_stage(padded.mesh, padded.camera, scene.width, scene.height)
         size = min(bucket_size(int(n_covered)), scene.width * scene.height)
-        return _shade_stage(padded, vis, order, n_covered, size, bool(clamp), float(spot_edge_deg))
+        return kept_call("shade", _shade_parts, padded, vis, order, n_covered, size, bool(clamp),
+                         float(spot_edge_deg))[0]
     vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = vis.coverage.shape[0]
     # The covered pixels' flat indices first, in order; only they get barycentrics.

@@ -140,3 +140,62 @@ def test_size_bound_must_be_positive(value, monkeypatch):
     monkeypatch.setenv("JAXPHONG_CACHE_MAX_MB", value)
     with pytest.raises(ValueError, match="positive"):
         _cache._max_bytes()
+
+
+# A fit, and which functions JAX traced to do it (from its monitoring events).
+_FIT_TRACES = """
+    import json, sys, jax, numpy as np, jaxphong as jp, fitting
+    traced = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda e, s, fun_name="?", **k: traced.append((fun_name, s)) if e.endswith("jaxpr_trace_duration") else None)
+    jp.enable_cache()
+    truth = jp.load_scene(jp.example_path("spot.json")).replace(width=48, height=40)
+    target = np.asarray(jp.render(jp.simplify(truth)))
+    guess = truth.replace(material=jp.Material(ambient=truth.material.ambient, diffuse=[0.4, 0.4, 0.4, 1],
+                                               specular=[0.3, 0.3, 0.3, 1], shininess=12.0))
+    r = fitting.fit(guess, target, "kd,ks,shininess")
+    print(json.dumps({"traced": traced, "params": r.params, "steps": r.steps, "ok": r.ok}))
+"""
+
+
+def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
+    import json
+    env = {"JAXPHONG_CACHE_DIR": str(tmp_path)}
+    runs = []
+    for _ in range(2):
+        r = python(_FIT_TRACES, env)
+        assert r.returncode == 0, r.stderr
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    kept = {"visibility", "shade", "surface", "fit_init", "fit_step", "fit_jacobian"}
+    assert kept <= {name for name, _ in first["traced"]}, first["traced"]
+    # The second process traced none of the big functions (it loaded what the first kept),
+    # only the thin wrappers that call them.
+    assert not [n for n, _ in second["traced"] if n in kept], second["traced"]
+    seconds = [sum(s for _, s in run["traced"]) for run in runs]
+    assert seconds[1] < 0.25 * seconds[0], seconds
+    assert second["params"] == first["params"] and second["steps"] == first["steps"] and second["ok"]
+
+
+def test_a_kept_trace_is_keyed_by_the_code_and_versions(tmp_path, monkeypatch):
+    import jax.numpy as jnp
+
+    from jaxphong import _kept
+    fun = lambda x, k: (x * k,)
+    leaves, treedef = jax_flatten((jnp.arange(3.0), 2))
+    keys = tuple(_kept._leaf_key(x) for x in leaves)
+    traces = lambda: sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("trace-"))
+    _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
+    _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
+    assert len(traces()) == 1
+    monkeypatch.setattr(_kept, "_environment", lambda: "another version of the code")
+    _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
+    assert len(traces()) == 2
+    other = jax_flatten((jnp.arange(3.0), 3))  # a static value: part of the key
+    _kept._load_or_export(str(tmp_path), "t", fun, other[0], other[1], tuple(_kept._leaf_key(x) for x in other[0]))
+    assert len(traces()) == 3
+
+
+def jax_flatten(tree):
+    import jax
+    return jax.tree.flatten(tree)
