@@ -25,6 +25,7 @@ import re
 
 import jax
 import numpy as np
+from jax.core import Tracer
 
 from . import _cache
 from ._io import atomic_write_bytes
@@ -73,6 +74,19 @@ def _leaf_key(x):
     return ("value", type(x).__module__, type(x).__qualname__, _ADDRESS.sub("", repr(x)))
 
 
+def _memory_key(x):
+    """A cheap in-process stand-in for `_leaf_key` (called at every step of a fit)."""
+    if isinstance(x, jax.Array):
+        return (x.shape, x.dtype, x.weak_type)
+    if isinstance(x, (np.ndarray, np.generic)):
+        return (x.shape, x.dtype, False)
+    try:
+        hash(x)
+    except TypeError:
+        return (type(x), _ADDRESS.sub("", repr(x)))
+    return (type(x), x)
+
+
 def kept_call(name: str, fun, *args):
     """`fun(*args)` as one compiled program (compiled with `jp.jit`'s options), its
     lowered form kept on disk while the compilation cache is enabled.
@@ -82,15 +96,14 @@ def kept_call(name: str, fun, *args):
     """
     leaves, treedef = jax.tree.flatten(args)
     folder = _cache._state["path"]
-    if folder is None or name in _failed or any(isinstance(x, jax.core.Tracer) for x in leaves):
+    if folder is None or name in _failed or any(isinstance(x, Tracer) for x in leaves):
         return _plain_call(name, fun, args)
-    keys = tuple(_leaf_key(x) for x in leaves)
-    signature = (name, treedef, keys)
+    signature = (name, treedef, tuple(_memory_key(x) for x in leaves))
     arrays = [x for x in leaves if _is_array(x)]
     compiled = _memory.get(signature)
     if compiled is None:
         try:
-            compiled = _load_or_export(folder, name, fun, leaves, treedef, keys)
+            compiled = _load_or_export(folder, name, fun, leaves, treedef, tuple(_leaf_key(x) for x in leaves))
             out = compiled(*arrays)
         except Exception:  # export or its first call refused something: trace as usual
             _failed.add(name)
