@@ -38,14 +38,15 @@ class CacheInfo:
     """Where the cache is and what it holds.
 
     Fields: root (the jaxphong cache directory), path (this machine's and JAX version's
-    folder inside it), entries (compiled programs in `path`), bytes (their size on disk,
-    all folders under root), enabled (whether this process uses it), reason (why not,
-    when not).
+    folder inside it), entries (compiled programs in `path`), kept (traced programs kept
+    there, see `jaxphong._kept`), bytes (size on disk of all folders under root), enabled
+    (whether this process uses it), reason (why not, when not).
     """
 
     root: str
     path: str
     entries: int
+    kept: int
     bytes: int
     enabled: bool
     reason: str = ""
@@ -157,9 +158,9 @@ def enable_cache(path: str | None = None, *, quiet: bool = False) -> bool:
     return True
 
 
-def _entries(path: str) -> int:
+def _count(path: str, test) -> int:
     try:
-        return sum(1 for name in os.listdir(path) if name.endswith("-cache"))
+        return sum(1 for name in os.listdir(path) if test(name))
     except OSError:
         return 0
 
@@ -179,7 +180,8 @@ def cache_info(path: str | None = None) -> CacheInfo:
     """Location, entry count and size of the cache (whether or not this process uses it)."""
     root = os.path.abspath(path) if path else cache_root()
     where = _state["path"] or os.path.join(root, machine_key())
-    return CacheInfo(root=root, path=where, entries=_entries(where), bytes=_size(root),
+    return CacheInfo(root=root, path=where, entries=_count(where, lambda n: n.endswith("-cache")),
+                     kept=_count(where, lambda n: n.startswith("trace-")), bytes=_size(root),
                      enabled=_state["path"] is not None, reason=_state["reason"])
 
 

@@ -81,7 +81,8 @@ def cmd_cache(args) -> int:
     state = "off (JAXPHONG_CACHE=off)" if disabled_by_environment() else "on"
     print(f"compilation cache: {state}\n"
           f"  location: {info.root}\n"
-          f"  this machine and JAX version: {os.path.basename(info.path)} ({info.entries} programs)\n"
+          f"  this machine and JAX version: {os.path.basename(info.path)} ({info.entries} programs, "
+          f"{info.kept} kept traces)\n"
           f"  size on disk: {info.bytes / 2**20:.1f} MiB (all versions; at most "
           f"JAXPHONG_CACHE_MAX_MB per version, default 2048)")
     return 0
