@@ -114,10 +114,8 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
                        f"{scene.width}x{scene.height}")
     if not np.all(np.isfinite(image)):
         raise FitError("target contains values that are not finite")
-    geometry = jp.pad_scene(scene) if buckets else scene
-    vis, _, _ = visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
-    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
-    w = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width)).astype(dtype)
+    geometry, vis, coverage = _visibility(scene, buckets)
+    w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
     for name, extra in (("mask", mask), ("weight", weight)):
@@ -157,11 +155,13 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
                                                            np.int32(real.size)]))
 
 
-def _coverage(scene: jp.Scene) -> np.ndarray:
-    """(H, W) bool, the pixels the mesh covers, row 0 at the top."""
-    geometry = jp.pad_scene(scene)
+def _visibility(scene: jp.Scene, buckets: bool = True):
+    """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
+    its `Visibility`, the (H, W) bool coverage with row 0 at the top)."""
+    geometry = jp.pad_scene(scene) if buckets else scene
     vis, _, _ = visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
-    return np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
+    return geometry, vis, np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
 
 
 def _residual(clamped, colour_unclamped, target, weight):
@@ -552,7 +552,7 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
         t = np.asarray(t, np.float64)
         # Only blocks the mesh covers entirely (in the full-resolution render, in the
         # target's alpha, and in the mask) count: an edge block mixes in the background.
-        full = _coverage(s).astype(np.float64)
+        full = _visibility(s)[2].astype(np.float64)
         if t.shape[2] == 4:
             full = full * (t[..., 3] > 0)
         if masks and masks[i] is not None:

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxphong as jp
+from jaxphong._arrays import is_traced
 
 
 class ParameterError(ValueError):
@@ -71,7 +72,7 @@ class Param:
 
     def set(self, scene, value) -> "jp.Scene":
         full = self._where(scene)
-        if not any(isinstance(x, jax.core.Tracer) for x in (full, value)):
+        if not is_traced((full, value)):
             # Concrete values (a fit's result): set on the host, compiling nothing.
             new, value = np.array(full), np.asarray(value)
             if self.light is not None and new.ndim == 1:

@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _traced(x) -> bool:
-    return isinstance(x, jax.core.Tracer)
+def is_traced(tree) -> bool:
+    """Whether any leaf of `tree` is being traced (inside `jit`, `grad`, `vmap`, ...)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
 def float_dtype():
@@ -28,7 +29,7 @@ def float_dtype():
 def as_float(x, dtype=None):
     """`jnp.asarray(x, dtype)` (default: the default float), computed on the host."""
     dtype = float_dtype() if dtype is None else jnp.dtype(dtype)
-    if _traced(x):
+    if is_traced(x):
         return jnp.asarray(x, dtype=dtype)
     if isinstance(x, jax.Array) and x.dtype == dtype:
         return x
@@ -37,7 +38,7 @@ def as_float(x, dtype=None):
 
 def as_int32(x):
     """`jnp.asarray(x, jnp.int32)`, computed on the host."""
-    if _traced(x):
+    if is_traced(x):
         return jnp.asarray(x, dtype=jnp.int32)
     if isinstance(x, jax.Array) and x.dtype == jnp.int32:
         return x
@@ -46,7 +47,7 @@ def as_int32(x):
 
 def broadcast(x, shape):
     """`jnp.broadcast_to(x, shape)`, computed on the host for concrete `x`."""
-    if _traced(x):
+    if is_traced(x):
         return jnp.broadcast_to(x, shape)
     if tuple(np.shape(x)) == tuple(shape):
         return x
@@ -57,7 +58,7 @@ def rgba(x, name: str):
     """A colour with 3 or 4 channels (last axis) as RGBA, alpha 1 where it is missing."""
     x = as_float(x)
     if x.shape[-1:] == (3,):
-        if _traced(x):
+        if is_traced(x):
             x = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
         else:
             host = np.asarray(x)

@@ -25,9 +25,9 @@ import re
 
 import jax
 import numpy as np
-from jax.core import Tracer
 
 from . import _cache
+from ._arrays import is_traced
 from ._io import atomic_write_bytes
 from ._jit import filter_jit, jit
 
@@ -96,7 +96,7 @@ def kept_call(name: str, fun, *args):
     """
     leaves, treedef = jax.tree.flatten(args)
     folder = _cache._state["path"]
-    if folder is None or name in _failed or any(isinstance(x, Tracer) for x in leaves):
+    if folder is None or name in _failed or is_traced(leaves):
         return _plain_call(name, fun, args)
     signature = (name, treedef, tuple(_memory_key(x) for x in leaves))
     arrays = [x for x in leaves if _is_array(x)]

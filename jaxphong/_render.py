@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._arrays import is_traced
 from ._buckets import bucket_size, pad_scene
 from ._kept import kept_call
 from ._raster import Fragments, Visibility, barycentrics, packed_indices, rasterize, visibility
@@ -118,10 +119,6 @@ def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, s
     return Surface(*out, shading)
 
 
-def _traced(tree) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
-
-
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
     """Render `scene` to an (H, W, 4) RGBA float image, row 0 at the top.
 
@@ -142,7 +139,7 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     (phong, suzanne: 3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a
     `lax.switch`; under `jax.vmap` both branches run.
     """
-    if not _traced(scene):
+    if not is_traced(scene):
         padded = pad_scene(scene).replace(mesh_path=None)  # (a static field: it would key the program)
         vis, order, n_covered = visibility_stage(padded.mesh, padded.camera, scene.width, scene.height)
         size = min(bucket_size(int(n_covered)), scene.width * scene.height)
