@@ -86,9 +86,9 @@ scenes.export_npz(scenes.diffuse_scene(256, 4), sys.argv[1])
 
 
 def jaxphong_cmd() -> list[str]:
-    """The `jaxphong` entry point beside this interpreter, else `python -m jaxphong.cli`."""
+    """The `jaxphong` entry point beside this interpreter, else `python -m fitting.cli`."""
     exe = os.path.join(os.path.dirname(sys.executable), "jaxphong")
-    return [exe] if os.access(exe, os.X_OK) else [sys.executable, "-m", "jaxphong.cli"]
+    return [exe] if os.access(exe, os.X_OK) else [sys.executable, "-m", "fitting.cli"]
 
 
 def child_env(**over) -> dict:
@@ -228,7 +228,7 @@ def fit_scenes(tmp: str, count: int, log) -> list[tuple[str, str]]:
 
 def jaxphong_cases(tmp: str, repeats: int, log) -> list[dict]:
     jp = jaxphong_cmd()
-    shown = "jaxphong" if len(jp) == 1 else "python -m jaxphong.cli"
+    shown = "jaxphong" if len(jp) == 1 else "python -m fitting.cli"
     env = lambda folder: {"JAXPHONG_CACHE_DIR": folder}
     cases = [{"tool": "jaxphong", "what": "render spot", "command": f"{shown} render --out X.png",
               "make": lambda i: (jp + ["render", "--out", os.path.join(tmp, f"render_{i}.png")], None),

@@ -181,3 +181,15 @@ def cmd_demo(args) -> int:
     print(f"wrote {picture} (target | initial guess | fit | error x100) and "
           f"{os.path.join(args.out, 'result.json')}; total {time.perf_counter() - start:.1f} s")
     return 0 if result.converged else EXIT_NOT_CONVERGED
+
+
+def main(argv=None) -> int:
+    """The `jaxphong` command: the renderer's commands (render, cache) and fit, demo."""
+    from jaxphong import cli
+
+    from . import FitError, ParameterError
+    return cli.main(argv, more_commands=(add_commands,), input_errors=(FitError, ParameterError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

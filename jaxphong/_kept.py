@@ -10,7 +10,8 @@ What keys a kept program, so that a different computation can never be loaded in
 place: the function's name; the structure of its arguments (the pytree definition, with
 the values of every static field and every non-array leaf); each array's shape, dtype and
 weak type; JAX's float64 setting; the versions of jax, jaxlib, equinox, lineax, optimistix
-and optax; and a hash of the source files of `jaxphong` and `fitting`, so that any edit of
+and optax; and a hash of the source files of `jaxphong` and of the package that defines
+the kept function (`fitting`, for the solver's programs), so that any edit of
 the code traces afresh. Without an enabled cache, or with any traced argument (inside
 `jit`, `grad`, `vmap`), `kept_call` is a plain `jp.filter_jit` call.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.metadata
+import inspect
 import os
 import re
 
@@ -40,8 +42,9 @@ _LAPACK = [f"lapack_{p}{op}_ffi" for p in "sdcz" for op in ("geqrf", "ormqr", "o
 
 
 @functools.cache
-def _environment() -> str:
-    """Versions and source hash: what makes a kept program stale."""
+def _environment(package_dir: str) -> str:
+    """Versions and the source hash of jaxphong and of `package_dir` (where the kept
+    function is defined): what makes a kept program stale."""
     versions = []
     for package in ("jax", "jaxlib", "equinox", "lineax", "optimistix", "optax", "numpy"):
         try:
@@ -50,12 +53,10 @@ def _environment() -> str:
             versions.append(f"{package}=?")
     digest = hashlib.sha256()
     here = os.path.dirname(os.path.abspath(__file__))
-    for package_dir in (here, os.path.join(os.path.dirname(here), "fitting")):
-        if not os.path.isdir(package_dir):
-            continue
-        for name in sorted(os.listdir(package_dir)):
+    for folder in sorted({here, package_dir}):
+        for name in sorted(os.listdir(folder)):
             if name.endswith(".py"):
-                with open(os.path.join(package_dir, name), "rb") as f:
+                with open(os.path.join(folder, name), "rb") as f:
                     digest.update(name.encode() + b"\0" + f.read() + b"\0")
     flags = {k: jax.config.values.get(k) for k in ("jax_enable_x64", "jax_default_matmul_precision",
                                                   "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")}
@@ -120,7 +121,8 @@ def _plain_call(name, fun, args):
 
 
 def _load_or_export(folder, name, fun, leaves, treedef, keys):
-    text = repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment()))
+    source = os.path.dirname(os.path.abspath(inspect.getfile(fun)))
+    text = repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment(source)))
     path = os.path.join(folder, f"trace-{name}-{hashlib.sha256(text.encode()).hexdigest()[:40]}.jaxexport")
     exported = None
     if os.path.exists(path):

@@ -2,7 +2,7 @@
 
     jaxphong render [SCENE.json] --out OUT.png|OUT.npy [--shading S] [--size WxH]
     jaxphong fit --scene S.json --target T.png ... --free kd,ks,shininess --out RESULT.json
-    jaxphong demo [--out DIR]
+    jaxphong demo [--out DIR]            (fit and demo come from `fitting.cli`)
     jaxphong cache [--clear]
 
 Compiled programs are kept on disk between runs (see `jaxphong cache`); `--no-cache` or
@@ -88,7 +88,9 @@ def cmd_cache(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(more_commands=()) -> argparse.ArgumentParser:
+    """The parser of the renderer's commands (render, cache), and of each `more_commands`
+    callable's (given the subparsers: how the layer above adds `fit` and `demo`)."""
     p = argparse.ArgumentParser(prog="jaxphong", description=__doc__.split("\n")[0])
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
@@ -102,29 +104,20 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("cache", help="show where compiled programs are kept, and their size")
     c.add_argument("--clear", action="store_true", help="remove every kept program")
     c.set_defaults(func=cmd_cache)
-    try:
-        from fitting import cli as fit_cli
-    except ImportError:
-        fit_cli = None
-    if fit_cli is not None:
-        fit_cli.add_commands(sub)
+    for add in more_commands:
+        add(sub)
     return p
 
 
-
-def _fit_errors():
-    try:
-        from fitting import FitError, ParameterError
-        return (FitError, ParameterError)
-    except ImportError:
-        return ()
-
-
-def main(argv=None) -> int:
+def main(argv=None, more_commands=(), input_errors=()) -> int:
+    """Run a command line. `more_commands`: see `build_parser`; `input_errors`: further
+    exception types that mean bad input (one line on stderr, exit 2). The `jaxphong`
+    command is `fitting.cli.main`, which adds fitting's commands and errors: the renderer
+    does not know the layer above it."""
     import jaxphong as jp
     from jaxphong._mesh import MeshError
 
-    parser = build_parser()
+    parser = build_parser(more_commands)
     # argparse's own usage errors exit 2 with its message; that is one readable line too.
     args = parser.parse_args(argv)
     if args.command != "cache" and not args.no_cache:
@@ -133,7 +126,7 @@ def main(argv=None) -> int:
             enable_cache()  # on failure: one line on stderr, and the run goes on
     try:
         return args.func(args)
-    except (CliError, jp.SceneError, MeshError) + _fit_errors() as e:
+    except (CliError, jp.SceneError, MeshError) + tuple(input_errors) as e:
         print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

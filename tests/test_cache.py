@@ -22,7 +22,7 @@ def python(code: str, env: dict, timeout=300):
 def cli(*args, env: dict):
     full = {k: v for k, v in os.environ.items() if not k.startswith(("JAXPHONG_CACHE", "XDG_CACHE"))}
     full.update(env)
-    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True, text=True,
                           env=full, timeout=300)
 
 
@@ -188,7 +188,7 @@ def test_a_kept_trace_is_keyed_by_the_code_and_versions(tmp_path, monkeypatch):
     _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
     _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
     assert len(traces()) == 1
-    monkeypatch.setattr(_kept, "_environment", lambda: "another version of the code")
+    monkeypatch.setattr(_kept, "_environment", lambda source: "another version of the code")
     _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys)
     assert len(traces()) == 2
     other = jax_flatten((jnp.arange(3.0), 3))  # a static value: part of the key

@@ -13,7 +13,7 @@ import jaxphong as jp
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=300)
 
 
@@ -66,3 +66,18 @@ def test_existing_output_is_not_overwritten_on_error(tmp_path):
     scene.write_text(json.dumps({"mesh": {"path": "nothing.obj"}}))
     r = run("render", str(scene), "--out", str(out))
     assert r.returncode == 2 and out.read_bytes() == b"precious"
+
+
+def test_the_renderer_does_not_import_the_fitting_layer():
+    # Every jaxphong module, the command line's included: fitting builds on jaxphong, never
+    # the other way round (the `jaxphong` command is fitting.cli.main).
+    code = ("import pkgutil, importlib, sys, jaxphong\n"
+            "for m in pkgutil.iter_modules(jaxphong.__path__):\n"
+            "    if m.name != '__main__':  # (runs the command line)\n"
+            "        importlib.import_module('jaxphong.' + m.name)\n"
+            "print(sorted(n for n in sys.modules if n == 'fitting' or n.startswith('fitting.')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+    r = subprocess.run([sys.executable, "-m", "jaxphong.cli", "--help"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "render" in r.stdout and "fit" not in r.stdout.split("{")[1].split("}")[0]

@@ -13,7 +13,7 @@ SPOT = jp.example_path("meshes/spot.obj")
 
 
 def run(*args, cwd=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "jaxphong.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=timeout)
 
 
