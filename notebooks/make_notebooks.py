@@ -1,9 +1,15 @@
-"""Writes the notebooks from the cells below (kept as code so diffs stay readable).
+"""Writes the notebooks from the cells below (kept as code so diffs stay readable), and
+executes them, so that they are committed with their outputs and figures.
 
     python notebooks/make_notebooks.py
+
+Each notebook's metadata holds `code_sha256`, the hash of its code cells when its outputs
+were made; `tests/test_notebooks.py` fails when the code no longer matches the outputs.
 """
 
+import hashlib
 import os
+import tempfile
 
 import nbformat as nbf
 
@@ -116,11 +122,21 @@ assert not lm["no-highlight"]["ok"] and not lm["phong-target-gouraud-model"]["ok
 ]
 
 
+def code_sha256(nb) -> str:
+    """The hash of a notebook's code cells, in order."""
+    return hashlib.sha256("\0".join(c.source for c in nb.cells if c.cell_type == "code").encode()).hexdigest()
+
+
 def write(name, cells):
+    from nbclient import NotebookClient
+
     nb = nbf.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
                 for kind, src in cells]
+    with tempfile.TemporaryDirectory() as work:  # whatever the cells write stays out of the tree
+        NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": work}}).execute()
+    nb.metadata["code_sha256"] = code_sha256(nb)
     nbf.write(nb, os.path.join(HERE, name))
 
 

@@ -16,3 +16,19 @@ def test_notebook_executes(name, tmp_path):
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+
+
+@pytest.mark.parametrize("name", ["01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb",
+                                  "03_where_methods_fail.ipynb"])
+def test_notebook_is_committed_with_outputs_of_its_code(name):
+    import sys
+    sys.path.insert(0, HERE)
+    from make_notebooks import code_sha256
+
+    nb = nbformat.read(os.path.join(HERE, name), as_version=4)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert outputs and not [o for o in outputs if o.output_type == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outputs), "no figure"
+    # Made by `python notebooks/make_notebooks.py` from the code it now holds.
+    assert nb.metadata.get("code_sha256") == code_sha256(nb), \
+        f"{name}: its code changed after its outputs were made; run python notebooks/make_notebooks.py"
