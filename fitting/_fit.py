@@ -11,6 +11,7 @@ computed from the unclamped colour so that its gradient survives.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Callable, Sequence
 
@@ -84,6 +85,57 @@ class Target(eqx.Module):
     count: jax.Array
 
 
+# How far outside [0, 1] a target value may lie and still be read as float rounding (and
+# clipped): further out it is not an OpenGL framebuffer colour.
+TARGET_RANGE_SLACK = 1e-6
+
+
+def check_target(image, name: str = "target") -> np.ndarray:
+    """`image` as float64 (H, W, 3|4) in [0, 1], or a FitError saying what is wrong with it.
+
+    A target holds linear framebuffer colours: real floating-point values in [0, 1] (up to
+    TARGET_RANGE_SLACK, clipped), 3 or 4 channels, at least one pixel. Integer, bool and
+    complex arrays are refused rather than converted: 8-bit data taken as [0, 255] floats,
+    or an imaginary part dropped, would be fitted into nonsense.
+    """
+    array = np.asarray(image)
+    kind = array.dtype.kind
+    if kind == "c":
+        raise FitError(f"{name}: complex values; a target holds real linear colours in [0, 1]")
+    if kind in "biu":
+        raise FitError(f"{name}: {array.dtype} values; a target holds float linear colours in [0, 1] "
+                       "(for 8-bit data divide by 255, or read it from its PNG)")
+    if kind != "f":
+        raise FitError(f"{name}: values of type {array.dtype}; a target holds float linear colours in [0, 1]")
+    if array.ndim != 3 or array.shape[2] not in (3, 4):
+        raise FitError(f"{name}: expected an image of shape (H, W, 3) or (H, W, 4), got {array.shape}")
+    if 0 in array.shape:
+        raise FitError(f"{name}: an empty image {array.shape}")
+    array = array.astype(np.float64)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        raise FitError(f"{name}: {int(bad.sum())} values that are not finite")
+    lo, hi = float(array.min()), float(array.max())
+    if lo < -TARGET_RANGE_SLACK or hi > 1 + TARGET_RANGE_SLACK:
+        raise FitError(f"{name}: values from {lo:.6g} to {hi:.6g}; a target's values lie in [0, 1] "
+                       "(linear framebuffer colours: clip it, or scale an HDR image)")
+    return np.clip(array, 0.0, 1.0)
+
+
+def check_noise(noise) -> float | None:
+    """The stated noise level: None, or a positive finite number (else FitError)."""
+    if noise is None:
+        return None
+    try:
+        value = float(noise)
+    except (TypeError, ValueError):
+        raise FitError(f"noise: expected a number, got {noise!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise FitError(f"noise: must be a positive finite number (a standard deviation in linear units), "
+                       f"got {noise!r}")
+    return value
+
+
 def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool = True) -> Target:
     """Prepare one target: rasterise once, and decide which pixels count.
 
@@ -106,14 +158,10 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
     """
     size = jp.bucket_size if buckets else int
     dtype = np.dtype(scene.mesh.vertices.dtype)
-    image = np.asarray(image, dtype=dtype)
-    if image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise FitError(f"target must have shape (H, W, 3) or (H, W, 4), got {image.shape}")
+    image = check_target(image).astype(dtype)
     if image.shape[:2] != (scene.height, scene.width):
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
-    if not np.all(np.isfinite(image)):
-        raise FitError("target contains values that are not finite")
     geometry, vis, coverage = _visibility(scene, buckets)
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
@@ -242,7 +290,9 @@ class FitResult:
     n_residuals: how many pixel channels the residual has.
     initial_rmse: the same at the initial guess.
     params: name -> value(s) in scene units (RGB for colours).
-    stderr: name -> Gauss-Newton standard errors, sigma^2 (J^T J)^-1, sigma^2 = SSR / (n - p).
+    stderr: name -> Gauss-Newton standard errors, sqrt(diag(sigma^2 (J^T J)^-1)), with
+        sigma^2 = SSR / (n - p), or the stated noise^2 where that is larger; inf for a
+        value the images do not constrain at all.
     singular_values: of the Jacobian with columns scaled to relative changes, descending.
     unidentified: parameters (or "a ~ b" combinations) the images do not determine, at a
         noise level of max(sigma, NOISE_FLOOR); see `identifiability`.
@@ -256,6 +306,8 @@ class FitResult:
     report_seconds: wall time after the solve: the identifiability Jacobian and warnings,
         less compilation.
         A fit's whole wall time is setup + seconds + report + compile + trace.
+    free, solver, noise, max_steps: what was asked for (the free parameters by name, as
+        resolved: "kd" is "material.diffuse"), so that the fit can be repeated.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -278,6 +330,10 @@ class FitResult:
     setup_seconds: float = 0.0
     report_seconds: float = 0.0
     trace_seconds: float = 0.0
+    free: list = dataclasses.field(default_factory=list)
+    solver: str = "lm"
+    noise: float | None = None
+    max_steps: int = 100
 
     @property
     def converged(self) -> bool:
@@ -452,6 +508,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
         "interrupted" and the best parameters seen so far.
     """
+    noise = check_noise(noise)
     if isinstance(free, str) and free.strip() == "auto":
         from ._select import select_model
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
@@ -512,7 +569,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
     values = _natural(problem, best_u)
-    report = identifiability(problem, values, best_loss, n_res)
+    report = identifiability(problem, values, best_loss, n_res, noise)
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
@@ -524,6 +581,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
         warnings=warnings, scenes=fitted, setup_seconds=setup_seconds, report_seconds=report_seconds,
+        free=[p.name for p in problem.params], solver=solver, noise=noise, max_steps=max_steps,
     )
 
 
@@ -589,6 +647,14 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
               for s in scenes]
     problem = Problem([make_target(s, t, m, w, buckets=buckets)
                        for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+    n_free, n_res = sum(len(p.components) for p in params), problem.n_pixels * 3
+    if n_res <= n_free:
+        # With no more residuals than unknowns the least-squares problem has a family of
+        # exact solutions (and no noise estimate): whatever a solver returned would look
+        # converged and perfectly determined.
+        raise FitError(f"{problem.n_pixels} fitted pixel(s) give {n_res} residuals for {n_free} free "
+                       f"scalars ({', '.join(p.name for p in params)}); a fit needs more residuals than "
+                       "unknowns: a larger mask or image, or fewer free parameters")
     return problem, scenes
 
 
@@ -631,16 +697,24 @@ def _jacobian(problem, flat, sizes):
     return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
-def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
+def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: float | None = None) -> dict:
     """Standard errors and what the images do not determine, from the Jacobian at `values`.
 
     The Jacobian J of the residuals is taken with respect to the parameters in scene
-    units. Standard errors are the Gauss-Newton sqrt(diag(sigma^2 (J^T J)^+)) with
-    sigma^2 = SSR / (n - p). For identifiability the columns are scaled to relative
-    changes (J diag(max(|p|, 0.05))) and the noise is taken as max(sigma, NOISE_FLOOR):
-    a parameter whose relative standard error then exceeds MAX_RELATIVE_STDERR is
-    reported, and so is any direction of the scaled Jacobian whose singular value is that
-    weak, as a combination of the parameters that make it up.
+    units, and its columns scaled to relative changes: Z = J diag(max(|p|, 0.05)). With
+    Z = U S V^T (all p directions, a zero singular value for each the data do not see),
+    the covariance is sigma^2 (J^T J)^-1 = sigma^2 D V S^-2 V^T D, D the scaling, and
+
+      - standard errors: sqrt of its diagonal, sigma^2 = SSR / (n - p) (at least the
+        stated noise^2); inf where a zero singular value's direction involves the value;
+      - unidentified: a parameter whose relative standard error at the noise level
+        max(sigma, NOISE_FLOOR) exceeds MAX_RELATIVE_STDERR, and each direction of Z whose
+        singular value is that weak, as the combination ("a ~ b") of the parameters in it.
+
+    A parameter no residual depends on (a zero column: a back material without two-sided
+    lighting) is one such direction by itself, and is taken out first: the rounding-level
+    components other parameters have in a null direction would otherwise make every
+    parameter look undetermined.
     """
     flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
     sizes = [int(np.size(v)) for v in values]
@@ -649,23 +723,35 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     J = np.asarray(_jacobian(problem, jax.device_put(flat), tuple(sizes)), np.float64)
     n_par = J.shape[1]
     sigma2 = ssr / max(n_res - n_par, 1)
-    JtJ_pinv = np.linalg.pinv(J.T @ J, rcond=1e-12)
-    stderr_flat = np.sqrt(np.maximum(np.diag(JtJ_pinv) * sigma2, 0))
-    scale = np.maximum(np.abs(np.asarray(flat, np.float64)), 0.05)
+    if noise is not None:
+        sigma2 = max(sigma2, noise ** 2)
+    scale = np.maximum(np.abs(flat.astype(np.float64)), 0.05)
     Z = J * scale
-    noise = max(np.sqrt(sigma2), NOISE_FLOOR)
-    s, vt = np.linalg.svd(Z, full_matrices=False)[1:]
-    # Relative standard errors from the SVD without truncation: a pseudo-inverse would
-    # drop a direction whose singular value is tiny and so report its parameter as
-    # perfectly known (seen: shininess with k_s fitted to 1e-8 passed as determined).
-    with np.errstate(divide="ignore"):
-        inv_s2 = np.where(s > 0, 1.0 / np.maximum(s, 1e-300) ** 2, np.inf)
-    rel_err = noise * np.sqrt(np.nan_to_num((vt.T ** 2) @ inv_s2, nan=np.inf, posinf=np.inf))
+    level = max(np.sqrt(sigma2), NOISE_FLOOR)
+    column = np.linalg.norm(Z, axis=0)
+    seen = column > 1e-12 * max(column.max(initial=0.0), 1e-300)
+    # Directions in the parameters the data see: the SVD of the seen columns, with a zero
+    # singular value for each direction of them that is not seen either (n >= p here).
+    s_seen, vt_seen = np.linalg.svd(Z[:, seen], full_matrices=False)[1:]
+    s = np.zeros(n_par)
+    vt = np.zeros((n_par, n_par))
+    s[:seen.sum()] = s_seen
+    vt[:seen.sum(), np.flatnonzero(seen)] = vt_seen
+    for row, k in enumerate(np.flatnonzero(~seen), start=seen.sum()):
+        vt[row, k] = 1.0
+    # Components at rounding level are zero: 1e-17 of a parameter in a null direction is
+    # float noise, not a dependence (and 0 * inf must count as 0, not NaN).
+    weight = np.where(np.abs(vt) > 1e-8, vt ** 2, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):  # x / 0 is inf; 0 / 0 is dropped
+        terms = np.where(weight > 0, weight / (s ** 2)[:, None], 0.0)
+    relative_var = terms.sum(axis=0)  # of each parameter, in units of (its scale)^2
+    rel_err = level * np.sqrt(relative_var)
+    stderr_flat = scale * np.sqrt(sigma2) * np.sqrt(relative_var)
     unidentified = [names[i] for i in range(n_par) if not rel_err[i] <= MAX_RELATIVE_STDERR]
-    for k in range(len(s)):
-        if s[k] == 0 or noise / s[k] > MAX_RELATIVE_STDERR:
-            v = vt[k]
-            members = [names[i] for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.3]
+    order = np.argsort(-s, kind="stable")
+    for k in order:
+        if s[k] == 0 or level / s[k] > MAX_RELATIVE_STDERR:
+            members = [names[i] for i in np.argsort(-np.abs(vt[k]), kind="stable") if abs(vt[k, i]) > 0.3]
             if len(members) > 1:
                 combo = " ~ ".join(members)
                 if combo not in unidentified:
@@ -674,4 +760,4 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int) -> dict:
     for p, n in zip(problem.params, sizes):
         stderr[p.name] = stderr_flat[start:start + n].tolist()
         start += n
-    return {"stderr": stderr, "singular_values": s.tolist(), "unidentified": unidentified}
+    return {"stderr": stderr, "singular_values": s[order].tolist(), "unidentified": unidentified}

@@ -148,7 +148,8 @@ def resolve(names, scene) -> list[Param]:
             continue
         m = _LIGHT_RE.match(name)
         if m:
-            params.append(_light_param(name, int(m.group(1)), m.group(2), scene))
+            i = int(m.group(1))  # "lights[00]" is lights[0]: one name for one parameter
+            params.append(_light_param(f"lights[{i}].{m.group(2)}", i, m.group(2), scene))
             continue
         parts = name.split(".")
         if parts[0] == "material":
@@ -169,11 +170,16 @@ def resolve(names, scene) -> list[Param]:
         raise ParameterError(
             f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
             "material[.front|.back].FIELD, lights[i].FIELD or light_model.ambient)")
-    seen = set()
+    # Two spellings of one value ("kd" and "material.front.diffuse", "attenuation" and
+    # "lights[0].linear_attenuation") would be two columns of one Jacobian direction.
+    seen = {}
     for p in params:
-        if p.name in seen:
-            raise ParameterError(f"{p.name}: given twice")
-        seen.add(p.name)
+        where = (p.owner, p.field, p.light)
+        if where in seen:
+            first = seen[where]
+            same = "given twice" if first == p.name else f"the same parameter as {first} (given twice)"
+            raise ParameterError(f"{p.name}: {same}")
+        seen[where] = p.name
     return params
 
 

@@ -10,11 +10,14 @@ the floor a noise-free synthetic image would reward every extra parameter that s
 float rounding off the residual; with it, a model that already explains the images to
 their noise level gains nothing from another term, and k log(n) decides against it.
 
-Stages: start from the diffuse colour alone, with the other terms switched off (specular
-colour 0, attenuation (1, 0, 0), material ambient 0); then, while a term lowers the BIC by
-more than MIN_BIC_DROP (10: "very strong" evidence on Kass and Raftery's scale), add the
-one that lowers it most. The terms: specular (k_s and shininess), attenuation (k1, k2 of
-every positional light), ambient (k_a); only those the scene can have.
+Stages: start from the diffuse colour alone, every other term held at the scene's values
+(the user's statement of what is known: a specular colour, the lamp's attenuation, the
+ambient light); then, while freeing a term lowers the BIC by more than MIN_BIC_DROP (10:
+"very strong" evidence on Kass and Raftery's scale), free the one that lowers it most.
+The terms: specular (k_s and shininess), attenuation (k1, k2 of every positional light),
+ambient (k_a); only those the scene can have. A term that is not freed keeps the scene's
+value in the result; to test whether a term is needed at all, give it its "off" value in
+the scene (k_s 0, attenuation 1, 0, 0) and let the selection decide whether to free it.
 """
 
 from __future__ import annotations
@@ -22,26 +25,11 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
-import jax.numpy as jnp
 
 import jaxphong as jp
 
 MIN_BIC_DROP = 10.0
 TERMS = {"specular": "ks,shininess", "attenuation": "attenuation", "ambient": "ka"}
-
-
-def _switched_off(scene: jp.Scene, term: str) -> jp.Scene:
-    m, lights = scene.material, scene.lights
-    if term == "specular":
-        return scene.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
-    if term == "ambient":
-        return scene.replace(material=eqx.tree_at(lambda m: m.ambient, m, m.ambient.at[:3].set(0.0)))
-    positional = lights.position[:, 3] != 0
-    lights = eqx.tree_at(lambda l: (l.constant_attenuation, l.linear_attenuation, l.quadratic_attenuation), lights,
-                         (jnp.where(positional, 1.0, lights.constant_attenuation),
-                          jnp.where(positional, 0.0, lights.linear_attenuation),
-                          jnp.where(positional, 0.0, lights.quadratic_attenuation)))
-    return scene.replace(lights=lights)
 
 
 def bic(result, n_free: int, noise: float) -> float:
@@ -50,19 +38,28 @@ def bic(result, n_free: int, noise: float) -> float:
     return n * math.log(max(ssr / n, noise ** 2)) + n_free * math.log(n)
 
 
+class _Interrupted(Exception):
+    """A stage's fit was interrupted; carries its result."""
+
+    def __init__(self, result):
+        super().__init__()
+        self.result = result
+
+
 def select_model(scenes, targets, *, noise=None, **fit_kwargs):
     """Fit with the smallest model the images support; see the module docstring.
 
     Args:
         scenes, targets: as for `fitting.fit`; the scenes' values are the initial guesses
-            of every term (a term not selected is reported switched off).
+            of every term, and the fixed values of each term not selected.
         noise: the images' noise level (default NOISE_FLOOR).
         fit_kwargs: passed on to `fitting.fit` (solver, max_steps, masks, ...).
 
     Returns:
         The `FitResult` of the selected model, its `selection` listing every model tried:
         {"free", "terms", "bic", "rmse", "status", "selected"}, and a closing entry saying
-        which terms were kept and why the rest were not.
+        which terms were kept and why the rest were not. An interrupt (KeyboardInterrupt
+        in any stage's fit) ends the selection: the result is that stage's, "interrupted".
     """
     from ._fit import NOISE_FLOOR, fit
     from ._params import ParameterError, resolve
@@ -78,18 +75,25 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         except ParameterError:
             pass  # e.g. no positional light: attenuation is not a term of this scene
     originals = list(scenes)
-    current = list(scenes)
-    for term in available:
-        current = [_switched_off(s, term) for s in current]
 
     def run(terms, start):
         free = ",".join(["kd"] + [TERMS[t] for t in terms])
         r = fit(start, targets, free, noise=noise, **fit_kwargs)
+        if r.status == "interrupted":
+            raise _Interrupted(r)  # the user's Ctrl-C ends the selection, not one stage
         k = sum(len(p.components) for p in resolve(free, start[0]))
         return free, r, bic(r, k, level)
 
+    try:
+        return _select(run, originals, available, level)
+    except _Interrupted as stop:
+        stop.result.message += " (during model selection)"
+        return stop.result
+
+
+def _select(run, originals, available, level):
     kept: list[str] = []
-    free, best, best_bic = run(kept, current)
+    free, best, best_bic = run(kept, originals)
     log = [{"free": free, "terms": ["diffuse"], "bic": best_bic, "rmse": best.rmse, "status": best.status,
             "selected": True}]
     while True:
@@ -116,10 +120,7 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         # Each stage started from the one before, whose values the missing terms had bent
         # (a specular colour standing in for ambient light); refit the chosen model from
         # the user's guesses too and keep the better of the two.
-        fresh = list(originals)
-        for term in dropped:
-            fresh = [_switched_off(s, term) for s in fresh]
-        _, again, again_bic = run(kept, fresh)
+        _, again, again_bic = run(kept, originals)
         log.append({"free": free, "terms": ["diffuse"] + kept, "bic": again_bic, "rmse": again.rmse,
                     "status": again.status, "selected": again.rmse < best.rmse, "restart": True})
         if again.rmse < best.rmse:
@@ -127,7 +128,8 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
     log.append({"kept": ["diffuse"] + kept, "dropped": dropped,
                 "why": f"a term is added while it lowers BIC = n log(max(SSR/n, noise^2)) + k log(n) "
                        f"by more than {MIN_BIC_DROP:g} (noise {level:.3g}); "
-                       + ("none of " + ", ".join(dropped) + " did" if dropped else "all did")})
+                       + ("none of " + ", ".join(dropped) + " did (they keep the scene's values)"
+                          if dropped else "all did")})
     best.selection = log
     return best
 

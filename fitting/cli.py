@@ -2,23 +2,47 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
 
-EXIT_NOT_CONVERGED = 3
-EXIT_INTERRUPTED = 130
+
+# Exit codes of `jaxphong fit` and `jaxphong demo` (2, bad input, is the renderer's too):
+EXIT_OK = 0             # converged, every parameter determined, no warning: `result.ok`
+EXIT_NOT_CONVERGED = 3  # the solver did not converge (step limit, diverged, failed)
+EXIT_FLAGGED = 4        # converged, but the result is not to be trusted (see its report)
+EXIT_INTERRUPTED = 130  # Ctrl-C: the best values so far are written, marked "interrupted"
 
 
-def add_commands(sub) -> None:
-    f = sub.add_parser("fit", help="recover material / light parameters from target images")
+def exit_code(result) -> int:
+    """The exit code for a fit's result: 0 only for a result to trust (`result.ok`)."""
+    if result.status == "interrupted":
+        return EXIT_INTERRUPTED
+    if not result.converged:
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK if result.ok else EXIT_FLAGGED
+
+
+def add_commands(sub, formatter=None) -> None:
+    """Add `fit` and `demo` to the `jaxphong` command's subparsers."""
+    import argparse
+
+    formatter = formatter or argparse.HelpFormatter
+    f = sub.add_parser("fit", help="recover material / light parameters from target images",
+                       formatter_class=formatter, epilog=(
+                           f"exit status: {EXIT_OK} a result to trust; 2 bad input (nothing written); "
+                           f"{EXIT_NOT_CONVERGED} not converged; {EXIT_FLAGGED} converged but flagged "
+                           f"(parameters the images do not determine, or a warning); {EXIT_INTERRUPTED} "
+                           "interrupted. RESULT.json is written in cases 0, 3, 4 and 130."))
     f.add_argument("--scene", action="append", required=True, help="scene JSON (repeat, one per target)")
     f.add_argument("--target", action="append", required=True,
-                   help="target image: 8/16-bit PNG or float .npy (H x W x 3|4), linear values")
+                   help="target image: RGB(A) PNG, 8 or 16 bit, or float .npy (H x W x 3|4), linear values in [0, 1]")
     f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...; or 'auto' for the "
-                   "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC)")
+                   "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC; "
+                   "terms not chosen keep the scene's values)")
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
-    f.add_argument("--max-steps", type=int, default=100)
+    f.add_argument("--max-steps", type=int, default=100, help="solver step limit")
     f.add_argument("--mask", action="append", help="mask image (one for all targets, or one per target)")
     f.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
     f.add_argument("--noise", type=float, default=None,
@@ -26,37 +50,21 @@ def add_commands(sub) -> None:
     f.add_argument("--out", required=True, help="RESULT.json")
     f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
     f.set_defaults(func=cmd_fit)
-    d = sub.add_parser("demo", help="render a target, fit kd, ks, shininess and attenuation, report")
+    d = sub.add_parser("demo", help="render a target, fit kd, ks, shininess and attenuation, report",
+                       formatter_class=formatter)
     d.add_argument("--out", default="jaxphong-demo", help="directory for the picture and result")
     d.set_defaults(func=cmd_demo)
 
 
-def cmd_fit(args) -> int:
+def _read_inputs(args):
+    """Every input read and checked before any work: bad input writes nothing."""
     import jaxphong as jp
-    from jaxphong._errors import CliError
-    from jaxphong.cli import check_out_dir
 
-    from . import FitError, ParameterError, fit, resolve
-    from ._fit import SOLVERS
-    from ._io import load_image, load_mask, write_mtl, write_result
+    from . import FitError, ParameterError, resolve
+    from ._io import load_image, load_mask
 
-    if len(args.scene) != len(args.target):
-        raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
-                       "(give one --scene per --target)")
-    if args.solver not in SOLVERS:
-        raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
-    if args.noise is not None and not args.noise > 0:
-        raise CliError(f"--noise: must be a positive number, got {args.noise}")
-    if args.max_steps < 1:
-        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
-    check_out_dir(args.out, "--out")
-    if args.mtl:
-        check_out_dir(args.mtl, "--mtl")
-    masks = args.mask or []
-    if masks and len(masks) not in (1, len(args.target)):
-        raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
-    # Read and check everything before fitting: bad input writes nothing.
     scenes = [jp.load_scene(p) for p in args.scene]
+    masks = args.mask or []
     try:
         targets = [load_image(p, srgb=args.srgb) for p in args.target]
         mask_images = [load_mask(m) for m in masks]
@@ -73,7 +81,42 @@ def cmd_fit(args) -> int:
             for s in scenes:
                 resolve(args.free, s)
     except ParameterError as e:
+        from jaxphong._errors import CliError
         raise CliError(f"--free: {e}") from None
+    return scenes, targets, mask_images
+
+
+def cmd_fit(args) -> int:
+    from jaxphong._errors import CliError
+    from jaxphong.cli import check_not_an_input, check_out_dir
+
+    from . import FitError, fit
+    from ._fit import SOLVERS
+    from ._io import write_mtl, write_result
+
+    if len(args.scene) != len(args.target):
+        raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
+                       "(give one --scene per --target)")
+    if args.solver not in SOLVERS:
+        raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
+    if args.noise is not None and not (math.isfinite(args.noise) and args.noise > 0):
+        raise CliError(f"--noise: must be a positive finite number, got {args.noise}")
+    if args.max_steps < 1:
+        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+    masks = args.mask or []
+    if masks and len(masks) not in (1, len(args.target)):
+        raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
+    inputs = [*args.scene, *args.target, *masks]
+    outputs = [("--out", args.out)] + ([("--mtl", args.mtl)] if args.mtl else [])
+    for flag, path in outputs:
+        check_out_dir(path, flag)
+        check_not_an_input(path, flag, inputs)
+    if args.mtl and _same_file(args.out, args.mtl):
+        raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
+    try:
+        scenes, targets, mask_images = _read_inputs(args)
+        for flag, path in outputs:  # the scenes' meshes are inputs too
+            check_not_an_input(path, flag, [_mesh_file(s, p) for s, p in zip(scenes, args.scene)])
     except FitError as e:
         raise CliError(str(e)) from None
 
@@ -88,11 +131,49 @@ def cmd_fit(args) -> int:
                      masks=mask_images or None, noise=args.noise, callback=progress)
     except FitError as e:
         raise CliError(str(e)) from None
-    write_result(args.out, result, args.scene)
+    record = {"command": ["jaxphong", *sys.argv[1:]] if args.argv is None else ["jaxphong", *args.argv],
+              "scenes": [os.path.abspath(p) for p in args.scene],
+              "targets": [os.path.abspath(p) for p in args.target],
+              "masks": [os.path.abspath(p) for p in masks], "srgb": args.srgb, "free_given": args.free}
+    write_result(args.out, result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in args.scene],
+                 inputs=record)
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0].material)
-    print(f"{result.status}: {result.message}; {result.steps} steps, {result.seconds:.3f} s "
-          f"(+{result.compile_seconds:.1f} s compile, {result.trace_seconds:.1f} s trace), rmse {result.rmse:.3g}; wrote {args.out}")
+    _report(result)
+    written = args.out + (f" and {args.mtl}" if args.mtl else "")
+    print(f"solve {result.seconds:.3f} s (+{result.compile_seconds:.1f} s compile, "
+          f"{result.trace_seconds:.1f} s trace); wrote {written}")
+    return exit_code(result)
+
+
+def _same_file(a: str, b: str) -> bool:
+    a, b = os.path.realpath(a), os.path.realpath(b)
+    return a == b or (os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b))
+
+
+def _mesh_file(scene, scene_path: str) -> str:
+    path = scene.mesh_path or ""
+    return path if os.path.isabs(path) else os.path.join(os.path.dirname(os.path.abspath(scene_path)), path)
+
+
+def _report(result) -> None:
+    """The outcome in a few lines: whether to trust it, the values with their errors, and
+    what is wrong when it is not to be trusted."""
+    import numpy as np
+
+    code = exit_code(result)
+    detail = "" if result.message == result.status else f" ({result.message})"
+    head = {EXIT_OK: "ok: converged", EXIT_FLAGGED: "flagged: converged, but not to be trusted",
+            EXIT_NOT_CONVERGED: f"not converged: {result.status}{detail}",
+            EXIT_INTERRUPTED: f"interrupted{detail}"}[code]
+    noise = result.noise if result.noise is not None else None
+    level = f", stated noise {noise:.3g}" if noise is not None else ""
+    print(f"{head}; {result.steps} steps, rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}{level}")
+    width = max((len(n) for n in result.params), default=0)
+    for name, value in result.params.items():
+        errors = result.stderr.get(name, [])
+        fmt = lambda xs: " ".join(f"{x:.6g}" if x is not None and np.isfinite(x) else "unknown" for x in xs)
+        print(f"  {name:{width}s}  {fmt(value)}  (std. error {fmt(errors)})")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
     for w in result.warnings:
@@ -100,9 +181,6 @@ def cmd_fit(args) -> int:
     if result.selection:
         closing = result.selection[-1]
         print("model: kept " + ", ".join(closing["kept"]) + "; " + closing["why"])
-    if result.status == "interrupted":
-        return EXIT_INTERRUPTED
-    return 0 if result.converged else EXIT_NOT_CONVERGED
 
 
 def demo_problem():
@@ -143,7 +221,14 @@ def cmd_demo(args) -> int:
     from . import fit, resolve
     from ._io import write_result
 
-    os.makedirs(args.out, exist_ok=True)
+    from jaxphong._errors import CliError
+
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise CliError(f"--out: {args.out} exists and is not a directory")
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as e:
+        raise CliError(f"--out: cannot make directory {args.out} ({e.strerror or e})") from None
     start = time.perf_counter()
     scenes_true, scenes_guess = demo_problem()
     # Every scene with the lighting terms it uses (the same for all four renders below), so
@@ -177,10 +262,14 @@ def cmd_demo(args) -> int:
     panel[..., 3] = 1
     picture = os.path.join(args.out, "demo.png")
     write_image(picture, panel)
-    write_result(os.path.join(args.out, "result.json"), result)
+    # The scenes' mesh is the shipped example's: recorded by its full path, so that the
+    # result's scenes can be rendered again from wherever result.json is.
+    example_dir = os.path.dirname(jp.example_path("spot.json"))
+    write_result(os.path.join(args.out, "result.json"), result, mesh_dirs=[example_dir] * len(result.scenes),
+                 inputs={"command": ["jaxphong", "demo", "--out", args.out], "free_given": free})
     print(f"wrote {picture} (target | initial guess | fit | error x100) and "
           f"{os.path.join(args.out, 'result.json')}; total {time.perf_counter() - start:.1f} s")
-    return 0 if result.converged else EXIT_NOT_CONVERGED
+    return exit_code(result)
 
 
 def main(argv=None) -> int:

@@ -8,11 +8,31 @@ import tempfile
 import numpy as np
 
 
+def _mode_for(path: str) -> int:
+    """The permissions a new file gets from open(): 0666 less the umask; for a file being
+    replaced, its own (as an editor keeps them)."""
+    try:
+        st = os.stat(path)
+        if os.path.isfile(path):
+            return st.st_mode & 0o7777
+    except OSError:
+        pass
+    umask = os.umask(0)  # reading the umask means setting it; put it straight back
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def _atomic(path, write) -> None:
+    """Write `path` through a temporary file beside it, renamed over it when complete: a
+    failure (or Ctrl-C) leaves the old file, or none, never a part of the new one."""
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{path}: is a directory")
     directory = os.path.dirname(os.path.abspath(path))
+    mode = _mode_for(path)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
     try:
+        os.fchmod(fd, mode)  # mkstemp makes it 0600 whatever the umask
         with os.fdopen(fd, "wb") as fh:
             write(fh)
         os.replace(tmp, path)

@@ -33,10 +33,29 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def check_out_dir(path: str, flag: str) -> None:
-    """An output's directory must exist before any work starts (nothing half-written)."""
+    """An output's directory must exist and be writable before any work starts, and the
+    output must not be a directory (nothing half-written, no work lost at the end)."""
+    if os.path.isdir(path):
+        raise CliError(f"{flag}: {path} is a directory; give a file name")
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise CliError(f"{flag}: {path}: directory {directory} does not exist")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise CliError(f"{flag}: {path}: directory {directory} is not writable")
+
+
+def check_not_an_input(path: str, flag: str, inputs) -> None:
+    """Refuse an output that would replace one of the command's input files."""
+    out = os.path.realpath(path)
+    for given in inputs:
+        if not given:
+            continue
+        same = os.path.realpath(given) == out
+        if not same and os.path.exists(path) and os.path.exists(given):
+            same = os.path.samefile(path, given)
+        if same:
+            raise CliError(f"{flag}: {path} is an input of this command ({given}); "
+                           "outputs never replace inputs, give another name")
 
 
 def cmd_render(args) -> int:
@@ -51,7 +70,10 @@ def cmd_render(args) -> int:
         raise CliError(f"--out: {out}: must end in .png (8-bit) or .npy (float32)")
     check_out_dir(out, "--out")
     scene_path = args.scene or jp.example_path("spot.json")
+    check_not_an_input(out, "--out", [scene_path])
     scene = jp.load_scene(scene_path)
+    mesh = scene.mesh_path or ""
+    check_not_an_input(out, "--out", [os.path.join(os.path.dirname(os.path.abspath(scene_path)), mesh)])
     changes = {}
     if args.shading:
         if args.shading not in SHADINGS:
@@ -88,25 +110,52 @@ def cmd_cache(args) -> int:
     return 0
 
 
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Help that shows an option's default where it has one worth showing."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser(more_commands=()) -> argparse.ArgumentParser:
     """The parser of the renderer's commands (render, cache), and of each `more_commands`
     callable's (given the subparsers: how the layer above adds `fit` and `demo`)."""
-    p = argparse.ArgumentParser(prog="jaxphong", description=__doc__.split("\n")[0])
+    formatter = _Formatter
+    p = argparse.ArgumentParser(prog="jaxphong", formatter_class=formatter,
+                                description="Render meshes with OpenGL's fixed-function lighting, and fit "
+                                            "materials and lights to images.",
+                                epilog="exit status: 0 success; 2 bad input (one line on stderr, nothing "
+                                       "written); 130 interrupted; `jaxphong fit --help` lists the fit's")
+    p.add_argument("--version", action="version", version=_version())
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("render", help="render a scene file to PNG or .npy")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    r = sub.add_parser("render", help="render a scene file to PNG or .npy", formatter_class=formatter)
     r.add_argument("scene", nargs="?", help="scene JSON (default: the shipped spot example)")
     r.add_argument("--out", required=True, help="OUT.png (8-bit RGBA) or OUT.npy (float32 H x W x 4)")
     r.add_argument("--shading", help="flat | gouraud | phong (overrides the file)")
     r.add_argument("--size", help="WIDTHxHEIGHT (overrides the file)")
     r.set_defaults(func=cmd_render)
-    c = sub.add_parser("cache", help="show where compiled programs are kept, and their size")
+    c = sub.add_parser("cache", help="show where compiled programs are kept, and their size",
+                       formatter_class=formatter)
     c.add_argument("--clear", action="store_true", help="remove every kept program")
     c.set_defaults(func=cmd_cache)
     for add in more_commands:
-        add(sub)
+        add(sub, formatter)
     return p
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    def of(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+    return f"jaxphong {of('jaxphong')} (jax {of('jax')}, jaxlib {of('jaxlib')}, optimistix {of('optimistix')})"
 
 
 def main(argv=None, more_commands=(), input_errors=()) -> int:
@@ -120,6 +169,10 @@ def main(argv=None, more_commands=(), input_errors=()) -> int:
     parser = build_parser(more_commands)
     # argparse's own usage errors exit 2 with its message; that is one readable line too.
     args = parser.parse_args(argv)
+    if args.command is None:  # `jaxphong` alone: what it can do
+        parser.print_help()
+        return 0
+    args.argv = argv
     if args.command != "cache" and not args.no_cache:
         from jaxphong._cache import disabled_by_environment, enable_cache
         if not disabled_by_environment():

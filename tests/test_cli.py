@@ -80,4 +80,21 @@ def test_the_renderer_does_not_import_the_fitting_layer():
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
     r = subprocess.run([sys.executable, "-m", "jaxphong.cli", "--help"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and "render" in r.stdout and "fit" not in r.stdout.split("{")[1].split("}")[0]
+    commands = [line.split()[0] for line in r.stdout.split("COMMAND\n", 1)[1].split("\n\n")[0].splitlines()]
+    assert r.returncode == 0 and commands == ["render", "cache"], r.stdout
+
+
+def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_path):
+    from jaxphong._io import atomic_write_text
+    old = os.umask(0o027)
+    try:
+        atomic_write_text(tmp_path / "new.txt", "x")
+        existing = tmp_path / "old.txt"
+        existing.write_text("y")
+        os.chmod(existing, 0o604)
+        atomic_write_text(existing, "z")
+    finally:
+        os.umask(old)
+    assert os.stat(tmp_path / "new.txt").st_mode & 0o777 == 0o640  # 0666 less the umask, not 0600
+    assert os.stat(existing).st_mode & 0o777 == 0o604 and existing.read_text() == "z"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.txt", "old.txt"]  # no temporary left

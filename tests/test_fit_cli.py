@@ -42,7 +42,13 @@ def test_fit_png_writes_result_and_mtl(files):
     r = run("fit", "--scene", guess, "--target", str(d / "target.png"), "--free", "kd,ks,shininess",
             "--out", str(d / "result.json"), "--mtl", str(d / "out.mtl"))
     assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok: converged;") and "material.shininess" in r.stdout, r.stdout
     result = json.loads((d / "result.json").read_text())
+    # what is needed to repeat it
+    assert result["ok"] is True and result["free"] == ["material.diffuse", "material.specular", "material.shininess"]
+    assert result["solver"] == "lm" and result["max_steps"] == 100 and result["noise"] is None
+    assert result["inputs"]["targets"] == [str(d / "target.png")] and result["inputs"]["scenes"] == [guess]
+    assert result["inputs"]["command"][:2] == ["jaxphong", "fit"] and result["versions"]["jax"]
     for key in ("status", "steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):
         assert key in result
     assert result["status"] == "converged"
@@ -104,3 +110,61 @@ def test_demo_runs_and_recovers(tmp_path):
     result = json.loads((tmp_path / "demo" / "result.json").read_text())
     np.testing.assert_allclose(result["params"]["material.shininess"], [40.0], rtol=1e-3)
     assert (tmp_path / "demo" / "demo.png").exists()
+    # Its scenes name their mesh so that they load from anywhere, not relative to nothing.
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "again.json").write_text(json.dumps(result["scenes"][0]))
+    assert jp.load_scene(elsewhere / "again.json").mesh.faces.shape[0] > 1000
+
+
+def test_exit_codes_tell_a_flagged_result_from_a_trustworthy_one(files):
+    d, truth, guess = files
+    out = d / "flagged.json"
+    # An 8-bit target with a stated noise far below its quantisation: converged, but the
+    # residual is many times the noise, so not to be trusted: exit 4, and the file says why.
+    r = run("fit", "--scene", guess, "--target", str(d / "target.png"), "--free", "kd", "--noise", "1e-5",
+            "--out", str(out))
+    assert r.returncode == 4, (r.stdout, r.stderr)
+    assert r.stdout.startswith("flagged: converged, but not to be trusted") and "warning: residual" in r.stdout
+    result = json.loads(out.read_text())
+    assert result["ok"] is False and result["status"] == "converged" and result["noise"] == 1e-5
+
+
+@pytest.mark.parametrize("noise", ["inf", "nan", "0", "-1"])
+def test_noise_must_be_positive_and_finite(files, noise):
+    d, truth, guess = files
+    r = run("fit", "--scene", guess, "--target", str(d / "target.npy"), "--free", "kd", "--noise", noise,
+            "--out", str(d / "n.json"))
+    assert r.returncode == 2 and "--noise: must be a positive finite number" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (d / "n.json").exists()
+
+
+def test_outputs_never_replace_inputs(files, tmp_path):
+    d, truth, guess = files
+    target = d / "target.png"
+    before = {p: p.read_bytes() for p in (target, d / "guess.json")}
+    base = ["fit", "--scene", guess, "--target", str(target), "--free", "kd"]
+    for extra, message in [(["--out", str(target)], "--out: "), (["--out", guess], "--out: "),
+                           (["--out", str(d / "ok.json"), "--mtl", guess], "--mtl: "),
+                           (["--out", str(d / "same"), "--mtl", str(d / "same")], "is also --out"),
+                           (["--out", str(d / "." / "target.png")], "is an input"),
+                           (["--out", SPOT], "is an input"),
+                           (["--out", str(tmp_path)], "is a directory")]:
+        r = run(*base, *extra)
+        assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, (extra, r.stderr)
+    assert {p: p.read_bytes() for p in before} == before
+    assert not (d / "ok.json").exists() and not (d / "same").exists()
+    named_like_an_image = tmp_path / "scene.npy"
+    named_like_an_image.write_bytes(before[d / "guess.json"])
+    r = run("render", str(named_like_an_image), "--out", str(named_like_an_image))
+    assert r.returncode == 2 and "is an input" in r.stderr
+    assert named_like_an_image.read_bytes() == before[d / "guess.json"]
+
+
+def test_command_without_arguments_shows_help_and_version():
+    r = run()
+    assert r.returncode == 0 and "usage: jaxphong" in r.stdout and "render" in r.stdout and "fit" in r.stdout
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.startswith("jaxphong ") and "jax " in r.stdout
+    r = run("fit", "--help")
+    assert "(default: lm)" in r.stdout and "exit status: 0 a result to trust" in " ".join(r.stdout.split())

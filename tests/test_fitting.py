@@ -204,17 +204,19 @@ def test_interrupt_returns_best_so_far():
     assert result.rmse < result.initial_rmse
 
 
-def test_auto_keeps_specular_for_a_shiny_target_and_drops_it_for_a_matte_one():
+def test_auto_frees_specular_for_a_shiny_target_and_not_for_a_matte_one():
+    # Terms "auto" does not free keep the scene's values: a scene that says "no highlight"
+    # (k_s 0) asks whether the images need one.
     truth = scenes.make("spot", "directional", "gouraud", size=(64, 48))
     shiny = np.asarray(jp.render(truth))
-    r = fitting.fit(truth, shiny, "auto")
+    m = truth.material
+    matte_scene = truth.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
+    r = fitting.fit(matte_scene, shiny, "auto")
     kept = r.selection[-1]["kept"]
     assert "specular" in kept and r.converged
     np.testing.assert_allclose(r.params["material.specular"], np.asarray(truth.material.specular[:3]), rtol=1e-3)
-    m = truth.material
-    matte_truth = truth.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
-    matte = np.asarray(jp.render(matte_truth))
-    r = fitting.fit(truth, matte, "auto")
+    matte = np.asarray(jp.render(matte_scene))
+    r = fitting.fit(matte_scene, matte, "auto")
     assert "specular" in r.selection[-1]["dropped"]
     assert "material.specular" not in r.params
     np.testing.assert_allclose(r.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-3)
