@@ -1,0 +1,197 @@
+"""Wavefront .mtl material libraries, read as OpenGL glMaterial values and written back.
+
+The mapping is what OpenGL draws when glMaterial is set between a mesh's material groups:
+
+    Ka -> ambient,  Kd -> diffuse (alpha: d, or 1 - Tr),  Ks -> specular,
+    Ke -> emission, Ns -> shininess (clamped to OpenGL's [0, 128], with a warning)
+
+A key the file omits takes glMaterial's default (ambient 0.2, diffuse 0.8, specular 0,
+emission 0, shininess 0; alpha 1). `illum 1` is "no highlight": specular 0. `illum 0` is
+"colour, no lighting": emission = Kd, ambient = diffuse = specular = 0. `illum 2` is
+Phong's model as written; any other `illum` (reflection, refraction, ray tracing) is drawn
+as 2, with a warning. Texture maps (`map_Kd`, `bump`, ...) are ignored with a warning.
+Ni (optical density), Tf (transmission filter) and sharpness have no OpenGL counterpart
+and are ignored without one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+
+from ._mesh import MeshError
+
+MAX_SHININESS = 128.0
+GL_DEFAULTS = {"ambient": [0.2, 0.2, 0.2, 1.0], "diffuse": [0.8, 0.8, 0.8, 1.0],
+               "specular": [0.0, 0.0, 0.0, 1.0], "emission": [0.0, 0.0, 0.0, 1.0], "shininess": 0.0}
+_COLOURS = {"Ka": "ambient", "Kd": "diffuse", "Ks": "specular", "Ke": "emission"}
+_SILENT = {"Ni", "Tf", "sharpness"}  # no OpenGL fixed-function counterpart
+_MAPS = {"map_Ka", "map_Kd", "map_Ks", "map_Ke", "map_Ns", "map_d", "map_Tr", "map_bump", "bump", "disp",
+         "decal", "refl", "map_refl", "norm", "map_Pr", "map_Pm", "map_Ps", "map_Pc", "map_Pcr", "map_aniso"}
+_PBR = {"Pr", "Pm", "Ps", "Pc", "Pcr", "aniso", "anisor"}
+
+
+class MaterialFileError(MeshError):
+    """A .mtl file that cannot be used: unreadable, or a malformed line (file, line, key)."""
+
+
+@dataclasses.dataclass
+class MtlMaterial:
+    """One `newmtl` entry as glMaterial values.
+
+    Fields:
+        name: the material's name.
+        values: glMaterial keys -> values: "ambient", "diffuse", "specular", "emission"
+            (4 floats, RGBA) and "shininess" (float in [0, 128]).
+        illum: the file's illumination model, or None when it gives none.
+        line: the line of its `newmtl` (for messages).
+    """
+
+    name: str
+    values: dict
+    illum: int | None = None
+    line: int = 0
+
+
+def _fail(path, line, key, problem):
+    raise MaterialFileError(f"{path}:{line}: {key}: {problem}")
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _numbers(path, line, key, words, counts):
+    if words and words[0] in ("spectral", "xyz"):
+        _fail(path, line, key, f"{words[0]} colours are not supported (give r g b)")
+    if len(words) not in counts:
+        want = " or ".join(str(c) for c in counts)
+        _fail(path, line, key, f"expected {want} number(s), got {len(words)}: {' '.join(words)[:60]!r}")
+    try:
+        values = [float(w) for w in words]
+    except ValueError:
+        _fail(path, line, key, f"not a number in {' '.join(words)[:60]!r}")
+    if not all(math.isfinite(v) for v in values):
+        _fail(path, line, key, f"values that are not finite: {' '.join(words)[:60]!r}")
+    if any(abs(v) > _FLOAT32_MAX for v in values):
+        _fail(path, line, key, "a value past float32's range")
+    return values
+
+
+def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
+    """Read a .mtl file.
+
+    Returns:
+        (materials in file order, warnings: one line each, naming file, line and key).
+
+    Raises:
+        MaterialFileError: naming the file (and line and key): unreadable, a key before any
+            `newmtl`, a malformed value, a negative colour, d or Tr outside [0, 1].
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError as e:
+        raise MaterialFileError(f"{path}: cannot read material library ({e.strerror or e})") from None
+    text = raw.decode("utf-8", errors="surrogateescape").lstrip("\ufeff")
+    materials: list[MtlMaterial] = []
+    warnings: list[str] = []
+    current: MtlMaterial | None = None
+    alpha: dict = {}
+    ignored_maps: set = set()
+    for number, line in enumerate(text.replace("\r\n", "\n").replace("\r", "\n").split("\n"), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        key, *words = line.split()
+        if key == "newmtl":
+            if not words:
+                _fail(path, number, key, "a material needs a name")
+            name = " ".join(words)
+            if any(m.name == name for m in materials):
+                warnings.append(f"{path}:{number}: newmtl {name}: defined again; the later definition is used")
+                materials = [m for m in materials if m.name != name]
+            current = MtlMaterial(name, {k: list(v) if isinstance(v, list) else v for k, v in GL_DEFAULTS.items()},
+                                  line=number)
+            materials.append(current)
+            continue
+        if current is None:
+            _fail(path, number, key, "comes before any newmtl")
+        if key in _COLOURS:
+            values = _numbers(path, number, key, words, (1, 3))
+            if len(values) == 1:  # "Kd 0.5": the spec's grey
+                values = values * 3
+            if min(values) < 0:
+                _fail(path, number, key, f"a negative colour {values}")
+            current.values[_COLOURS[key]] = values + [current.values[_COLOURS[key]][3]]
+        elif key == "Ns":
+            (s,) = _numbers(path, number, key, words, (1,))
+            if s < 0 or s > MAX_SHININESS:
+                clamped = min(max(s, 0.0), MAX_SHININESS)
+                warnings.append(f"{path}:{number}: Ns {s:g} of material {current.name} is outside OpenGL's "
+                                f"[0, 128]; drawn as {clamped:g}")
+                s = clamped
+            current.values["shininess"] = s
+        elif key in ("d", "Tr"):
+            if words and words[0] == "-halo":
+                words = words[1:]
+            (v,) = _numbers(path, number, key, words, (1,))
+            if not 0 <= v <= 1:
+                _fail(path, number, key, f"{v:g} is not in [0, 1]")
+            alpha[current.name] = v if key == "d" else 1.0 - v
+        elif key == "illum":
+            (v,) = _numbers(path, number, key, words, (1,))
+            if v != int(v) or not 0 <= v <= 10:
+                _fail(path, number, key, f"{v:g} is not an illumination model 0..10")
+            current.illum = int(v)
+            if current.illum > 2:
+                warnings.append(f"{path}:{number}: illum {current.illum} of material {current.name}: "
+                                "reflection and refraction are not OpenGL's; drawn as illum 2")
+        elif key in _MAPS or key.startswith("map_"):
+            if (current.name, key) not in ignored_maps:
+                ignored_maps.add((current.name, key))
+                warnings.append(f"{path}:{number}: {key} of material {current.name}: texture maps are "
+                                "ignored (the material's constant colours are drawn)")
+        elif key in _PBR:
+            warnings.append(f"{path}:{number}: {key} of material {current.name}: a physically based "
+                            "extension, ignored")
+        elif key not in _SILENT:
+            warnings.append(f"{path}:{number}: unknown key {key[:40]!r} in material {current.name}, ignored")
+    for m in materials:
+        if m.name in alpha:
+            m.values["diffuse"][3] = alpha[m.name]
+        if m.illum == 1:
+            m.values["specular"] = [0.0, 0.0, 0.0, m.values["specular"][3]]
+        elif m.illum == 0:
+            kd = m.values["diffuse"]
+            m.values["emission"] = kd[:3] + [1.0]
+            m.values["ambient"] = [0.0, 0.0, 0.0, 1.0]
+            m.values["diffuse"] = [0.0, 0.0, 0.0, kd[3]]
+            m.values["specular"] = [0.0, 0.0, 0.0, 1.0]
+    return materials, warnings
+
+
+def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
+    """A .mtl file of `materials`: name -> glMaterial values (a dict as `MtlMaterial.values`,
+    or a `jaxphong.Material`), in the given order, each with Ka Kd Ks Ke Ns d and illum
+    (from `illum`: name -> model, default 2, or 1 where the specular colour is black).
+
+    Reading the text back with `read_mtl` gives the same values (to 9 significant digits)."""
+    illum = illum or {}
+    out = [f"# {header}"]
+    for name, m in materials.items():
+        get = (lambda k: np.asarray(m[k], np.float64)) if isinstance(m, dict) else \
+            (lambda k: np.asarray(getattr(m, k), np.float64))
+        rgb = lambda k: " ".join(f"{float(x):.9g}" for x in get(k)[:3])
+        model = illum.get(name)
+        if model is None or model < 2:
+            # 0 and 1 were read into the values (emission = Kd, specular 0); written as
+            # 1 or 2 by the specular colour, the values read back unchanged.
+            model = 1 if not np.any(get("specular")[:3]) else 2
+        out += ["", f"newmtl {name}", f"Ka {rgb('ambient')}", f"Kd {rgb('diffuse')}", f"Ks {rgb('specular')}",
+                f"Ke {rgb('emission')}", f"Ns {float(get('shininess')):.9g}", f"d {float(get('diffuse')[3]):.9g}",
+                f"illum {model}"]
+    return "\n".join(out) + "\n"
