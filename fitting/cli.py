@@ -213,15 +213,17 @@ def demo_problem():
 
 
 def cmd_demo(args) -> int:
+    import io
+
     import numpy as np
 
     import jaxphong as jp
-    from jaxphong._io import write_image
+    from jaxphong._errors import CliError
+    from jaxphong._io import atomic_write_bytes
 
     from . import fit, resolve
     from ._io import write_result
-
-    from jaxphong._errors import CliError
+    from ._picture import demo_picture
 
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise CliError(f"--out: {args.out} exists and is not a directory")
@@ -231,15 +233,24 @@ def cmd_demo(args) -> int:
         raise CliError(f"--out: cannot make directory {args.out} ({e.strerror or e})") from None
     start = time.perf_counter()
     scenes_true, scenes_guess = demo_problem()
-    # Every scene with the lighting terms it uses (the same for all four renders below), so
+    # Every scene with the lighting terms it uses (the same for all six renders below), so
     # that they share one compiled renderer, and the visibility program with the fit.
     render = lambda scene: np.asarray(jp.render(jp.simplify(scene)))
     targets = [render(s) for s in scenes_true]
     print("jaxphong demo: spot.obj, one point light with attenuation, lamp at two distances, "
           f"{scenes_true[0].width}x{scenes_true[0].height}, {scenes_true[0].shading} shading")
     free = "kd,ks,shininess,attenuation"
-    result = fit(scenes_guess, targets, free)
     params = resolve(free, scenes_true[0])
+    truth = {p.name: np.asarray(p.get(scenes_true[0]), np.float64) for p in params}
+
+    def parameter_error(values):  # the largest relative error over every fitted scalar
+        return max(float(np.max(np.abs(np.asarray(values[n], np.float64) - t) / np.abs(t)))
+                   for n, t in truth.items())
+
+    history = []  # (step, sum of squared residuals, largest relative parameter error)
+    result = fit(scenes_guess, targets, free,
+                 callback=lambda step, loss, step_size, values: history.append(
+                     (step, loss, parameter_error(values))))
     print(f"\n{'parameter':34s} {'true':>22s} {'initial':>22s} {'recovered':>22s} {'std. error':>12s}")
     fmt = lambda v: " ".join(f"{x:6.4g}" for x in np.atleast_1d(v))
     for p in params:
@@ -253,21 +264,26 @@ def cmd_demo(args) -> int:
         print("not determined by the images: " + "; ".join(result.unidentified))
     for w in result.warnings:
         print("warning: " + w)
-    initial = render(scenes_guess[0])
-    fitted = render(result.scenes[0])
-    error = np.clip(np.abs(fitted - targets[0]) * 100, 0, 1)
-    error[..., 3] = 1
-    panel = np.concatenate([targets[0], initial, fitted, error], axis=1)
-    panel[..., :3] = panel[..., :3] * panel[..., 3:] + (1 - panel[..., 3:]) * 0.15  # on grey
-    panel[..., 3] = 1
+    # The picture: for each lamp distance the target, initial guess, fit and error; beside
+    # them the loss and the parameter error at every step.
+    labels = ("near lamp", "far lamp (2.2x the distance)")
+    rows = [(label, target, render(guess), render(fitted)) for label, target, guess, fitted
+            in zip(labels, targets, scenes_guess, result.scenes)]
+    initial_error = parameter_error({p.name: p.get(scenes_guess[0]) for p in params})
+    steps = [0] + [h[0] for h in history]
+    curves = [("RMSE, both images", steps,
+               [result.initial_rmse] + [math.sqrt(max(h[1], 0.0) / result.n_residuals) for h in history]),
+              ("largest relative parameter error", steps, [initial_error] + [h[2] for h in history])]
     picture = os.path.join(args.out, "demo.png")
-    write_image(picture, panel)
+    buffer = io.BytesIO()
+    demo_picture(rows, curves).save(buffer, format="PNG")
+    atomic_write_bytes(picture, buffer.getvalue())
     # The scenes' mesh is the shipped example's: recorded by its full path, so that the
     # result's scenes can be rendered again from wherever result.json is.
     example_dir = os.path.dirname(jp.example_path("spot.json"))
     write_result(os.path.join(args.out, "result.json"), result, mesh_dirs=[example_dir] * len(result.scenes),
                  inputs={"command": ["jaxphong", "demo", "--out", args.out], "free_given": free})
-    print(f"wrote {picture} (target | initial guess | fit | error x100) and "
+    print(f"wrote {picture} (near and far lamp: target | initial guess | fit | error; convergence) and "
           f"{os.path.join(args.out, 'result.json')}; total {time.perf_counter() - start:.1f} s")
     return exit_code(result)
 

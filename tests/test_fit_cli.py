@@ -109,7 +109,20 @@ def test_demo_runs_and_recovers(tmp_path):
     assert "converged" in r.stdout and "lights[0].quadratic_attenuation" in r.stdout
     result = json.loads((tmp_path / "demo" / "result.json").read_text())
     np.testing.assert_allclose(result["params"]["material.shininess"], [40.0], rtol=1e-3)
-    assert (tmp_path / "demo" / "demo.png").exists()
+    # The picture: two rows (near and far lamp) of four 256x256 panels, the error panel's
+    # colour bar under them and the convergence plot beside them.
+    from PIL import Image
+
+    from fitting._picture import GAP, LEFT, TOP
+
+    picture = Image.open(tmp_path / "demo" / "demo.png")
+    assert picture.mode == "RGB" and picture.width >= 4 * 256 + 300 and picture.height >= 2 * 256 + 40
+    # The error panel (fourth column, first row) shows the silhouette: the heat map's
+    # colours inside it, light grey around it, never one flat colour.
+    x = LEFT + 3 * (256 + GAP)
+    error = np.asarray(picture)[TOP:TOP + 256, x:x + 256].reshape(-1, 3)
+    grey = np.all(error == error[0], axis=1)
+    assert error[0].tolist() == [235, 235, 235] and 0.1 < 1 - grey.mean() < 0.9
     # Its scenes name their mesh so that they load from anywhere, not relative to nothing.
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
