@@ -50,7 +50,11 @@ def pad_mesh(mesh):
     vertices = np.concatenate([vertices, np.broadcast_to(vertices[:1], (v_to - n_v, 3))])
     normals = np.concatenate([normals, np.zeros((v_to - n_v, 3), normals.dtype)])
     faces = np.concatenate([faces, np.zeros((f_to - n_f, 3), faces.dtype)])
-    return Mesh(vertices, faces, normals)
+    face_material = mesh.face_material
+    if face_material is not None:  # padded faces cover no pixel: any material will do
+        face_material = np.asarray(face_material)
+        face_material = np.concatenate([face_material, np.zeros(f_to - n_f, face_material.dtype)])
+    return Mesh(vertices, faces, normals, face_material)
 
 
 def pad_scene(scene):

@@ -27,13 +27,18 @@ class Mesh(eqx.Module):
             (counter-clockwise in window coordinates is front-facing, as glFrontFace(GL_CCW)).
         normals: (V, 3) float, per-vertex normals in world space (unit, or zero where a
             vertex has no defined normal).
+        face_material: (F,) int, which of the scene's materials each triangle has, or None
+            (every triangle has the scene's one material). In gouraud shading a vertex is
+            lit once, with one material, so the faces around it must share theirs (OBJ
+            files are split so by `load_obj_groups`).
     """
 
     vertices: Float[Array, "V 3"]
     faces: Int[Array, "F 3"]
     normals: Float[Array, "V 3"]
+    face_material: Int[Array, " F"] | None
 
-    def __init__(self, vertices, faces, normals=None):
+    def __init__(self, vertices, faces, normals=None, face_material=None):
         vertices = as_float(vertices)
         faces = as_int32(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -47,9 +52,15 @@ class Mesh(eqx.Module):
             raise ValueError(
                 f"Mesh normals must have the vertices' shape {vertices.shape}, got {normals.shape}"
             )
+        if face_material is not None:
+            face_material = as_int32(face_material)
+            if face_material.shape != (faces.shape[0],):
+                raise ValueError(f"Mesh face_material must have shape (F,) = ({faces.shape[0]},), "
+                                 f"got {face_material.shape}")
         self.vertices = vertices
         self.faces = faces
         self.normals = normals
+        self.face_material = face_material
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -61,7 +72,7 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def smooth_normals(vertices: np.ndarray, faces: np.ndarray, vertex_group=None) -> np.ndarray:
     """The lecture's vertex normals: normalize(n_1 + n_2 + ...) over the faces around a vertex.
 
     Faces are summed per vertex *position*, not per vertex index, so a mesh whose loader
@@ -71,13 +82,17 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     Args:
         vertices: (V, 3) positions.
         faces: (F, 3) vertex indices.
+        vertex_group: optional (V,) int: sum only over faces of the vertex's own group
+            (an OBJ's material groups: walls of a box that meet at an edge keep their own
+            normals, and each group is smooth within itself).
 
     Returns:
         (V, 3) float64 normals, unit or zero.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces)
-    _, position_id = np.unique(vertices, axis=0, return_inverse=True)
+    key = vertices if vertex_group is None else np.column_stack([vertices, np.asarray(vertex_group, np.float64)])
+    _, position_id = np.unique(key, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1)
     fn = face_normals(vertices, faces)
     acc = np.zeros((position_id.max(initial=-1) + 1, 3))
@@ -99,7 +114,7 @@ def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 _MAX_VERTICES = int(np.iinfo(np.int32).max)  # Mesh.faces is int32
 _MAX_COORDINATE = float(np.finfo(np.float32).max)  # vertices reach the device as float32
 _IGNORED = frozenset({
-    "o", "g", "s", "mg", "mtllib", "l", "p", "vp", "lod", "maplib", "usemap", "bevel",
+    "o", "g", "s", "mg", "l", "p", "vp", "lod", "maplib", "usemap", "bevel",
     "c_interp", "d_interp", "shadow_obj", "trace_obj", "ctech", "stech",
 })  # names, groups, smoothing groups, points and lines: nothing a triangle mesh is made of
 _FREE_FORM = frozenset({
@@ -121,6 +136,8 @@ class _ObjData(NamedTuple):
         face_groups: (F,) int64 index into `group_names` of the `usemtl` in force at each
             triangle's face; -1 before the first `usemtl`.
         group_names: the `usemtl` names, in order of first use.
+        mtllibs: (line, file name) of each `mtllib` library named, in order.
+        group_lines: the line of each group name's first `usemtl`.
     """
 
     vertices: np.ndarray
@@ -128,6 +145,8 @@ class _ObjData(NamedTuple):
     normals: np.ndarray | None
     face_groups: np.ndarray
     group_names: tuple[str, ...]
+    mtllibs: tuple[tuple[int, str], ...] = ()
+    group_lines: tuple[int, ...] = ()
 
 
 def _fail(path: str, line: int | None, problem: str) -> NoReturn:
@@ -382,6 +401,8 @@ class _ObjReader:
         self.usemtl_lines: list[int] = []
         self.usemtl_groups: list[int] = []  # index into group_names
         self.group_names: dict[str, int] = {}
+        self.group_lines: list[int] = []
+        self.mtllibs: list[tuple[int, str]] = []
 
     def read(self, statements: Iterator[tuple[int, str]]) -> None:
         for line, text in statements:
@@ -399,6 +420,13 @@ class _ObjReader:
                 self._coordinates(line, words, self.vt, (1, 2, 3), "texture coordinate with", "u [v [w]]")
             elif key == "usemtl":
                 self._usemtl(line, text, words)
+            elif key == "mtllib":
+                # Names are separated by spaces (the spec); one with spaces is read whole
+                # when the line names no other.
+                names = words[1:]
+                if not names:
+                    _fail(self.path, line, "mtllib without a file name")
+                self.mtllibs += [(line, n) for n in names]
             elif key in _IGNORED:
                 pass
             elif key in _FREE_FORM:
@@ -449,6 +477,8 @@ class _ObjReader:
         if not name:
             _fail(self.path, line, "usemtl without a material name")
         self.usemtl_lines.append(line)
+        if name not in self.group_names:
+            self.group_lines.append(line)
         self.usemtl_groups.append(self.group_names.setdefault(name, len(self.group_names)))
 
     def finish(self) -> _ObjData:
@@ -482,7 +512,8 @@ class _ObjReader:
                 _fail(path, None, f"{len(vertices)} vertices once split where normals differ, "
                       "more than int32 face indices can address")
         faces = corner_v[_fan(arity)]
-        return _ObjData(vertices, faces, normals, self._groups(arity), tuple(self.group_names))
+        return _ObjData(vertices, faces, normals, self._groups(arity), tuple(self.group_names),
+                        tuple(self.mtllibs), tuple(self.group_lines))
 
     def _groups(self, arity: np.ndarray) -> np.ndarray:
         """(F,) the group of each triangle: that of the last usemtl before its face, or -1."""
@@ -524,3 +555,84 @@ def load_obj(path: str | os.PathLike) -> Mesh:
     if normals is None:
         normals = smooth_normals(data.vertices, data.faces)
     return Mesh(data.vertices, data.faces, normals)
+
+
+def _split_by_group(vertices, normals, faces, face_groups):
+    """Copy each vertex used by faces of several groups, one copy per further group.
+
+    OpenGL draws an OBJ's material groups one after another, lighting a shared vertex
+    once per group's material; a renderer that lights each vertex once (gouraud) needs a
+    vertex per (vertex, group). A vertex keeps its index for the first group that uses it
+    (in face order); the copies are appended.
+
+    Args:
+        vertices, normals: (V, 3) (normals may be None); faces: (F, 3); face_groups: (F,).
+
+    Returns:
+        vertices (V', 3), normals (V', 3) or None, faces (F, 3), vertex_group (V',) (the
+        group of each vertex; -2 for a vertex no face uses).
+    """
+    corner_v = faces.reshape(-1)
+    corner_g = np.repeat(face_groups, 3)
+    pairs, first, inverse = np.unique(np.column_stack([corner_v, corner_g]), axis=0, return_index=True,
+                                      return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    pair_v, pair_g = pairs[order, 0], pairs[order, 1]
+    is_first = np.zeros(len(pair_v), dtype=bool)
+    is_first[np.unique(pair_v, return_index=True)[1]] = True
+    new_index = np.where(is_first, pair_v, 0)
+    new_index[~is_first] = len(vertices) + np.arange(np.count_nonzero(~is_first))
+    copies = pair_v[~is_first]
+    vertices = np.concatenate([vertices, vertices[copies]])
+    if normals is not None:
+        normals = np.concatenate([normals, normals[copies]])
+    vertex_group = np.full(len(vertices), -2, dtype=np.int64)
+    vertex_group[new_index] = pair_g
+    faces = new_index[rank[inverse.reshape(-1)]].reshape(-1, 3)
+    return vertices, normals, faces, vertex_group
+
+
+class ObjGroups(NamedTuple):
+    """An OBJ file read with its material groups (`load_obj_groups`).
+
+    Fields:
+        mesh: the `Mesh`, its `face_material` the group of each triangle (0..G-1, and G for
+            faces before any `usemtl`, when there are such), or None without `usemtl`.
+        names: the G group names (the `usemtl` names), in order of first use; "" last
+            for the faces before any `usemtl`.
+        mtllibs: (line, path) of each material library the file names, paths resolved
+            against the OBJ's directory.
+        lines: the line of each name's first `usemtl` (0 for "").
+    """
+
+    mesh: Mesh
+    names: tuple
+    mtllibs: tuple
+    lines: tuple
+
+
+def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
+    """`load_obj`, keeping each face's `usemtl` group (for a scene of several materials).
+
+    Vertices shared by faces of different groups are copied (see `_split_by_group`), and
+    smooth normals (when the file gives none) are summed within each group: walls of a
+    box meeting at an edge keep their own normals.
+    """
+    data = _read_obj(path)
+    groups = np.asarray(data.face_groups, np.int64)
+    names = tuple(data.group_names)
+    lines = tuple(data.group_lines)
+    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
+    libs = tuple((line, os.path.join(base, name)) for line, name in data.mtllibs)
+    if not names:
+        normals = data.normals if data.normals is not None else smooth_normals(data.vertices, data.faces)
+        return ObjGroups(Mesh(data.vertices, data.faces, normals), (), libs, ())
+    if np.any(groups < 0):  # faces before the first usemtl: a group of their own, last
+        groups = np.where(groups < 0, len(names), groups)
+        names, lines = names + ("",), lines + (0,)
+    vertices, normals, faces, vertex_group = _split_by_group(data.vertices, data.normals, data.faces, groups)
+    if normals is None:
+        normals = smooth_normals(vertices, faces, vertex_group)
+    return ObjGroups(Mesh(vertices, faces, normals, groups), names, libs, lines)

@@ -103,6 +103,16 @@ def scene_data(scene) -> dict:
         "ambient", "diffuse", "specular", "position", "spot_direction", "spot_exponent", "spot_cutoff",
         "constant_attenuation", "linear_attenuation", "quadratic_attenuation")}
     mat = lambda m: {k: a(getattr(m, k)) for k in ("ambient", "diffuse", "specular", "emission", "shininess")}
+    # Several materials: stacked Material fields (M, ...) and a material per triangle;
+    # drawn as OpenGL draws an OBJ's groups, glMaterial set before each run of faces.
+    face_material = getattr(scene.mesh, "face_material", None)
+    groups = None
+    if face_material is not None:
+        fm = np.asarray(face_material)
+        groups = {"face_material": fm,
+                  "front": [{k: v[i] for k, v in mat(scene.material).items()} for i in range(int(fm.max()) + 1)],
+                  "back": [{k: v[i] for k, v in mat(scene.back_material or scene.material).items()}
+                           for i in range(int(fm.max()) + 1)]}
     cam = scene.camera
     return {
         "width": scene.width, "height": scene.height, "background": a(scene.background),
@@ -112,6 +122,7 @@ def scene_data(scene) -> dict:
         "front": mat(scene.material), "back": mat(scene.back_material or scene.material),
         "vertices": a(scene.mesh.vertices), "faces": np.asarray(scene.mesh.faces),
         "normals": a(scene.mesh.normals), "shading": scene.shading, "specular_model": scene.specular_model,
+        "groups": groups,
     }
 
 
@@ -312,13 +323,16 @@ def _render_data(data, ids=False) -> np.ndarray:
                               ("linear_attenuation", GL.GL_LINEAR_ATTENUATION),
                               ("quadratic_attenuation", GL.GL_QUADRATIC_ATTENUATION)]:
                 GL.glLightf(gl_light, key, float(getattr(lights, name)[i]))
-        faces_mat = [(GL.GL_FRONT, scene.material),
-                     (GL.GL_BACK, scene.back_material or scene.material)]
-        for face, m in faces_mat:
-            for name, key in [("ambient", GL.GL_AMBIENT), ("diffuse", GL.GL_DIFFUSE),
-                              ("specular", GL.GL_SPECULAR), ("emission", GL.GL_EMISSION)]:
-                GL.glMaterialfv(face, key, f32(getattr(m, name)))
-            GL.glMaterialf(face, GL.GL_SHININESS, float(m.shininess))
+        def set_materials(front, back):
+            for face, m in [(GL.GL_FRONT, front), (GL.GL_BACK, back)]:
+                for name, key in [("ambient", GL.GL_AMBIENT), ("diffuse", GL.GL_DIFFUSE),
+                                  ("specular", GL.GL_SPECULAR), ("emission", GL.GL_EMISSION)]:
+                    GL.glMaterialfv(face, key, f32(getattr(m, name)))
+                GL.glMaterialf(face, GL.GL_SHININESS, float(m.shininess))
+
+        groups = data["groups"]
+        if groups is None:
+            set_materials(scene.material, scene.back_material or scene.material)
 
         verts = np.asarray(scene.mesh.vertices, np.float64)
         faces = np.asarray(scene.mesh.faces)
@@ -360,7 +374,18 @@ def _render_data(data, ids=False) -> np.ndarray:
         GL.glEnableClientState(GL.GL_NORMAL_ARRAY)
         GL.glVertexPointer(3, GL.GL_FLOAT, 0, positions)
         GL.glNormalPointer(GL.GL_FLOAT, 0, normals)
-        GL.glDrawArrays(GL.GL_TRIANGLES, 0, len(positions))
+        if groups is None or ids:
+            GL.glDrawArrays(GL.GL_TRIANGLES, 0, len(positions))
+        else:
+            # Runs of consecutive faces with one material, in file order, each drawn after
+            # its glMaterial (depth ties still go to the first-drawn face).
+            fm = np.asarray(groups["face_material"])
+            starts = np.flatnonzero(np.r_[True, fm[1:] != fm[:-1]])
+            ends = np.r_[starts[1:], len(fm)]
+            for a, b in zip(starts, ends):
+                g = int(fm[a])
+                set_materials(_NS(groups["front"][g]), _NS(groups["back"][g]))
+                GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * a), int(3 * (b - a)))
         GL.glFinish()
         GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
         GL.glDisableClientState(GL.GL_NORMAL_ARRAY)
