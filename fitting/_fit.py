@@ -188,15 +188,18 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
                     scene.width, scene.height, scene.shading)
     points, normals = np.asarray(at.points), np.asarray(at.normals)
     corners = np.asarray(at.pixel_vertices)
+    index = None if at.material_index is None else np.asarray(at.material_index)
     if scene.shading == "gouraud":
         # Light only the vertices the fitted pixels use, numbered afresh.
         used, corners = np.unique(corners, return_inverse=True)
         corners = corners.reshape(n, 1, 3).astype(np.int32)
         keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
         points, normals = points[keep], normals[keep]
+        index = None if index is None else index[keep]
     surface = jp.Surface(*jax.device_put([points, normals, corners, np.asarray(at.pixel_weights),
                                           np.asarray(at.front_facing), np.asarray(at.coverage),
-                                          np.asarray(at.view)]), scene.shading)
+                                          np.asarray(at.view)]), scene.shading,
+                         None if index is None else jax.device_put(index))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,

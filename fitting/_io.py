@@ -197,10 +197,18 @@ def write_result(path: str, result: FitResult, mesh_dirs=None, inputs=None) -> N
     atomic_write_text(path, text + "\n")
 
 
-def write_mtl(path: str, material: jp.Material, name: str = "fitted") -> None:
-    """The material as a Wavefront .mtl: Ka, Kd, Ks, Ns (shininess), Ke, d (diffuse alpha)."""
-    rgb = lambda c: " ".join(f"{float(x):.6f}" for x in np.asarray(c)[:3])
-    text = (f"# fitted by jaxphong\nnewmtl {name}\nKa {rgb(material.ambient)}\nKd {rgb(material.diffuse)}\n"
-            f"Ks {rgb(material.specular)}\nNs {float(material.shininess):.6f}\nKe {rgb(material.emission)}\n"
-            f"d {float(np.asarray(material.diffuse)[3]):.6f}\nillum 2\n")
-    atomic_write_text(path, text)
+def write_mtl(path: str, scene: jp.Scene, name: str = "fitted") -> None:
+    """The scene's materials as a Wavefront .mtl: Ka, Kd, Ks, Ns (shininess), Ke, d
+    (diffuse alpha), illum (1 without a specular colour, else 2). A scene of several
+    materials writes each under its name (`Scene.material_names`), fitted or not; a
+    scene of one material writes it as `name`."""
+    from jaxphong._mtl import mtl_text
+
+    m = scene.material if isinstance(scene, jp.Scene) else scene
+    names = getattr(scene, "material_names", None) if isinstance(scene, jp.Scene) else None
+    fields = ("ambient", "diffuse", "specular", "emission", "shininess")
+    if names is None:
+        materials = {name: {f: np.asarray(getattr(m, f)) for f in fields}}
+    else:
+        materials = {n: {f: np.asarray(getattr(m, f))[i] for f in fields} for i, n in enumerate(names)}
+    atomic_write_text(path, mtl_text(materials, header="fitted by jaxphong"))

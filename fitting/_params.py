@@ -48,7 +48,8 @@ class Param:
     name: its scene-file name ("material.diffuse", "lights[0].linear_attenuation", ...).
     owner: "material", "back_material", "lights" or "light_model".
     field: the Module field ("diffuse", "linear_attenuation", ...).
-    light: light index for owner "lights", else None.
+    row: the light's index for owner "lights"; the material's index in a scene of several
+        materials (stacked `Material`, see `Scene.material_names`); else None.
     index: which entries are free (RGB of a colour, xyz of a position); () for a scalar.
     transform: "softplus", "logit128" or "identity".
     """
@@ -56,7 +57,7 @@ class Param:
     name: str
     owner: str
     field: str
-    light: int | None
+    row: int | None
     index: tuple | slice
     transform: str
 
@@ -66,8 +67,8 @@ class Param:
 
     def get(self, scene) -> jax.Array:
         value = self._where(scene)
-        if self.light is not None:
-            value = value[self.light]
+        if self.row is not None:
+            value = value[self.row]
         return jnp.atleast_1d(value[self.index])
 
     def set(self, scene, value) -> "jp.Scene":
@@ -75,19 +76,19 @@ class Param:
         if not is_traced((full, value)):
             # Concrete values (a fit's result): set on the host, compiling nothing.
             new, value = np.array(full), np.asarray(value)
-            if self.light is not None and new.ndim == 1:
-                new[self.light] = value.reshape(())
-            elif self.light is not None:
-                new[self.light][self.index] = value.reshape(new[self.light][self.index].shape)
+            if self.row is not None and new.ndim == 1:
+                new[self.row] = value.reshape(())
+            elif self.row is not None:
+                new[self.row][self.index] = value.reshape(new[self.row][self.index].shape)
             elif new.ndim:
                 new[self.index] = value.reshape(new[self.index].shape)
             else:
                 new = value.reshape(()).astype(new.dtype)
             return eqx.tree_at(self._where, scene, jax.device_put(new))
-        if self.light is not None:
-            row = full[self.light]
+        if self.row is not None:
+            row = full[self.row]
             row = row.at[self.index].set(value.reshape(row[self.index].shape)) if row.ndim else value.reshape(())
-            new = full.at[self.light].set(row)
+            new = full.at[self.row].set(row)
         else:
             new = full.at[self.index].set(value.reshape(full[self.index].shape)) if full.ndim else value.reshape(())
         return eqx.tree_at(self._where, scene, new)
@@ -151,7 +152,20 @@ def resolve(names, scene) -> list[Param]:
             i = int(m.group(1))  # "lights[00]" is lights[0]: one name for one parameter
             params.append(_light_param(f"lights[{i}].{m.group(2)}", i, m.group(2), scene))
             continue
+        if name.startswith("materials."):
+            params.append(_named_material_param(raw, name, scene))
+            continue
         parts = name.split(".")
+        names = getattr(scene, "material_names", None)
+        if parts[0] == "material" and names is not None and len(parts) == 2 and parts[1] in _MATERIAL_FIELDS:
+            # One name for every material's own value, each fitted separately.
+            transform, index = _KIND[_MATERIAL_FIELDS[parts[1]]]
+            params += [Param(f"materials.{n}.{parts[1]}", "material", parts[1], i, index, transform)
+                       for i, n in enumerate(names)]
+            continue
+        if parts[0] == "material" and names is not None:
+            raise ParameterError(f"{raw}: the scene has several materials ({', '.join(names)}); name one as "
+                                 "materials.NAME.FIELD, or give material.FIELD for each one's own")
         if parts[0] == "material":
             side = "front"
             if len(parts) == 3 and parts[1] in ("front", "back"):
@@ -169,18 +183,32 @@ def resolve(names, scene) -> list[Param]:
             continue
         raise ParameterError(
             f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
-            "material[.front|.back].FIELD, lights[i].FIELD or light_model.ambient)")
+            "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD or light_model.ambient)")
     # Two spellings of one value ("kd" and "material.front.diffuse", "attenuation" and
     # "lights[0].linear_attenuation") would be two columns of one Jacobian direction.
     seen = {}
     for p in params:
-        where = (p.owner, p.field, p.light)
+        where = (p.owner, p.field, p.row)
         if where in seen:
             first = seen[where]
             same = "given twice" if first == p.name else f"the same parameter as {first} (given twice)"
             raise ParameterError(f"{p.name}: {same}")
         seen[where] = p.name
     return params
+
+
+def _named_material_param(raw: str, name: str, scene) -> Param:
+    """materials.NAME.FIELD (NAME may hold dots, as Blender's "Material.001" does)."""
+    names = getattr(scene, "material_names", None)
+    material, _, field = name[len("materials."):].rpartition(".")
+    if names is None:
+        raise ParameterError(f"{raw}: the scene has one material for all faces; name it material.FIELD")
+    if field not in _MATERIAL_FIELDS:
+        raise ParameterError(f"{raw}: unknown material field {field!r} (expected one of {sorted(_MATERIAL_FIELDS)})")
+    if material not in names:
+        raise ParameterError(f"{raw}: no material {material!r} in the scene (its materials: {', '.join(names)})")
+    transform, index = _KIND[_MATERIAL_FIELDS[field]]
+    return Param(f"materials.{material}.{field}", "material", field, names.index(material), index, transform)
 
 
 def _light_param(name, i, field, scene) -> Param:

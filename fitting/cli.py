@@ -138,7 +138,7 @@ def cmd_fit(args) -> int:
     write_result(args.out, result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in args.scene],
                  inputs=record)
     if args.mtl:
-        write_mtl(args.mtl, result.scenes[0].material)
+        write_mtl(args.mtl, result.scenes[0])
     _report(result)
     written = args.out + (f" and {args.mtl}" if args.mtl else "")
     print(f"solve {result.seconds:.3f} s (+{result.compile_seconds:.1f} s compile, "

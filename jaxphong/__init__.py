@@ -9,7 +9,7 @@ from ._raster import Fragments as Fragments, rasterize as rasterize
 from ._render import rasterize_scene as rasterize_scene, render as render
 from ._render import scene_surface as scene_surface, shade_scene as shade_scene
 from ._render import shade_scene_both as shade_scene_both
-from ._scene import Scene as Scene, SceneError as SceneError
+from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
 from ._scene import load_scene as load_scene, save_scene as save_scene, simplify as simplify
 from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
 from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._arrays import as_float
-from ._math import safe_normalize
+from ._lights import finite
+from ._math import normalize
 
 
 class Camera(eqx.Module):
@@ -32,20 +33,22 @@ class Camera(eqx.Module):
 
     def __init__(self, eye=(0.0, 0.0, 3.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
                  fovy_deg=45.0, near=0.1, far=100.0):
-        self.eye = as_float(eye)
-        self.target = as_float(target)
-        self.up = as_float(up)
-        self.fovy_deg = as_float(fovy_deg)
-        self.near = as_float(near)
-        self.far = as_float(far)
+        self.eye = as_float(finite(eye, "Camera.eye"))
+        self.target = as_float(finite(target, "Camera.target"))
+        self.up = as_float(finite(up, "Camera.up"))
+        self.fovy_deg = as_float(finite(fovy_deg, "Camera.fovy_deg"))
+        self.near = as_float(finite(near, "Camera.near"))
+        self.far = as_float(finite(far, "Camera.far"))
         for name in ("eye", "target", "up"):
             if getattr(self, name).shape != (3,):
                 raise ValueError(f"Camera.{name} must have shape (3,), got {getattr(self, name).shape}")
 
     def view_matrix(self) -> Float[Array, "4 4"]:
         """World -> eye coordinates (gluLookAt): the camera at the origin looking down -z."""
-        f = safe_normalize(self.target - self.eye)
-        s = safe_normalize(jnp.cross(f, self.up))
+        # `normalize`, not `safe_normalize`: any nonzero view direction and up vector,
+        # however short (an up of 1e-20 is an up, for OpenGL), gives a camera.
+        f = normalize(self.target - self.eye)
+        s = normalize(jnp.cross(f, self.up))
         u = jnp.cross(s, f)
         rot = jnp.stack([s, u, -f])
         return jnp.concatenate(

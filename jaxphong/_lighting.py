@@ -105,12 +105,18 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
         point: (3,) eye-space position of the lit point.
         normal: (3,) eye-space unit normal (zero is allowed: no diffuse or specular).
         material: the material of the face being lit (unbatched `Material`).
-        light: one light in eye coordinates (a `Light` whose fields have no L axis).
+        light: one light in eye coordinates (a `Light` whose fields have no L axis), from
+            `Light.to_eye`, or else with a directional light's direction and the spot
+            direction of ordinary length (see `safe_normalize`).
         local_viewer, specular_model, spot_edge_deg, terms: see `lighting`.
     """
     if specular_model not in SPECULAR_MODELS:
         raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, got {specular_model!r}")
     pos = light.position
+    # `Light.to_eye` has made a directional light's direction and the spot direction unit
+    # vectors (with `normalize`, which takes any nonzero vector, however short: OpenGL
+    # normalises [1e-20, 1e-20, 1e-20, 0] to a direction), once per light; normalised
+    # here per point (`normalize` here would be evaluated at every point: +50% phong).
     if terms.positional:
         directional = pos[3] == 0
         w = jnp.where(directional, 1.0, pos[3])
@@ -199,5 +205,7 @@ def needed_terms(lights: Light, materials: "list[Material]") -> Terms:
     attenuation = bool(np.any(positional & np.any(k != np.array([1.0, 0.0, 0.0]), axis=1)))
     spot = bool(np.any(positional & (np.asarray(lights.spot_cutoff) != 180)))
     light_spec = np.asarray(lights.specular)[:, :3]
-    specular = any(bool(np.any(np.asarray(m.specular)[None, :3] * light_spec != 0)) for m in materials)
+    # A material may be stacked (M, 4): a mesh of several materials.
+    specular = any(bool(np.any(np.asarray(m.specular).reshape(-1, 1, 4)[..., :3] * light_spec != 0))
+                   for m in materials)
     return Terms(bool(np.any(positional)), attenuation, spot, specular)

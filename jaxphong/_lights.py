@@ -3,11 +3,33 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from ._arrays import as_float, broadcast, float_dtype, is_traced, rgba as _rgba
+from ._math import normalize
 
-from ._arrays import as_float, broadcast, rgba as _rgba
+
+def finite(x, name: str):
+    """`x` unchanged; ValueError naming `name` if `x` is a value from the host (a number,
+    list or NumPy array, not a JAX array) with a NaN, an infinity or a number beyond the
+    range of JAX's default float (float32: |x| <= 3.4028235e+38), which would reach the
+    renderer as inf and render NaN. JAX arrays are not looked at (no transfer back)."""
+    if isinstance(x, jax.Array) or is_traced(x):
+        return x
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        return x  # as_float says what is wrong with it
+    info = np.finfo(float_dtype())
+    bad = ~(np.abs(a) <= float(info.max))
+    if bad.any():
+        v = float(a[bad].flat[0] if a.ndim else a)
+        raise ValueError(f"{name}: {v!r} is not a finite {info.dtype.name} number "
+                         f"(|x| <= {info.max.item()!r})")
+    return x
 
 
 class Light(eqx.Module):
@@ -46,7 +68,7 @@ class Light(eqx.Module):
                  quadratic_attenuation=0.0):
         # The number of lights L comes from `position`; every other field broadcasts to it,
         # so `Light(position=[[...], [...]])` gives two default-coloured lights.
-        position = as_float(position)
+        position = as_float(finite(position, "Light.position"))
         if position.ndim not in (1, 2) or position.shape[-1] != 4:
             raise ValueError(f"Light.position must have shape (4,) or (L, 4), got {position.shape}")
         if position.ndim == 1:
@@ -54,7 +76,7 @@ class Light(eqx.Module):
         n_lights = position.shape[0]
 
         def vec(x, name, n):
-            x = as_float(x)
+            x = as_float(finite(x, f"Light.{name}"))
             if n == 4:
                 x = _rgba(x, f"Light.{name}")
             if x.shape[-1:] != (n,) or x.ndim > 2:
@@ -62,7 +84,7 @@ class Light(eqx.Module):
             return broadcast(x, (n_lights, n))
 
         def scalar(x, name):
-            x = as_float(x)
+            x = as_float(finite(x, f"Light.{name}"))
             if x.ndim > 1 or (x.ndim == 1 and x.shape[0] not in (1, n_lights)):
                 raise ValueError(f"Light.{name} must be a number or have shape (L,), got {x.shape}")
             return broadcast(x, (n_lights,))
@@ -83,9 +105,22 @@ class Light(eqx.Module):
         return self.position.shape[0]
 
     def to_eye(self, view: Float[Array, "4 4"]) -> "Light":
-        """These lights with position and spot direction moved into eye coordinates."""
-        position = self.position @ view.T
-        spot_direction = self.spot_direction @ view[:3, :3].T
+        """These lights with position and spot direction moved into eye coordinates, and
+        the directions (spot direction; a directional light's xyz) made unit vectors.
+
+        OpenGL uses only their direction and normalises any nonzero vector, however short
+        or long: `normalize` does too (a direction of 1e-20 in every component lights the
+        scene; a zero one stays zero). Done here, once per light, rather than per point,
+        and before the rotation to eye space (a rotation keeps them unit): XLA fuses
+        elementwise work on these (L, 4) arrays into every per-pixel loop that reads
+        them, where the matrix product's result is read as it is (normalising after it
+        cost 8% of a phong gradient).
+        """
+        directional = self.position[:, 3:] == 0
+        position = jnp.where(directional, jnp.concatenate([normalize(self.position[:, :3]), self.position[:, 3:]],
+                                                          axis=1), self.position)
+        position = position @ view.T
+        spot_direction = normalize(self.spot_direction) @ view[:3, :3].T
         return eqx.tree_at(lambda l: (l.position, l.spot_direction), self,
                            (position, spot_direction))
 
@@ -112,7 +147,7 @@ class LightModel(eqx.Module):
     two_side: bool = eqx.field(static=True)
 
     def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), local_viewer=False, two_side=False):
-        self.ambient = _rgba(ambient, "LightModel.ambient")
+        self.ambient = _rgba(finite(ambient, "LightModel.ambient"), "LightModel.ambient")
         self.local_viewer = bool(local_viewer)
         self.two_side = bool(two_side)
 
@@ -133,8 +168,8 @@ class Material(eqx.Module):
 
     def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), diffuse=(0.8, 0.8, 0.8, 1.0),
                  specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0), shininess=0.0):
-        self.ambient = _rgba(ambient, "Material.ambient")
-        self.diffuse = _rgba(diffuse, "Material.diffuse")
-        self.specular = _rgba(specular, "Material.specular")
-        self.emission = _rgba(emission, "Material.emission")
-        self.shininess = as_float(shininess)
+        self.ambient = _rgba(finite(ambient, "Material.ambient"), "Material.ambient")
+        self.diffuse = _rgba(finite(diffuse, "Material.diffuse"), "Material.diffuse")
+        self.specular = _rgba(finite(specular, "Material.specular"), "Material.specular")
+        self.emission = _rgba(finite(emission, "Material.emission"), "Material.emission")
+        self.shininess = as_float(finite(shininess, "Material.shininess"))

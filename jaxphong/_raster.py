@@ -44,6 +44,13 @@ from ._mesh import Mesh
 _GUARD_BAND = 8192.0
 _SUBPIXEL = 256.0  # llvmpipe snaps window coordinates to 1/256 pixel (FIXED_ORDER 8)
 
+# The largest image side (llvmpipe's largest viewport). 16384^2 = 2^28 pixels: every flat
+# pixel index (with the padding of the tiles past the image edge) and every element of an
+# RGBA image (2^30) fits in int32, the rasteriser's index type; the work list's total of
+# tiles, also int32, fits for up to ~500 triangles each covering a whole 16384^2 image.
+# Past 8192 pixels from the origin a triangle gets the float32 edge test, not the exact one.
+MAX_IMAGE_SIDE = 16384
+
 
 class Fragments(eqx.Module):
     """What the rasteriser found at each pixel; row 0 is the top of the image.
@@ -70,16 +77,25 @@ class Fragments(eqx.Module):
         return self.triangle.shape
 
 
-def _clip_near(cx, cy, cz, cw):
+def _clip_near(cx, cy, cz, cw, near):
     """Clip triangles to the near plane z + w >= 0 (Sutherland-Hodgman), in clip space.
 
-    Args: per-corner lists of three (F,) arrays of clip coordinates.
+    Args: per-corner lists of three (F,) arrays of clip coordinates; near, the camera's
+    near distance (), which is w on the near plane.
     Returns: the clipped polygon's (at most 4) vertices as a list of (x, y, z, w) tuples
     of (F,) arrays, and its vertex count (F,). Triangle (0, 1, 2) and, for a quad,
     (0, 2, 3) cover it with the input's winding kept.
+
+    A vertex made on the near plane gets x and y by interpolation and z = -near,
+    w = near: exactly what they are there. Interpolating z and w as well (Mesa's way)
+    subtracts numbers of the size of the triangle's depth to get one of the size of
+    near, which a near plane far closer than the triangle does not survive: a ground
+    plane 1e6 across under a near plane at 0.01 came out with w wrong by ~0.06, of
+    either sign, and covered a third of the sky.
     """
     d = [cz[i] + cw[i] for i in range(3)]
     inside = [di >= 0 for di in d]
+    on_plane_w = jnp.broadcast_to(jnp.asarray(near, cw[0].dtype), cw[0].shape)
     slots, keep = [], []
     for i in range(3):
         j = (i + 1) % 3
@@ -87,7 +103,8 @@ def _clip_near(cx, cy, cz, cw):
         t = jnp.where(crosses, d[i] / jnp.where(crosses, d[i] - d[j], 1.0), 0.0)
         vi = (cx[i], cy[i], cz[i], cw[i])
         vj = (cx[j], cy[j], cz[j], cw[j])
-        slots += [vi, tuple(a + t * (b - a) for a, b in zip(vi, vj))]
+        x, y = (a + t * (b - a) for a, b in zip(vi[:2], vj[:2]))
+        slots += [vi, (x, y, -on_plane_w, on_plane_w)]
         keep += [inside[i], crosses]
     # Compact the kept slots in order; elementwise selects (not a sort) keep this one fused
     # loop over triangles.
@@ -120,8 +137,10 @@ def _setup(xs, ys, zs, ok, width, height):
         spans < 128 px (plain int32 edge test exact); for each edge k (corner k to k+1,
         counter-clockwise): iox, ioy, idx, idy (int origin and direction in 1/256 px, in
         canonical order), sg (int +1 or -1: canonical order reverses the edge), fox, foy,
-        fdx, fdy (the same in float pixels, for the out-of-band test) and zc (depth of the
-        opposite corner); inv_area: 1 / (2 * area) in 1/65536 px^2 units (T,);
+        fdx, fdy (the same in float pixels, for the out-of-band test); for edges 0 and 1,
+        dz (depth of the opposite corner minus zr); zr: depth of corner 1, opposite edge 2
+        (the reference the depth is interpolated from); inv_area: 1 / (2 * area) in
+        1/65536 px^2 units (T,);
     and (T,) bools ok and ccw.
     """
     area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
@@ -146,9 +165,11 @@ def _setup(xs, ys, zs, ok, width, height):
         tab[f"idx{k}"] = second(ixs[a], ixs[b]) - tab[f"iox{k}"]
         tab[f"idy{k}"] = second(iys[a], iys[b]) - tab[f"ioy{k}"]
         tab[f"sg{k}"] = jnp.where(swap, -1, 1).astype(jnp.int32)
-        tab[f"zc{k}"] = zs[(k + 2) % 3]
+        if k < 2:
+            tab[f"dz{k}"] = zs[(k + 2) % 3] - zs[1]
         span = jnp.maximum(span, jnp.maximum(jnp.abs(tab[f"idx{k}"]), jnp.abs(tab[f"idy{k}"])))
         ties = ties + (tie.astype(jnp.int32) << k)
+    tab["zr"] = zs[1]
     area2 = jnp.abs(area2)
     ok = ok & (area2 > 0)
     tab["inv_area"] = 1.0 / (jnp.where(ok, area2, 1.0) * (_SUBPIXEL * _SUBPIXEL))
@@ -231,6 +252,11 @@ def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
     # Pixel centres in 1/256 pixel units: exact integers.
     fx = px * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
     fy = py * int(_SUBPIXEL) + int(_SUBPIXEL) // 2
+    # Depth from corner 1's plus the weighted differences from it (corner 1 is opposite
+    # edge 2, whose weight then multiplies zero and is left out): a triangle of constant
+    # depth gets exactly that depth, where sum_k e_k z_k * inv_area, the weights summing to
+    # 1 only to rounding, made depths 1 of a tiny near plane 1 - 2e-7, drawn (Mesa's
+    # plane equation is exact there too).
     depth = 0.0
     for k in range(3):
         ex, ey = fx - col(f"iox{k}"), fy - col(f"ioy{k}")
@@ -246,8 +272,9 @@ def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
             side, e = edge, edge.astype(tab["inv_area"].dtype)
         tie = ((col("ties") >> k) & 1) == 1
         inside = inside & ((side > 0) | ((side == 0) & tie))
-        depth = depth + e * col(f"zc{k}")
-    depth = depth * col("inv_area")
+        if k < 2:
+            depth = depth + e * col(f"dz{k}")
+    depth = col("zr") + depth * col("inv_area")
     # GL_LESS against a depth buffer cleared to 1; a miss has depth 2. The pixel index
     # is read from the depth, not from the edge tests: XLA fuses the tests into each
     # consumer, so two outputs that both need them would evaluate them twice.
@@ -255,10 +282,11 @@ def _lanes(tab, tx, ty, valid, tile, width, n_pix, wide):
     return jnp.where(depth < 1.0, py * width + px, n_pix), depth
 
 
-def _triangle_table(cs, faces, width: int, height: int):
+def _triangle_table(cs, faces, width: int, height: int, near):
     """The `_setup` table of the 2F sub-triangles that near clipping can make.
 
-    Args: cs (V, 4) clip coordinates (no gradient), faces (F, 3).
+    Args: cs (V, 4) clip coordinates (no gradient), faces (F, 3), near () the camera's
+    near distance (no gradient).
     Returns: (table, ok, ccw) for 2F rows: row f is face f (clipped to its first triangle),
     row F + f the second triangle of face f where clipping made a quad (else not ok).
     (Skipping the clip with a `lax.cond` where no vertex is behind the near plane saved
@@ -285,7 +313,7 @@ def _triangle_table(cs, faces, width: int, height: int):
         return _setup(xs, ys, zs, finite, width, height)
 
     def clipped():
-        poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)])
+        poly, n_poly = _clip_near(*[[c[:, k] for c in corner] for k in range(4)], near)
         win = [window(v, n_poly) for v in poly]
         halves = [(0, 1, 2), (0, 2, 3)]
         wins = [tuple(jnp.concatenate([win[a][c], win[b][c]]) for c in range(3)) for a, b in zip(*halves)]
@@ -353,8 +381,9 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
                small_tile: int = 4, chunk: int | None = None) -> Visibility:
     """The visible face at every pixel centre (the discrete part of `rasterize`; see there)."""
     width, height = int(width), int(height)
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        raise ValueError(f"image size must be positive and at most {MAX_IMAGE_SIDE} a side, "
+                         f"got {width}x{height}")
     if mesh.faces.shape[0] == 0:
         raise ValueError("mesh has no faces")
     dtype = mesh.vertices.dtype
@@ -372,7 +401,8 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
         chunk = min(1024, max(128, 1 << max(n_faces // 64, 1).bit_length() - 1))
 
     # -------- discrete part: which triangle wins each pixel (no gradient) --------
-    tab, ok, ccw = _triangle_table(jax.lax.stop_gradient(clip), mesh.faces, width, height)
+    tab, ok, ccw = _triangle_table(jax.lax.stop_gradient(clip), mesh.faces, width, height,
+                                   jax.lax.stop_gradient(camera.near))
     n_sub = 2 * n_faces
 
     # Small boxes (most triangles of a dense mesh) in one pass over the first halves.

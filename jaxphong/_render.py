@@ -109,14 +109,14 @@ def _shade_parts(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge
 def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: str):
     surf = surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
     return (surf.points, surf.normals, surf.pixel_vertices, surf.pixel_weights, surf.front_facing,
-            surf.coverage, surf.view)
+            surf.coverage, surf.view) + (() if surf.material_index is None else (surf.material_index,))
 
 
 def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
     """The `Surface` at some pixels (flat OpenGL-order indices), as an (N, 1) image, from
     `visibility_stage`'s result: what a fit needs, without lighting the rest."""
     out = kept_call("surface", _surface_parts, mesh, camera, vis, pixels, int(width), int(height), str(shading))
-    return Surface(*out, shading)
+    return Surface(*out[:7], shading, *out[7:])
 
 
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:

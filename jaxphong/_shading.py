@@ -16,7 +16,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, lighting
 from ._lights import Light, LightModel, Material
-from ._math import safe_normalize, weighted3
+from ._math import normalize, safe_normalize, weighted3
 from ._mesh import Mesh
 from ._raster import Fragments
 
@@ -38,6 +38,8 @@ class Surface(eqx.Module):
         coverage: (H, W) bool.
         view: (4, 4) the world -> eye matrix, to move lights into eye space.
         shading: static, one of "flat", "gouraud", "phong".
+        material_index: (N,) int, which of the scene's materials each point has (its
+            face's, `Mesh.face_material`), or None for a mesh of one material.
     """
 
     points: Float[Array, "N 3"]
@@ -48,6 +50,7 @@ class Surface(eqx.Module):
     coverage: Bool[Array, "H W"]
     view: Float[Array, "4 4"]
     shading: str = eqx.field(static=True)
+    material_index: Int[Array, " N"] | None = None
 
 
 def select_pixels(surf: Surface, pixels) -> Surface:
@@ -62,12 +65,14 @@ def select_pixels(surf: Surface, pixels) -> Surface:
     """
     pixels = jnp.asarray(pixels, jnp.int32)
     flat = lambda x: x.reshape((-1,) + x.shape[2:])[pixels][:, None]
+    index = surf.material_index
     if surf.shading == "gouraud":
         points, normals = surf.points, surf.normals
     else:
         points, normals = surf.points[pixels], surf.normals[pixels]
+        index = None if index is None else index[pixels]
     return Surface(points, normals, flat(surf.pixel_vertices), flat(surf.pixel_weights),
-                   flat(surf.front_facing), flat(surf.coverage), surf.view, surf.shading)
+                   flat(surf.front_facing), flat(surf.coverage), surf.view, surf.shading, index)
 
 
 def _clamp01(c):
@@ -89,15 +94,21 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
     view = camera.view_matrix()
     rot = view[:3, :3]
     points = mesh.vertices @ rot.T + view[:3, 3]
-    # Normals go to eye space with the inverse transpose of the modelview.
-    normals = safe_normalize(mesh.normals @ jnp.linalg.inv(rot))
+    # Normals go to eye space with the inverse transpose of the modelview; per vertex,
+    # `normalize` (any nonzero normal, however short, is a direction, as in OpenGL).
+    normals = normalize(mesh.normals @ jnp.linalg.inv(rot))
     covered = fragments.coverage
     face = jnp.where(covered, fragments.triangle, 0)
     corners = mesh.faces[face]  # (H, W, 3)
     weights = fragments.barycentric
     if shading == "gouraud":
+        index = None
+        if mesh.face_material is not None:
+            # Per vertex: the vertices of a multi-material mesh belong to one material each.
+            index = jnp.zeros(points.shape[0], jnp.int32).at[mesh.faces].set(
+                jnp.broadcast_to(mesh.face_material[:, None], mesh.faces.shape))
         return Surface(points, normals, corners, weights, fragments.front_facing, covered,
-                       view, shading)
+                       view, shading, index)
     h, w = face.shape
     if shading == "phong":
         p = weighted3(weights, points[corners])
@@ -107,27 +118,36 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
         # The edges are taken in world coordinates and the normal moved to eye space as
         # normals are: eye-space points carry the view's translation, and on a small
         # triangle far from the eye their differences lose most of their digits to it.
-        tri = mesh.vertices[corners]
-        n = jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])
-        n = safe_normalize(n @ jnp.linalg.inv(rot))
+        # Per face, with `normalize` (a triangle of edges 1e-10 has a cross product whose
+        # squared length underflows), then gathered per pixel.
+        tri = mesh.vertices[mesh.faces]
+        n = normalize(jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])) @ jnp.linalg.inv(rot)
+        n = safe_normalize(n[face])
     zeros = jnp.zeros_like(corners)
+    index = None if mesh.face_material is None else mesh.face_material[face].reshape(h * w)
     return Surface(p.reshape(h * w, 3), n.reshape(h * w, 3), zeros, jnp.zeros_like(weights),
-                   fragments.front_facing, covered, view, shading)
+                   fragments.front_facing, covered, view, shading, index)
 
 
 def _light_points(points, normals, front, material, back_material, lights, light_model,
-                  specular_model, spot_edge_deg, terms):
-    """Unclamped RGBA (N, 4) at N points; `front` (N,) chooses material and normal side."""
-    def one(p, n, is_front):
+                  specular_model, spot_edge_deg, terms, index=None):
+    """Unclamped RGBA (N, 4) at N points; `front` (N,) chooses material and normal side;
+    `index` (N,), for stacked materials (M, ...), which one each point has."""
+    def one(p, n, is_front, k):
+        front_m, back_m = material, back_material
+        if k is not None:
+            front_m, back_m = (jax.tree.map(lambda f: f[k], m) for m in (material, back_material))
         if light_model.two_side:
-            mat = jax.tree.map(lambda f, b: jnp.where(is_front, f, b), material, back_material)
+            mat = jax.tree.map(lambda f, b: jnp.where(is_front, f, b), front_m, back_m)
             n = jnp.where(is_front, n, -n)
         else:
-            mat = material
+            mat = front_m
         return lighting(p, n, mat, lights, light_model.ambient,
                         local_viewer=light_model.local_viewer,
                         specular_model=specular_model, spot_edge_deg=spot_edge_deg, terms=terms)
-    return jax.vmap(one)(points, normals, front)
+    if index is None:
+        return jax.vmap(lambda p, n, f: one(p, n, f, None))(points, normals, front)
+    return jax.vmap(one)(points, normals, front, index)
 
 
 def shade_surface(surf: Surface, lights: Light, material: Material, light_model: LightModel,
@@ -145,10 +165,11 @@ def shade_surface(surf: Surface, lights: Light, material: Material, light_model:
         back_material: material for back faces under two-sided lighting.
         specular_model: "blinn" (OpenGL) or "phong".
         background: (4,) RGBA where nothing is drawn.
-        clamp: clamp colours to [0, 1] as OpenGL does (per vertex before interpolation
-            in gouraud shading). `clamp=False` returns the unclamped colour, whose
-            gradient survives in saturated pixels; use it in fitting residuals that treat
-            saturated target pixels as censored.
+        clamp: clamp colours to [0, 1] as OpenGL does (in gouraud shading per vertex
+            before interpolation, and the interpolated colour again, so that rounding never
+            leaves the range). `clamp=False` returns the unclamped colour, whose gradient
+            survives in saturated pixels; use it in fitting residuals that treat saturated
+            target pixels as censored.
         spot_edge_deg: optional smooth spot-cone edge width, degrees; 0 is OpenGL.
         terms: which parts of the lighting equation to compile (`Terms`; default all).
 
@@ -179,15 +200,23 @@ def shade_surface_both(surf: Surface, lights: Light, material: Material, light_m
     h, w = surf.coverage.shape
     light = lambda points, normals, front: _light_points(points, normals, front, material, back_material,
                                                          eye_lights, light_model, specular_model,
-                                                         spot_edge_deg, terms)
+                                                         spot_edge_deg, terms, surf.material_index)
     if surf.shading == "gouraud":
         n_vert = surf.points.shape[0]
         interpolate = lambda c: weighted3(surf.pixel_weights, c[surf.pixel_vertices])
+        # Clamped per vertex, interpolated, and clipped to [0, 1] again, as OpenGL clamps
+        # the fragment colour too: weights that sum to 1 only to rounding, or are slightly
+        # negative at a pixel centre that the snapped triangle covers and the exact one
+        # does not, take an interpolation of values in [0, 1] a little outside it (seen:
+        # 1 + 1 ulp, and 1.00013 on the bunny). In a gradient it costs the forward
+        # interpolation, which a loss that reads the image (every fit's) computes anyway;
+        # the gradient of a plain sum of the image needed none (+45% there, 512x512).
+        clamped = lambda c: _clamp01(interpolate(_clamp01(c)))
         front = light(surf.points, surf.normals, jnp.ones(n_vert, bool))
-        images = [interpolate(_clamp01(front)), interpolate(front)]
+        images = [clamped(front), interpolate(front)]
         if light_model.two_side:
             back = light(surf.points, surf.normals, jnp.zeros(n_vert, bool))
-            backs = [interpolate(_clamp01(back)), interpolate(back)]
+            backs = [clamped(back), interpolate(back)]
             images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
     else:
         colour = light(surf.points, surf.normals, surf.front_facing.reshape(-1)).reshape(h, w, 4)

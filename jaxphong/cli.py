@@ -22,13 +22,17 @@ from ._errors import CliError  # noqa: E402  (one class, also when run as __main
 
 
 def _size(text: str) -> tuple[int, int]:
+    from ._scene import MAX_IMAGE_SIDE
+
     try:
         w, h = text.lower().split("x")
         w, h = int(w), int(h)
     except ValueError:
-        raise CliError(f"--size: expected WIDTHxHEIGHT such as 512x384, got {text!r}") from None
+        raise CliError(f"--size: expected WIDTHxHEIGHT such as 512x384, got {text[:40]!r}") from None
     if w <= 0 or h <= 0:
-        raise CliError(f"--size: width and height must be positive, got {text!r}")
+        raise CliError(f"--size: width and height must be positive, got {text[:40]!r}")
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE:
+        raise CliError(f"--size: width and height must be at most {MAX_IMAGE_SIDE}, got {text[:40]!r}")
     return w, h
 
 
@@ -158,6 +162,23 @@ def _version() -> str:
     return f"jaxphong {of('jaxphong')} (jax {of('jax')}, jaxlib {of('jaxlib')}, optimistix {of('optimistix')})"
 
 
+def _warnings_as_lines(command: str) -> None:
+    """Show jaxphong's warnings about input files (`SceneWarning`) as one line each on
+    stderr, "jaxphong COMMAND: warning: ...", without Python's source line."""
+    import warnings
+
+    from ._scene import SceneWarning
+
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, SceneWarning):
+            print(f"jaxphong {command}: warning: {message}", file=sys.stderr)
+        else:
+            previous(message, category, filename, lineno, file, line)
+    warnings.showwarning = show
+
+
 def main(argv=None, more_commands=(), input_errors=()) -> int:
     """Run a command line. `more_commands`: see `build_parser`; `input_errors`: further
     exception types that mean bad input (one line on stderr, exit 2). The `jaxphong`
@@ -173,6 +194,7 @@ def main(argv=None, more_commands=(), input_errors=()) -> int:
         parser.print_help()
         return 0
     args.argv = argv
+    _warnings_as_lines(args.command)
     if args.command != "cache" and not args.no_cache:
         from jaxphong._cache import disabled_by_environment, enable_cache
         if not disabled_by_environment():

@@ -194,3 +194,27 @@ def test_edge_test_matches_exact_integer_reference(radius):
     expected = _reference_coverage(xy, faces, size)
     for i, cov in enumerate(expected):
         assert np.array_equal(triangle == i, cov), f"face {i}: {np.sum((triangle == i) != cov)} pixels differ"
+
+
+def test_a_triangle_of_constant_depth_gets_that_depth_exactly():
+    # Depth is interpolated from a corner's: sum_k e_k z_k / sum_k e_k, the weights summing
+    # to 1 only to rounding, put a triangle at depth 1 (a near plane far closer than the
+    # scene: every depth rounds to the far plane's) at 1 - 2e-7, drawn.
+    pts = window_to_world([[1.3, 0.7], [31.1, 3.9], [4.2, 30.6]], z_plane=0.37)
+    fr = rasterize(jp.Mesh(pts, [[0, 1, 2]]), ortho_like_camera())
+    cov, depth = np.asarray(fr.coverage), np.asarray(fr.depth)
+    assert cov.sum() > 300
+    assert np.unique(depth[cov]).size == 1
+
+
+@pytest.mark.parametrize("size", [10.0, 1e5, 1e7])
+def test_near_clipping_of_a_triangle_much_larger_than_near(size):
+    # A triangle from 1e7 behind the eye to 1e7 in front, cut by a near plane at 0.01:
+    # interpolating the clipped vertex's z and w (~1e7 to 0.01) in float32 gave a w of
+    # either sign; it is set to near, where the vertex is.
+    verts = np.array([[-size, -0.3, size], [size, -0.3, size], [0.0, -0.3, -size]])
+    cam = jp.Camera(eye=[0, 0, 0], target=[0, -0.2, -1], fovy_deg=60, near=0.01, far=1e4)
+    fr = jax.jit(functools.partial(jp.rasterize, width=40, height=30))(jp.Mesh(verts, [[0, 1, 2]]), cam)
+    ref = _ray_cast(verts, [[0, 1, 2]], cam, 40, 30)
+    assert 0.2 < (ref >= 0).mean() < 0.9
+    assert (np.asarray(fr.triangle) == ref).mean() > 0.97
