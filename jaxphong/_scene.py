@@ -395,7 +395,7 @@ class _Reader:
 
 def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
                     mesh: Mesh | None = None, dtype=None) -> Scene:
-    """Build a `Scene` from a parsed scene file; see the module docstring for the keys.
+    """Build a `Scene` from a parsed scene file (the keys: docs/scene-format.md).
 
     Args:
         data: the parsed JSON object.
@@ -405,8 +405,12 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         dtype: float dtype of the arrays (default: JAX's default float).
 
     Raises:
-        SceneError: naming `source`, the key and the problem; the limits on values are
-        at the top of this module.
+        SceneError: naming `source`, the key and the problem (the limits on values are
+            at the top of this module).
+
+    Warns:
+        SceneWarning: a material the mesh's groups name and its .mtl files lack, a missing
+            .mtl file, what the .mtl reader warns about.
     """
     dt = np.dtype(dtype or float_dtype())
     r = _Reader(source, dt)

@@ -69,6 +69,33 @@ fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
 for ax, (title, image) in zip(axes, panels.items()):
     ax.imshow(image[..., :3]); ax.set_title(title); ax.axis("off")
 plt.tight_layout()"""),
+    ("md", """## Several materials: the Cornell box's walls
+
+Real assets come as OBJ + MTL with a material per `usemtl` group. The shipped Cornell box
+has eight (floor, ceiling, back wall, red left wall, green right wall, two boxes, the
+light); the renderer draws each face with its group's material, as OpenGL does with
+glMaterial set between the groups. `materials.NAME.FIELD` frees one material's value:
+here the three walls' diffuse colours, from grey."""),
+    ("code", """box = jp.load_scene(jp.example_path("cornell-box.json")).replace(width=96, height=96)
+walls = ["leftWall", "rightWall", "backWall"]
+free = ",".join(f"materials.{w}.diffuse" for w in walls)
+box_target = np.asarray(jp.render(box))
+box_guess = box
+for p in fitting.resolve(free, box):
+    box_guess = p.set(box_guess, np.full(3, 0.5, np.float32))
+box_result = fitting.fit(box_guess, box_target, free)
+print(box_result.status, "in", box_result.steps, "steps; ok:", box_result.ok)
+for w in walls:
+    i = box.material_names.index(w)
+    print(f"{w:10s} true {np.asarray(box.material.diffuse[i, :3])}  fitted {np.round(box_result.params[f'materials.{w}.diffuse'], 5)}")"""),
+    ("code", """for w in walls:
+    i = box.material_names.index(w)
+    np.testing.assert_allclose(box_result.params[f"materials.{w}.diffuse"], np.asarray(box.material.diffuse[i, :3]), atol=1e-4)
+fig, axes = plt.subplots(1, 3, figsize=(9, 3.2))
+for ax, (title, image) in zip(axes, {"target": box_target, "initial guess (grey walls)": np.asarray(jp.render(box_guess)),
+                                     "fit": np.asarray(jp.render(box_result.scenes[0]))}.items()):
+    ax.imshow(np.clip(image[..., :3], 0, 1)); ax.set_title(title); ax.axis("off")
+plt.tight_layout()"""),
 ]
 
 FAILURES = [
@@ -88,8 +115,8 @@ Outcomes: **ok** (claims success and is accurate: largest relative parameter err
 failure, reported), **silent failure** (claims success, is wrong: must never happen).
 
 This notebook runs a reduced matrix at 64x64 so that the test suite can execute it; the
-full one is `python -m benchmarks.stability` (all five solvers, every case; its chart is in
-the README)."""),
+full one is `python -m benchmarks.stability` (all five solvers, every case; its chart is on
+the documentation's fitting page, docs/fitting.md)."""),
     ("code", """import matplotlib.pyplot as plt
 import numpy as np
 
@@ -140,11 +167,15 @@ def write(name, cells):
     nbf.write(nb, os.path.join(HERE, name))
 
 
+def notebooks() -> dict:
+    """Each notebook's file name and its cells, as written here."""
+    import sys
+    sys.path.insert(0, HERE)
+    from nb02_cells import SPEED_VS_ACCURACY
+    return {"01_recover_material.ipynb": RECOVER, "02_speed_vs_accuracy.ipynb": SPEED_VS_ACCURACY,
+            "03_where_methods_fail.ipynb": FAILURES}
+
+
 if __name__ == "__main__":
-    write("01_recover_material.ipynb", RECOVER)
-    write("03_where_methods_fail.ipynb", FAILURES)
-    if os.path.exists(os.path.join(HERE, "nb02_cells.py")):
-        import sys
-        sys.path.insert(0, HERE)
-        from nb02_cells import SPEED_VS_ACCURACY
-        write("02_speed_vs_accuracy.ipynb", SPEED_VS_ACCURACY)
+    for name, cells in notebooks().items():
+        write(name, cells)

@@ -24,8 +24,8 @@ settings and coarse-to-fine, on all six problems of the suite:
 
 It writes `results/speed_accuracy.csv` (one row per fit), the charts
 `speed_accuracy.png`, `speed_accuracy_rmse.png` and `speed_accuracy_by_problem.png`, and
-prints a recommendation of defaults per resolution. The README's "Speed against accuracy"
-section shows its chart and the defaults chosen from it."""),
+prints a recommendation of defaults per resolution. The documentation's fitting page
+(docs/fitting.md, "Speed against accuracy") shows its chart and the defaults chosen from it."""),
     ("code", """import time
 
 import jax

@@ -98,3 +98,18 @@ def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_pa
     assert os.stat(tmp_path / "new.txt").st_mode & 0o777 == 0o640  # 0666 less the umask, not 0600
     assert os.stat(existing).st_mode & 0o777 == 0o604 and existing.read_text() == "z"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["new.txt", "old.txt"]  # no temporary left
+
+
+def test_the_package_list_does_not_take_folders_that_merely_start_with_jaxphong(tmp_path):
+    # `jaxphong demo` writes ./jaxphong-demo/; a build from that tree must not package it.
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    from setuptools import find_packages
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(root, "pyproject.toml"), "rb") as fh:
+        include = tomllib.load(fh)["tool"]["setuptools"]["packages"]["find"]["include"]
+    for name in ("jaxphong", "jaxphong_demo", "fitting"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("")
+    (tmp_path / "jaxphong-demo").mkdir()
+    (tmp_path / "jaxphong-demo" / "__init__.py").write_text("")
+    assert sorted(find_packages(str(tmp_path), include=include)) == ["fitting", "jaxphong"]

@@ -29,6 +29,12 @@ def test_notebook_is_committed_with_outputs_of_its_code(name):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert outputs and not [o for o in outputs if o.output_type == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs), "no figure"
-    # Made by `python notebooks/make_notebooks.py` from the code it now holds.
+    # Made by `python notebooks/make_notebooks.py` from the code it now holds ...
     assert nb.metadata.get("code_sha256") == code_sha256(nb), \
         f"{name}: its code changed after its outputs were made; run python notebooks/make_notebooks.py"
+    # ... and that is the code make_notebooks.py writes (an edit there without a re-run
+    # would leave the committed notebook behind).
+    from make_notebooks import notebooks
+    cells = [(c.cell_type, c.source) for c in nb.cells]
+    expected = [("markdown" if kind == "md" else "code", src) for kind, src in notebooks()[name]]
+    assert cells == expected, f"{name}: differs from notebooks/make_notebooks.py; run it"

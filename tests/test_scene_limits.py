@@ -9,6 +9,7 @@ import copy
 import json
 import random
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -128,7 +129,8 @@ def test_tiny_direction_vectors_match_mesa(mesa, shading):
 
 def test_tiny_direction_vectors_have_finite_gradients():
     scene = _tiny_scene("phong", 1e-20)
-    grads = jax.grad(lambda s: jp.render(s).sum(), allow_int=True)(scene)
+    # Compiled as one program (op by op, the gradient of a render took a minute).
+    grads = jp.filter_jit(eqx.filter_grad(lambda s: jp.render(s).sum()))(scene)
     for leaf in jax.tree.leaves((grads.lights, grads.camera)):
         assert np.isfinite(np.asarray(leaf)).all()
     zero = jax.grad(lambda d: jp._math.normalize(d).sum())(jnp.zeros(3))
