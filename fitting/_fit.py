@@ -751,8 +751,7 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: flo
     rel_err = level * np.sqrt(relative_var)
     stderr_flat = scale * np.sqrt(sigma2) * np.sqrt(relative_var)
     unidentified = [names[i] for i in range(n_par) if not rel_err[i] <= MAX_RELATIVE_STDERR]
-    order = np.argsort(-s, kind="stable")
-    for k in order:
+    for k in range(n_par):  # s descends: the SVD's, then the zeros of the unseen columns
         if s[k] == 0 or level / s[k] > MAX_RELATIVE_STDERR:
             members = [names[i] for i in np.argsort(-np.abs(vt[k]), kind="stable") if abs(vt[k, i]) > 0.3]
             if len(members) > 1:
@@ -763,4 +762,4 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: flo
     for p, n in zip(problem.params, sizes):
         stderr[p.name] = stderr_flat[start:start + n].tolist()
         start += n
-    return {"stderr": stderr, "singular_values": s[order].tolist(), "unidentified": unidentified}
+    return {"stderr": stderr, "singular_values": s.tolist(), "unidentified": unidentified}

@@ -10,6 +10,7 @@ import numpy as np
 
 import jaxphong as jp
 from jaxphong._io import atomic_write_text
+from jaxphong._versions import package_versions
 
 from ._fit import FitError, FitResult, check_target
 
@@ -133,18 +134,6 @@ def _json_safe(value):
     return value
 
 
-def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for name in ("jaxphong", "jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = None
-    return out
-
-
 def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
     """A fit's result as JSON-ready data: the outcome, the values, and what is needed to
     repeat it (free parameters, solver, noise, step limit, versions; `inputs`, e.g. the
@@ -185,7 +174,7 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
         "solver": result.solver,
         "noise": result.noise,
         "max_steps": result.max_steps,
-        "versions": _versions(),
+        "versions": package_versions(("jaxphong", "jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy")),
         "inputs": inputs or {},
         "scenes": scenes,
     })
@@ -204,11 +193,10 @@ def write_mtl(path: str, scene: jp.Scene, name: str = "fitted") -> None:
     scene of one material writes it as `name`."""
     from jaxphong._mtl import mtl_text
 
-    m = scene.material if isinstance(scene, jp.Scene) else scene
-    names = getattr(scene, "material_names", None) if isinstance(scene, jp.Scene) else None
-    fields = ("ambient", "diffuse", "specular", "emission", "shininess")
-    if names is None:
-        materials = {name: {f: np.asarray(getattr(m, f)) for f in fields}}
+    fields = {f: np.asarray(getattr(scene.material, f)) for f in ("ambient", "diffuse", "specular", "emission",
+                                                                  "shininess")}
+    if scene.material_names is None:
+        materials = {name: fields}
     else:
-        materials = {n: {f: np.asarray(getattr(m, f))[i] for f in fields} for i, n in enumerate(names)}
+        materials = {n: {f: v[i] for f, v in fields.items()} for i, n in enumerate(scene.material_names)}
     atomic_write_text(path, mtl_text(materials, header="fitted by jaxphong"))

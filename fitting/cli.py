@@ -88,7 +88,7 @@ def _read_inputs(args):
 
 def cmd_fit(args) -> int:
     from jaxphong._errors import CliError
-    from jaxphong.cli import check_not_an_input, check_out_dir
+    from jaxphong.cli import check_not_an_input, check_out_dir, mesh_file, same_file
 
     from . import FitError, fit
     from ._fit import SOLVERS
@@ -111,12 +111,12 @@ def cmd_fit(args) -> int:
     for flag, path in outputs:
         check_out_dir(path, flag)
         check_not_an_input(path, flag, inputs)
-    if args.mtl and _same_file(args.out, args.mtl):
+    if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
     try:
         scenes, targets, mask_images = _read_inputs(args)
         for flag, path in outputs:  # the scenes' meshes are inputs too
-            check_not_an_input(path, flag, [_mesh_file(s, p) for s, p in zip(scenes, args.scene)])
+            check_not_an_input(path, flag, [mesh_file(s, p) for s, p in zip(scenes, args.scene)])
     except FitError as e:
         raise CliError(str(e)) from None
 
@@ -146,16 +146,6 @@ def cmd_fit(args) -> int:
     return exit_code(result)
 
 
-def _same_file(a: str, b: str) -> bool:
-    a, b = os.path.realpath(a), os.path.realpath(b)
-    return a == b or (os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b))
-
-
-def _mesh_file(scene, scene_path: str) -> str:
-    path = scene.mesh_path or ""
-    return path if os.path.isabs(path) else os.path.join(os.path.dirname(os.path.abspath(scene_path)), path)
-
-
 def _report(result) -> None:
     """The outcome in a few lines: whether to trust it, the values with their errors, and
     what is wrong when it is not to be trusted."""
@@ -166,14 +156,12 @@ def _report(result) -> None:
     head = {EXIT_OK: "ok: converged", EXIT_FLAGGED: "flagged: converged, but not to be trusted",
             EXIT_NOT_CONVERGED: f"not converged: {result.status}{detail}",
             EXIT_INTERRUPTED: f"interrupted{detail}"}[code]
-    noise = result.noise if result.noise is not None else None
-    level = f", stated noise {noise:.3g}" if noise is not None else ""
+    level = f", stated noise {result.noise:.3g}" if result.noise is not None else ""
     print(f"{head}; {result.steps} steps, rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}{level}")
     width = max((len(n) for n in result.params), default=0)
+    fmt = lambda xs: " ".join(f"{x:.6g}" if np.isfinite(x) else "unknown" for x in xs)
     for name, value in result.params.items():
-        errors = result.stderr.get(name, [])
-        fmt = lambda xs: " ".join(f"{x:.6g}" if x is not None and np.isfinite(x) else "unknown" for x in xs)
-        print(f"  {name:{width}s}  {fmt(value)}  (std. error {fmt(errors)})")
+        print(f"  {name:{width}s}  {fmt(value)}  (std. error {fmt(result.stderr.get(name, []))})")
     if result.unidentified:
         print("not determined by the images: " + "; ".join(result.unidentified))
     for w in result.warnings:

@@ -6,8 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._arrays import as_float
-from ._lights import finite
+from ._arrays import as_float, finite
 from ._math import normalize
 
 

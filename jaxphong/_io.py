@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 
 import numpy as np
@@ -13,8 +14,8 @@ def _mode_for(path: str) -> int:
     replaced, its own (as an editor keeps them)."""
     try:
         st = os.stat(path)
-        if os.path.isfile(path):
-            return st.st_mode & 0o7777
+        if stat.S_ISREG(st.st_mode):
+            return stat.S_IMODE(st.st_mode)
     except OSError:
         pass
     umask = os.umask(0)  # reading the umask means setting it; put it straight back

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib.metadata
 import inspect
 import os
 import re
@@ -32,6 +31,7 @@ from . import _cache
 from ._arrays import is_traced
 from ._io import atomic_write_bytes
 from ._jit import filter_jit, jit
+from ._versions import package_versions
 
 _ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
 _memory: dict = {}  # in-process: signature -> compiled callable
@@ -45,12 +45,8 @@ _LAPACK = [f"lapack_{p}{op}_ffi" for p in "sdcz" for op in ("geqrf", "ormqr", "o
 def _environment(package_dir: str) -> str:
     """Versions and the source hash of jaxphong and of `package_dir` (where the kept
     function is defined): what makes a kept program stale."""
-    versions = []
-    for package in ("jax", "jaxlib", "equinox", "lineax", "optimistix", "optax", "numpy"):
-        try:
-            versions.append(f"{package}={importlib.metadata.version(package)}")
-        except importlib.metadata.PackageNotFoundError:
-            versions.append(f"{package}=?")
+    versions = [f"{name}={version or '?'}" for name, version in package_versions(
+        ("jax", "jaxlib", "equinox", "lineax", "optimistix", "optax", "numpy")).items()]
     digest = hashlib.sha256()
     here = os.path.dirname(os.path.abspath(__file__))
     for folder in sorted({here, package_dir}):

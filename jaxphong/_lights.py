@@ -3,33 +3,11 @@
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from ._arrays import as_float, broadcast, float_dtype, is_traced, rgba as _rgba
+from ._arrays import as_float, broadcast, finite, rgba as _rgba
 from ._math import normalize
-
-
-def finite(x, name: str):
-    """`x` unchanged; ValueError naming `name` if `x` is a value from the host (a number,
-    list or NumPy array, not a JAX array) with a NaN, an infinity or a number beyond the
-    range of JAX's default float (float32: |x| <= 3.4028235e+38), which would reach the
-    renderer as inf and render NaN. JAX arrays are not looked at (no transfer back)."""
-    if isinstance(x, jax.Array) or is_traced(x):
-        return x
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        return x  # as_float says what is wrong with it
-    info = np.finfo(float_dtype())
-    bad = ~(np.abs(a) <= float(info.max))
-    if bad.any():
-        v = float(a[bad].flat[0] if a.ndim else a)
-        raise ValueError(f"{name}: {v!r} is not a finite {info.dtype.name} number "
-                         f"(|x| <= {info.max.item()!r})")
-    return x
 
 
 class Light(eqx.Module):

@@ -353,13 +353,39 @@ def _unit(n: np.ndarray) -> np.ndarray:
     return out
 
 
-def _split_by_normal(vertices, corner_v, corner_n):
-    """Per-vertex normals from per-corner ones, copying a vertex whose corners disagree.
+def _split_vertices(corner_v, corner_key, n_vertices: int):
+    """Number the distinct (vertex, key) pairs of face corners as vertices: a vertex keeps
+    its index for its first key in corner order, each further key makes a copy numbered
+    after the V vertices, in order of first use (as OpenGL draws a vertex once per normal,
+    or once per material group).
 
-    A vertex keeps its index and the normal of its first corner in the file; each further
-    normal given at it makes a copy of the vertex, appended after the file's vertices in
-    the order of first use (as OpenGL draws per-corner normals). A vertex no face uses
-    gets the zero normal.
+    Args:
+        corner_v: (C,) vertex index of each face corner.
+        corner_key: (C, K) what must be the same at every corner of one vertex.
+        n_vertices: V, the vertex count (copies are numbered from it).
+
+    Returns:
+        corner_new: (C,) each corner's vertex in the new numbering;
+        pair_new, pair_corner: (P,) each distinct pair's vertex and its first corner;
+        copies: (P - distinct vertices,) the original vertex of each copy, in new order.
+    """
+    key = np.column_stack([corner_v.astype(np.float64), corner_key])
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # the distinct (vertex, key) pairs, in file order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    pair_corner = first[order]
+    pair_v = corner_v[pair_corner]
+    is_first = np.zeros(len(pair_v), dtype=bool)
+    is_first[np.unique(pair_v, return_index=True)[1]] = True
+    pair_new = np.where(is_first, pair_v, 0)
+    pair_new[~is_first] = n_vertices + np.arange(np.count_nonzero(~is_first))
+    return pair_new[rank[inverse.reshape(-1)]], pair_new, pair_corner, pair_v[~is_first]
+
+
+def _split_by_normal(vertices, corner_v, corner_n):
+    """Per-vertex normals from per-corner ones, copying a vertex whose corners disagree
+    (`_split_vertices`). A vertex no face uses gets the zero normal.
 
     Args:
         vertices: (V, 3) positions.
@@ -369,21 +395,11 @@ def _split_by_normal(vertices, corner_v, corner_n):
     Returns:
         vertices (V', 3), corner_v (C,) into them, normals (V', 3).
     """
-    key = np.column_stack([corner_v.astype(np.float64), corner_n])
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # the distinct (vertex, normal) pairs, in file order
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    pair_corner = first[order]
-    pair_v = corner_v[pair_corner]
-    is_first = np.zeros(len(pair_v), dtype=bool)
-    is_first[np.unique(pair_v, return_index=True)[1]] = True
-    new_index = np.where(is_first, pair_v, 0)
-    new_index[~is_first] = len(vertices) + np.arange(np.count_nonzero(~is_first))
-    vertices = np.concatenate([vertices, vertices[pair_v[~is_first]]])
+    corner_new, pair_new, pair_corner, copies = _split_vertices(corner_v, corner_n, len(vertices))
+    vertices = np.concatenate([vertices, vertices[copies]])
     normals = np.zeros_like(vertices)
-    normals[new_index] = corner_n[pair_corner]
-    return vertices, new_index[rank[inverse.reshape(-1)]], normals
+    normals[pair_new] = corner_n[pair_corner]
+    return vertices, corner_new, normals
 
 
 class _ObjReader:
@@ -558,12 +574,12 @@ def load_obj(path: str | os.PathLike) -> Mesh:
 
 
 def _split_by_group(vertices, normals, faces, face_groups):
-    """Copy each vertex used by faces of several groups, one copy per further group.
+    """Copy each vertex used by faces of several groups, one copy per further group
+    (`_split_vertices`).
 
     OpenGL draws an OBJ's material groups one after another, lighting a shared vertex
     once per group's material; a renderer that lights each vertex once (gouraud) needs a
-    vertex per (vertex, group). A vertex keeps its index for the first group that uses it
-    (in face order); the copies are appended.
+    vertex per (vertex, group).
 
     Args:
         vertices, normals: (V, 3) (normals may be None); faces: (F, 3); face_groups: (F,).
@@ -572,26 +588,15 @@ def _split_by_group(vertices, normals, faces, face_groups):
         vertices (V', 3), normals (V', 3) or None, faces (F, 3), vertex_group (V',) (the
         group of each vertex; -2 for a vertex no face uses).
     """
-    corner_v = faces.reshape(-1)
     corner_g = np.repeat(face_groups, 3)
-    pairs, first, inverse = np.unique(np.column_stack([corner_v, corner_g]), axis=0, return_index=True,
-                                      return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    pair_v, pair_g = pairs[order, 0], pairs[order, 1]
-    is_first = np.zeros(len(pair_v), dtype=bool)
-    is_first[np.unique(pair_v, return_index=True)[1]] = True
-    new_index = np.where(is_first, pair_v, 0)
-    new_index[~is_first] = len(vertices) + np.arange(np.count_nonzero(~is_first))
-    copies = pair_v[~is_first]
+    corner_new, pair_new, pair_corner, copies = _split_vertices(faces.reshape(-1), corner_g[:, None],
+                                                                len(vertices))
     vertices = np.concatenate([vertices, vertices[copies]])
     if normals is not None:
         normals = np.concatenate([normals, normals[copies]])
     vertex_group = np.full(len(vertices), -2, dtype=np.int64)
-    vertex_group[new_index] = pair_g
-    faces = new_index[rank[inverse.reshape(-1)]].reshape(-1, 3)
-    return vertices, normals, faces, vertex_group
+    vertex_group[pair_new] = corner_g[pair_corner]
+    return vertices, normals, corner_new.reshape(-1, 3), vertex_group
 
 
 class ObjGroups(NamedTuple):

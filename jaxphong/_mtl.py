@@ -23,14 +23,13 @@ import os
 import numpy as np
 
 from ._mesh import MeshError
+from ._scene import MATERIAL_DEFAULTS
 
 MAX_SHININESS = 128.0
-GL_DEFAULTS = {"ambient": [0.2, 0.2, 0.2, 1.0], "diffuse": [0.8, 0.8, 0.8, 1.0],
-               "specular": [0.0, 0.0, 0.0, 1.0], "emission": [0.0, 0.0, 0.0, 1.0], "shininess": 0.0}
+GL_DEFAULTS = MATERIAL_DEFAULTS  # glMaterial's, as scene files default to
 _COLOURS = {"Ka": "ambient", "Kd": "diffuse", "Ks": "specular", "Ke": "emission"}
 _SILENT = {"Ni", "Tf", "sharpness"}  # no OpenGL fixed-function counterpart
-_MAPS = {"map_Ka", "map_Kd", "map_Ks", "map_Ke", "map_Ns", "map_d", "map_Tr", "map_bump", "bump", "disp",
-         "decal", "refl", "map_refl", "norm", "map_Pr", "map_Pm", "map_Ps", "map_Pc", "map_Pcr", "map_aniso"}
+_MAPS = {"bump", "disp", "decal", "refl", "norm"}  # and every map_* key
 _PBR = {"Pr", "Pm", "Ps", "Pc", "Pcr", "aniso", "anisor"}
 
 
@@ -175,16 +174,15 @@ def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
 
 
 def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
-    """A .mtl file of `materials`: name -> glMaterial values (a dict as `MtlMaterial.values`,
-    or a `jaxphong.Material`), in the given order, each with Ka Kd Ks Ke Ns d and illum
-    (from `illum`: name -> model, default 2, or 1 where the specular colour is black).
+    """A .mtl file of `materials`: name -> glMaterial values (a dict as `MtlMaterial.values`),
+    in the given order, each with Ka Kd Ks Ke Ns d and illum (from `illum`: name -> model,
+    default 2, or 1 where the specular colour is black).
 
     Reading the text back with `read_mtl` gives the same values (to 9 significant digits)."""
     illum = illum or {}
     out = [f"# {header}"]
     for name, m in materials.items():
-        get = (lambda k: np.asarray(m[k], np.float64)) if isinstance(m, dict) else \
-            (lambda k: np.asarray(getattr(m, k), np.float64))
+        get = lambda k: np.asarray(m[k], np.float64)
         rgb = lambda k: " ".join(f"{float(x):.9g}" for x in get(k)[:3])
         model = illum.get(name)
         if model is None or model < 2:

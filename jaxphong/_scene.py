@@ -14,8 +14,6 @@ import warnings
 from typing import Any
 
 import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
@@ -488,9 +486,9 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
     mesh = Mesh(arr(mesh.vertices), mesh.faces, arr(mesh.normals), mesh.face_material)
     stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
     if names is not None:
-        front = {k: [m[k] for m in per_group] for k in MATERIAL_DEFAULTS}
-        material = jax.tree.map(lambda *xs: jnp.stack(xs),
-                                *[Material(**{k: arr(v) for k, v in m.items()}) for m in per_group])
+        # Stacked on the host: `jnp.stack` of concrete arrays would compile a program.
+        material = Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in per_group]))
+                               for k in MATERIAL_DEFAULTS})
     else:
         material = Material(**{k: arr(v) for k, v in front.items()})
     return Scene(

@@ -48,23 +48,27 @@ def check_out_dir(path: str, flag: str) -> None:
         raise CliError(f"{flag}: {path}: directory {directory} is not writable")
 
 
+def same_file(a: str, b: str) -> bool:
+    """Whether two paths name one file (through links too), existing or not."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    return os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b)
+
+
+def mesh_file(scene, scene_path: str) -> str:
+    """The path of `scene`'s mesh file, a relative one taken from the scene file's directory."""
+    return os.path.join(os.path.dirname(os.path.abspath(scene_path)), scene.mesh_path or "")
+
+
 def check_not_an_input(path: str, flag: str, inputs) -> None:
     """Refuse an output that would replace one of the command's input files."""
-    out = os.path.realpath(path)
     for given in inputs:
-        if not given:
-            continue
-        same = os.path.realpath(given) == out
-        if not same and os.path.exists(path) and os.path.exists(given):
-            same = os.path.samefile(path, given)
-        if same:
+        if given and same_file(path, given):
             raise CliError(f"{flag}: {path} is an input of this command ({given}); "
                            "outputs never replace inputs, give another name")
 
 
 def cmd_render(args) -> int:
-    import jax
-
     import jaxphong as jp
     from jaxphong._io import write_image
     from jaxphong._shading import SHADINGS
@@ -76,8 +80,7 @@ def cmd_render(args) -> int:
     scene_path = args.scene or jp.example_path("spot.json")
     check_not_an_input(out, "--out", [scene_path])
     scene = jp.load_scene(scene_path)
-    mesh = scene.mesh_path or ""
-    check_not_an_input(out, "--out", [os.path.join(os.path.dirname(os.path.abspath(scene_path)), mesh)])
+    check_not_an_input(out, "--out", [mesh_file(scene, scene_path)])
     changes = {}
     if args.shading:
         if args.shading not in SHADINGS:
@@ -152,14 +155,10 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from ._versions import package_versions
 
-    def of(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return "not installed"
-    return f"jaxphong {of('jaxphong')} (jax {of('jax')}, jaxlib {of('jaxlib')}, optimistix {of('optimistix')})"
+    v = {k: x or "not installed" for k, x in package_versions(("jaxphong", "jax", "jaxlib", "optimistix")).items()}
+    return f"jaxphong {v['jaxphong']} (jax {v['jax']}, jaxlib {v['jaxlib']}, optimistix {v['optimistix']})"
 
 
 def _warnings_as_lines(command: str) -> None:
