@@ -188,15 +188,10 @@ def write_result(path: str, result: FitResult, mesh_dirs=None, inputs=None) -> N
 
 def write_mtl(path: str, scene: jp.Scene, name: str = "fitted") -> None:
     """The scene's materials as a Wavefront .mtl: Ka, Kd, Ks, Ns (shininess), Ke, d
-    (diffuse alpha), illum (1 without a specular colour, else 2). A scene of several
-    materials writes each under its name (`Scene.material_names`), fitted or not; a
-    scene of one material writes it as `name`."""
-    from jaxphong._mtl import mtl_text
+    (diffuse alpha), illum (as the scene's .mtl gave it above 2, else 1 without a specular
+    colour and 2 with one). A scene of several materials writes each under its name
+    (`Scene.material_names`), fitted or not; a scene of one material writes it as `name`."""
+    from jaxphong._mtl import mtl_text, scene_materials
 
-    fields = {f: np.asarray(getattr(scene.material, f)) for f in ("ambient", "diffuse", "specular", "emission",
-                                                                  "shininess")}
-    if scene.material_names is None:
-        materials = {name: fields}
-    else:
-        materials = {n: {f: v[i] for f, v in fields.items()} for i, n in enumerate(scene.material_names)}
-    atomic_write_text(path, mtl_text(materials, header="fitted by jaxphong"))
+    materials, illum = scene_materials(scene, name)
+    atomic_write_text(path, mtl_text(materials, illum, header="fitted by jaxphong"))

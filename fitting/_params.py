@@ -205,10 +205,21 @@ def _named_material_param(raw: str, name: str, scene) -> Param:
         raise ParameterError(f"{raw}: the scene has one material for all faces; name it material.FIELD")
     if field not in _MATERIAL_FIELDS:
         raise ParameterError(f"{raw}: unknown material field {field!r} (expected one of {sorted(_MATERIAL_FIELDS)})")
+    owner = "material"
+    if material not in names:
+        # materials.NAME.back.FIELD (or .front.FIELD): one side of a material of two.
+        base, _, side = material.rpartition(".")
+        if side in ("front", "back") and base in names:
+            if side == "back" and scene.back_material is None:
+                raise ParameterError(f"{raw}: the scene has no back materials (give the material "
+                                     "'front' and 'back' in the scene's materials table)")
+            owner = "back_material" if side == "back" else "material"
+            material = base
     if material not in names:
         raise ParameterError(f"{raw}: no material {material!r} in the scene (its materials: {', '.join(names)})")
     transform, index = _KIND[_MATERIAL_FIELDS[field]]
-    return Param(f"materials.{material}.{field}", "material", field, names.index(material), index, transform)
+    label = f"materials.{material}.back.{field}" if owner == "back_material" else f"materials.{material}.{field}"
+    return Param(label, owner, field, names.index(material), index, transform)
 
 
 def _light_param(name, i, field, scene) -> Param:

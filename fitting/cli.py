@@ -1,7 +1,9 @@
-"""`jaxphong fit` and `jaxphong demo`: thin layers over `fitting.fit`."""
+"""`jaxphong fit`, `jaxphong fit-many` and `jaxphong demo`: thin layers over `fitting.fit` (and
+`fitting.fit_many`, through `fitting._job` for a manifest)."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -50,25 +52,104 @@ def add_commands(sub, formatter=None) -> None:
     f.add_argument("--out", required=True, help="RESULT.json")
     f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
     f.set_defaults(func=cmd_fit)
+    _add_fit_many(sub, formatter)
     d = sub.add_parser("demo", help="render a target, fit kd, ks, shininess and attenuation, report",
                        formatter_class=formatter)
     d.add_argument("--out", default="jaxphong-demo", help="directory for the picture and result")
     d.set_defaults(func=cmd_demo)
 
 
-def _read_inputs(args):
-    """Every input read and checked before any work: bad input writes nothing."""
+def _add_fit_many(sub, formatter) -> None:
+    """`jaxphong fit-many`: the parser (the job itself is `fitting._job`)."""
+    m = sub.add_parser("fit-many", help="fit every problem of a manifest (JSON lines), resumable",
+                       formatter_class=formatter, epilog=(
+                           "manifest: one JSON object a line, {\"id\": optional (default: the line number), "
+                           "\"scene\": S.json, \"target\": T.png (or \"scenes\" / \"targets\": lists, one scene "
+                           "for all targets or one each), \"mask\": optional, and optional \"free\", \"solver\", "
+                           "\"max_steps\", \"noise\", \"srgb\" in place of the options}; relative paths from "
+                           "the manifest's folder. Results: one JSON line a problem appended to --out, RESULT.json's "
+                           "fields with the id, line and outcome; a re-run skips the ids it holds (bad-input lines "
+                           "are tried again). "
+                           f"exit status: {EXIT_OK} every result to trust; 2 bad input of the command itself "
+                           f"(nothing written); {EXIT_NOT_CONVERGED} some fit did not converge; {EXIT_FLAGGED} "
+                           "some converged but flagged, the rest ok; 5 some manifest lines were bad input "
+                           f"(reported, skipped; this before 3 and 4); {EXIT_INTERRUPTED} interrupted (results so "
+                           "far kept). Several processes (--coordinator, or JAX's environment): each fits its share "
+                           "into --out.process-I; process 0 merges them and its status is the whole manifest's."))
+    m.add_argument("manifest", help="MANIFEST.jsonl: one problem a line")
+    m.add_argument("--out", required=True, help="RESULTS.jsonl: one result a line, appended")
+    m.add_argument("--free", help="free parameters of every line without its own \"free\" (as for fit)")
+    m.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
+    m.add_argument("--max-steps", type=int, default=100, help="solver step limit")
+    m.add_argument("--noise", type=float, default=None,
+                   help="the targets' noise standard deviation, linear units (default: half an 8-bit step)")
+    m.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
+    m.add_argument("--chunk", type=int, default=32,
+                   help="problems solved together; results are written after each chunk")
+    m.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="several processes: process 0's address (jax.distributed; also JAX_COORDINATOR_ADDRESS)")
+    m.add_argument("--num-processes", type=int, help="several processes: how many")
+    m.add_argument("--process-id", type=int, help="several processes: this one's, 0 to N-1")
+    m.set_defaults(func=cmd_fit_many)
+
+
+def cmd_fit_many(args) -> int:
+    from jaxphong._errors import CliError
+
+    from . import _job
+    from ._fit import SOLVERS
+
+    if args.solver not in SOLVERS:
+        raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
+    if args.noise is not None and not (math.isfinite(args.noise) and args.noise > 0):
+        raise CliError(f"--noise: must be a positive finite number, got {args.noise}")
+    if args.max_steps < 1:
+        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+    if args.chunk < 1:
+        raise CliError(f"--chunk: must be at least 1, got {args.chunk}")
+    process, processes = _distributed(args)
+    defaults = {"free": args.free, "solver": args.solver, "max_steps": args.max_steps, "noise": args.noise,
+                "srgb": args.srgb}
+    return _job.run(_job.Job(args.manifest, args.out, defaults, chunk=args.chunk, command=_command(args),
+                             process=process, processes=processes))
+
+
+def _distributed(args) -> tuple[int, int]:
+    """(this process's index, the number of processes): (0, 1) alone; with --coordinator
+    (or JAX's environment for it) JAX's multi-process runtime is started first."""
+    from jaxphong._errors import CliError
+
+    given = (args.coordinator, args.num_processes, args.process_id)
+    if all(g is None for g in given) and not os.environ.get("JAX_COORDINATOR_ADDRESS"):
+        return 0, 1
+    if args.num_processes is not None and args.num_processes < 1:
+        raise CliError(f"--num-processes: must be at least 1, got {args.num_processes}")
+    if args.process_id is not None and not 0 <= args.process_id < (args.num_processes or math.inf):
+        raise CliError(f"--process-id: must be 0 to {(args.num_processes or 0) - 1}, got {args.process_id}")
+    import jax
+
+    try:
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    except (ValueError, TypeError, RuntimeError) as e:
+        raise CliError(f"--coordinator: cannot start JAX's multi-process runtime ({e})") from None
+    return jax.process_index(), jax.process_count()
+
+
+def read_inputs(scene_paths, target_paths, mask_paths, *, srgb: bool, free: str, free_label: str = "--free"):
+    """(scenes, targets, masks) of one fit, every file read and checked before any work:
+    bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
+    `free_label` names where `free` came from in a message."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
     from ._io import load_image, load_mask
 
-    scenes = [jp.load_scene(p) for p in args.scene]
-    masks = args.mask or []
+    scenes = [jp.load_scene(p) for p in scene_paths]
+    masks = list(mask_paths or [])
     try:
-        targets = [load_image(p, srgb=args.srgb) for p in args.target]
+        targets = [load_image(p, srgb=srgb) for p in target_paths]
         mask_images = [load_mask(m) for m in masks]
-        for path, scene, target in zip(args.target, scenes, targets):
+        for path, scene, target in zip(target_paths, scenes, targets):
             if target.shape[:2] != (scene.height, scene.width):
                 raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
                                f"{scene.width}x{scene.height} (targets are not resized)")
@@ -77,22 +158,42 @@ def _read_inputs(args):
         for m, path, scene in zip(mask_images, masks * len(targets), scenes):
             if m.shape != (scene.height, scene.width):
                 raise FitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, scene renders {scene.width}x{scene.height}")
-        if args.free.strip() != "auto":
+        if free.strip() != "auto":
             for s in scenes:
-                resolve(args.free, s)
+                resolve(free, s)
     except ParameterError as e:
         from jaxphong._errors import CliError
-        raise CliError(f"--free: {e}") from None
+        raise CliError(f"{free_label}: {e}") from None
     return scenes, targets, mask_images
+
+
+def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,
+                free_given: str) -> dict:
+    """What RESULT.json holds for one fit (`fitting._io.result_to_dict`): the outcome, the
+    values, and the inputs that repeat it, the scenes naming their meshes by full path."""
+    from ._io import result_to_dict
+
+    record = {"command": list(command), "scenes": [os.path.abspath(p) for p in scene_paths],
+              "targets": [os.path.abspath(p) for p in target_paths],
+              "masks": [os.path.abspath(p) for p in mask_paths], "srgb": srgb, "free_given": free_given}
+    return result_to_dict(result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in scene_paths],
+                          inputs=record)
+
+
+def _command(args) -> list:
+    """The command line as run, for the record."""
+    return ["jaxphong", *sys.argv[1:]] if args.argv is None else ["jaxphong", *args.argv]
 
 
 def cmd_fit(args) -> int:
     from jaxphong._errors import CliError
-    from jaxphong.cli import check_not_an_input, check_out_dir, mesh_file, same_file
+    from jaxphong.cli import check_not_an_input, check_out_dir, mesh_files, same_file
 
     from . import FitError, fit
     from ._fit import SOLVERS
-    from ._io import write_mtl, write_result
+    from jaxphong._io import atomic_write_text
+
+    from ._io import write_mtl
 
     if len(args.scene) != len(args.target):
         raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
@@ -114,9 +215,9 @@ def cmd_fit(args) -> int:
     if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
     try:
-        scenes, targets, mask_images = _read_inputs(args)
+        scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, srgb=args.srgb, free=args.free)
         for flag, path in outputs:  # the scenes' meshes are inputs too
-            check_not_an_input(path, flag, [mesh_file(s, p) for s, p in zip(scenes, args.scene)])
+            check_not_an_input(path, flag, [m for s, p in zip(scenes, args.scene) for m in mesh_files(s, p)])
     except FitError as e:
         raise CliError(str(e)) from None
 
@@ -131,12 +232,9 @@ def cmd_fit(args) -> int:
                      masks=mask_images or None, noise=args.noise, callback=progress)
     except FitError as e:
         raise CliError(str(e)) from None
-    record = {"command": ["jaxphong", *sys.argv[1:]] if args.argv is None else ["jaxphong", *args.argv],
-              "scenes": [os.path.abspath(p) for p in args.scene],
-              "targets": [os.path.abspath(p) for p in args.target],
-              "masks": [os.path.abspath(p) for p in masks], "srgb": args.srgb, "free_given": args.free}
-    write_result(args.out, result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in args.scene],
-                 inputs=record)
+    record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
+                         mask_paths=masks, srgb=args.srgb, free_given=args.free)
+    atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0])
     _report(result)

@@ -641,3 +641,96 @@ def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
     if normals is None:
         normals = smooth_normals(vertices, faces, vertex_group)
     return ObjGroups(Mesh(vertices, faces, normals, groups), names, libs, lines)
+
+
+# --- Placing a mesh in the world -----------------------------------------------------------
+
+def _cos_sin_deg(angle: float) -> tuple[float, float]:
+    """cos and sin of `angle` degrees, exact at multiples of 90 (where np.cos(pi / 2) is
+    6e-17, not 0: a quarter turn would shear a mesh by that much)."""
+    if float(angle) % 90 == 0:
+        quarter = int(float(angle) // 90) % 4
+        return ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[quarter]
+    a = np.radians(float(angle))
+    return float(np.cos(a)), float(np.sin(a))
+
+
+def model_matrix(translate=(0, 0, 0), rotate_deg=(0, 0, 0), scale=(1, 1, 1)) -> np.ndarray:
+    """The (4, 4) float64 model matrix T Rz Ry Rx S: a vertex is scaled first, then
+    rotated about the X axis, then about Y, then about Z (fixed world axes, right-handed,
+    degrees counter-clockwise looking down the axis; Blender's "XYZ Euler"), then
+    translated. The same as glTranslate(t); glRotate(rz, 0,0,1); glRotate(ry, 0,1,0);
+    glRotate(rx, 1,0,0); glScale(s), in that order.
+
+    Args:
+        translate: (3,) offset, world units.
+        rotate_deg: (3,) angles about X, Y, Z, degrees.
+        scale: (3,) factors along the object's own X, Y, Z (negative mirrors).
+    """
+    m = np.diag([*map(float, scale), 1.0])
+    for axis, angle in enumerate(rotate_deg):  # X, then Y, then Z: each multiplies from the left
+        c, s = _cos_sin_deg(angle)
+        i, j = [k for k in range(3) if k != axis]
+        r = np.eye(4)
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        if axis == 1:  # about Y, z -> x is the positive sense (right-handed)
+            r[i, j], r[j, i] = s, -s
+        m = r @ m
+    m[:3, 3] = np.asarray(translate, np.float64)
+    return m
+
+
+def transform_mesh(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                   matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A mesh moved by an affine (4, 4) model matrix, as OpenGL draws it under
+    glMultMatrix with GL_NORMALIZE.
+
+    Vertices go by the matrix; normals by the inverse transpose of its upper 3x3, then
+    normalised (a zero normal stays zero). A mirroring matrix (negative determinant)
+    turns each triangle's winding round, so that its faces stay front-facing outside and
+    its right-hand-rule normals point out: corners (0, 1, 2) become (1, 0, 2), the last
+    (provoking) vertex kept, as OpenGL draws it with glFrontFace(GL_CW) (what glTF asks of
+    renderers for a mirroring node).
+
+    Args:
+        vertices: (V, 3) positions; normals: (V, 3); faces: (F, 3) vertex indices.
+        matrix: (4, 4) with last row [0, 0, 0, 1] and an invertible upper 3x3.
+
+    Returns:
+        (vertices (V, 3), normals (V, 3), faces (F, 3)), float64 and the faces' dtype.
+    """
+    matrix = np.asarray(matrix, np.float64)
+    a, t = matrix[:3, :3], matrix[:3, 3]
+    v = np.asarray(vertices, np.float64) @ a.T + t
+    n = np.asarray(normals, np.float64) @ np.linalg.inv(a)  # rows: (A^-T n)^T = n^T A^-1
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    faces = np.asarray(faces)
+    if np.linalg.det(a) < 0:
+        faces = faces[:, [1, 0, 2]]
+    return v, n, faces
+
+
+def obj_text(vertices, normals, faces, face_material=None, names=("material",), mtllib: str | None = None,
+             header: str = "written by jaxphong") -> str:
+    """A Wavefront OBJ of a triangle mesh: `v` and `vn` per vertex (one normal index per
+    vertex index), `f v//vn` per triangle in order, and `usemtl NAME` before each run of
+    triangles of one material (`names[face_material]`), `mtllib` naming a material
+    library when given. Numbers are written with 9 significant digits, so that float32
+    values read back exactly.
+
+    Args:
+        vertices, normals: (V, 3); faces: (F, 3) 0-based; face_material: (F,) int or None
+            (every face `names[0]`).
+    """
+    fmt = lambda tag, rows: "\n".join(f"{tag} {a:.9g} {b:.9g} {c:.9g}" for a, b, c in np.asarray(rows, np.float64).tolist())
+    faces = np.asarray(faces, np.int64) + 1
+    face_material = np.zeros(len(faces), np.int64) if face_material is None else np.asarray(face_material)
+    out = [f"# {header}"] + ([f"mtllib {mtllib}"] if mtllib else [])
+    out += [fmt("v", vertices), fmt("vn", normals)]
+    starts = np.flatnonzero(np.r_[True, face_material[1:] != face_material[:-1]]) if len(faces) else []
+    ends = np.r_[starts[1:], len(faces)] if len(faces) else []
+    for a, b in zip(starts, ends):
+        out.append(f"usemtl {names[int(face_material[a])]}")
+        out.append("\n".join(f"f {i}//{i} {j}//{j} {k}//{k}" for i, j, k in faces[a:b].tolist()))
+    return "\n".join(out) + "\n"

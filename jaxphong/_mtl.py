@@ -175,8 +175,13 @@ def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
 
 def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
     """A .mtl file of `materials`: name -> glMaterial values (a dict as `MtlMaterial.values`),
-    in the given order, each with Ka Kd Ks Ke Ns d and illum (from `illum`: name -> model,
-    default 2, or 1 where the specular colour is black).
+    in the given order, each with Ka Kd Ks Ke Ns d and illum.
+
+    `illum`: name -> the model read (`MtlMaterial.illum`, or `scene_materials`'s). A model
+    above 2 (reflection, refraction, ray tracing: drawn as 2) is written as read, so that
+    a file written back keeps it; 0 and 1, already folded into the values, and a missing
+    one are written as 1 where the specular colour is black, else 2. `d` is the diffuse
+    alpha (a file's `Tr` is written as its `d`).
 
     Reading the text back with `read_mtl` gives the same values (to 9 significant digits)."""
     illum = illum or {}
@@ -193,3 +198,16 @@ def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
                 f"Ke {rgb('emission')}", f"Ns {float(get('shininess')):.9g}", f"d {float(get('diffuse')[3]):.9g}",
                 f"illum {model}"]
     return "\n".join(out) + "\n"
+
+
+def scene_materials(scene, name: str = "material") -> tuple[dict, dict]:
+    """A scene's materials for `mtl_text`: (name -> glMaterial values, name -> the
+    illumination model its .mtl gave, where it gave one). A scene of several materials
+    names each by `Scene.material_names`; a scene of one writes it as `name`. Front
+    materials only: an .mtl has one side."""
+    fields = {f: np.asarray(getattr(scene.material, f)) for f in GL_DEFAULTS}
+    if scene.material_names is None:
+        return {name: fields}, {}
+    materials = {n: {f: v[i] for f, v in fields.items()} for i, n in enumerate(scene.material_names)}
+    illum = scene.origin.illum if scene.origin is not None else ()
+    return materials, {n: m for n, m in zip(scene.material_names, illum) if m is not None}

@@ -1,8 +1,9 @@
 """Scenes: everything one image needs, and the JSON scene-file format that mirrors OpenGL.
 
 A scene file's keys are glLight / glMaterial / glLightModel's names in lower case; every
-key but `mesh` is optional and defaults to OpenGL's value, except that a light's diffuse
-and specular default to white for every light (OpenGL makes lights 1..7 black).
+key but `mesh` (or `meshes`) is optional and defaults to OpenGL's value, except that a
+light's diffuse and specular default to white for every light (OpenGL makes lights 1..7
+black).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import json
 import math
 import os
 import warnings
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import numpy as np
@@ -21,7 +22,7 @@ from ._arrays import as_float, float_dtype
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import Light, LightModel, Material
-from ._mesh import Mesh, MeshError, load_obj, load_obj_groups
+from ._mesh import Mesh, MeshError, load_obj, load_obj_groups, model_matrix, transform_mesh
 from ._raster import MAX_IMAGE_SIDE
 from ._shading import SHADINGS
 
@@ -57,6 +58,10 @@ class SceneError(ValueError):
 #   the sum of the magnitudes of the products it subtracts (for an oblique up, the sine of
 #   the angle between them must exceed 1e-3, ~0.06 degrees; an up along an axis when
 #   looking almost along that axis, whose cross product cancels nothing, is fine);
+# - a `meshes[i].transform`: affine (last row [0, 0, 0, 1]) and invertible in float32, its
+#   upper 3x3's smallest singular value more than MIN_TRANSFORM_RATIO (2^-24) of its
+#   largest, so that normals have an inverse transpose; the placed vertices within
+#   COORDINATE_LIMIT as a mesh's are;
 # - and OpenGL's own: shininess and spot exponent in [0, 128], spot cutoff in [0, 90] or
 #   180, attenuations >= 0, background in [0, 1].
 
@@ -66,6 +71,7 @@ MIN_NEAR_FAR_RATIO = 2.0 ** -24
 NEAR_LIMITS = (1e-18, 1e18)
 FOVY_LIMITS = (1e-6, 179.9)
 UP_MIN_SINE = 1e-3
+MIN_TRANSFORM_RATIO = 2.0 ** -24
 _MAX_JSON_DEPTH = 64
 
 
@@ -85,13 +91,49 @@ class SceneWarning(UserWarning):
     naming file, line and material."""
 
 
+class SceneObject(NamedTuple):
+    """One entry of a scene file's `meshes`, as it was placed in the scene's one `Mesh`.
+
+    Fields:
+        name: the object's name (its `name`, else its file's name without the extension).
+        path: the OBJ file, a full path.
+        transform: its (4, 4) model matrix, row-major, as 16 floats.
+        faces: (start, stop): its triangles are `Scene.mesh.faces[start:stop]`.
+        materials: (name in the object's file, index into the scene's materials) per
+            `usemtl` group ("default" for faces before any `usemtl`), or one
+            (None, index) for an object of one material.
+    """
+
+    name: str
+    path: str
+    transform: tuple
+    faces: tuple
+    materials: tuple
+
+
+class MeshOrigin(NamedTuple):
+    """Where a scene's mesh and materials came from: what `scene_to_dict` and the OBJ
+    export need beyond the arrays.
+
+    Fields:
+        objects: the `SceneObject`s of a scene file's `meshes`, in drawing order; () for a
+            scene of one `mesh`.
+        illum: per material (`Scene.material_names` order), the illumination model its
+            .mtl gave, or None (kept so that a written .mtl says what it read).
+    """
+
+    objects: tuple = ()
+    illum: tuple = ()
+
+
 class Scene(eqx.Module):
     """One image's worth of state.
 
     Fields:
         mesh, camera, lights, light_model: see their classes.
         material: front material (also the back one unless `back_material` is set).
-        back_material: back material for two-sided lighting, or None.
+        back_material: back material for two-sided lighting, or None; stacked as
+            `material` is in a scene of several materials.
         background: (4,) RGBA where nothing is drawn.
         width, height: static image size in pixels, each in [1, MAX_IMAGE_SIDE] (16384).
         shading: static "flat" | "gouraud" | "phong".
@@ -102,6 +144,8 @@ class Scene(eqx.Module):
             (M,) shininess); None for one material.
         terms: static `Terms`, the parts of the lighting equation the renderer compiles;
             the default is all of them. `simplify` sets them from the scene's values.
+        origin: static `MeshOrigin` (the objects of a scene file's `meshes`, the .mtl's
+            illumination models), or None for a scene built in code.
 
     A bad static field (an image too large, an unknown shading) raises SceneError, also
     from `replace`.
@@ -121,10 +165,16 @@ class Scene(eqx.Module):
     mesh_path: str | None = eqx.field(static=True, default=None)
     terms: Terms = eqx.field(static=True, default=Terms())
     material_names: tuple | None = eqx.field(static=True, default=None)
+    origin: MeshOrigin | None = eqx.field(static=True, default=None)
 
     def replace(self, **changes) -> "Scene":
-        """A copy with some fields changed (static ones too, unlike `eqx.tree_at`)."""
+        """A copy with some fields changed (static ones too, unlike `eqx.tree_at`).
+
+        `mesh_path=None` also drops `origin` (unless it is given): both say where the mesh
+        came from, and what renders and fits compile must not depend on either."""
         import dataclasses
+        if "mesh_path" in changes and changes["mesh_path"] is None:
+            changes.setdefault("origin", None)
         return dataclasses.replace(self, **changes)
 
     def __check_init__(self):
@@ -141,16 +191,22 @@ class Scene(eqx.Module):
                                  f"{getattr(self.material.shininess, 'shape', ())} shininess values")
         elif stacked:
             raise SceneError("a stacked material (several materials) needs material_names")
+        back = self.back_material
+        if back is not None and getattr(back.shininess, "shape", ()) != getattr(self.material.shininess, "shape", ()):
+            raise SceneError(f"back_material holds {getattr(back.shininess, 'shape', ())} shininess values, "
+                             f"material {getattr(self.material.shininess, 'shape', ())}: one back per front")
 
 
 # ----------------------------------------------------------------------------- reading
 
 _KEYS = {
-    "top": {"image", "background", "camera", "mesh", "shading", "specular_model", "materials",
+    "top": {"image", "background", "camera", "mesh", "meshes", "shading", "specular_model", "materials",
             "light_model", "lights", "material"},
     "image": {"width", "height"},
     "camera": {"eye", "target", "up", "fovy_deg", "near", "far"},
     "mesh": {"path"},
+    "object": {"path", "name", "transform", "material", "materials"},
+    "transform": {"translate", "rotate_deg", "scale"},
     "light_model": {"ambient", "local_viewer", "two_side"},
     "light": {"ambient", "diffuse", "specular", "position", "spot_direction", "spot_exponent",
               "spot_cutoff", "constant_attenuation", "linear_attenuation",
@@ -331,6 +387,68 @@ class _Reader:
         out["shininess"] = self.number(m["shininess"], f"{key}.shininess", 0, 128)
         return out
 
+    def sides(self, value, key: str, base: dict | None = None) -> tuple[dict, dict | None]:
+        """(front, back) glMaterial values of a material: its keys, or {"front": {...},
+        "back": {...}} (back None without that form); each side takes its keys over
+        `base` (default: glMaterial's defaults)."""
+        base = MATERIAL_DEFAULTS if base is None else base
+        if isinstance(value, dict) and ("front" in value or "back" in value):
+            unknown = sorted(set(value) - {"front", "back"}, key=str)
+            if unknown:
+                self.fail(f"{key}.{unknown[0]}", "unknown key (with front/back, expected only 'front' and 'back')")
+            for dup in getattr(value, "duplicates", ()):
+                self.fail(f"{key}.{dup}", "appears more than once (which one is meant?)")
+            return tuple(self.material({**base, **self.table(value.get(side, {}), f"{key}.{side}", "material")},
+                                       f"{key}.{side}") for side in ("front", "back"))
+        return self.material({**base, **self.table(value, key, "material")}, key), None
+
+    def path(self, spec: dict, key: str) -> str:
+        """The OBJ path of a `mesh` or `meshes[i]` entry."""
+        if "path" not in spec:
+            self.fail(f"{key}.path", "missing (expected the path of an OBJ file)")
+        if not isinstance(spec["path"], str) or not spec["path"]:
+            self.fail(f"{key}.path", f"expected the path of an OBJ file, got {_show(spec['path'])}")
+        return spec["path"]
+
+    def transform(self, value, key: str) -> np.ndarray:
+        """(4, 4) float64 model matrix of a `meshes[i].transform`: 4 rows of 4 numbers
+        (row-major, last row [0, 0, 0, 1]), or {"translate", "rotate_deg", "scale"} (see
+        `model_matrix`); invertible, so that normals have an inverse transpose."""
+        if isinstance(value, dict):
+            t = self.table(value, key, "transform")
+            translate = self.vector(t.get("translate", [0, 0, 0]), f"{key}.translate", (3,), COORDINATE_LIMIT)
+            rotate = self.vector(t.get("rotate_deg", [0, 0, 0]), f"{key}.rotate_deg", (3,))
+            scale = t.get("scale", 1)
+            if isinstance(scale, (list, tuple)):
+                scale = self.vector(scale, f"{key}.scale", (3,))
+            else:
+                scale = [self.number(scale, f"{key}.scale")] * 3
+            if not all(scale):
+                self.fail(f"{key}.scale", f"{_show(t['scale'])} has a zero factor, which flattens the mesh "
+                                          "(a transform must be invertible)")
+            m = model_matrix(translate, rotate, scale)
+        elif isinstance(value, (list, tuple)):
+            if len(value) != 4 or not all(isinstance(row, (list, tuple)) and len(row) == 4 for row in value):
+                self.fail(key, "expected 4 rows of 4 numbers (row-major) or {\"translate\", \"rotate_deg\", "
+                               f"\"scale\"}}, got {_show(value)}")
+            m = np.array([[self.number(x, f"{key}[{i}][{j}]") for j, x in enumerate(row)]
+                          for i, row in enumerate(value)], np.float64)
+            if m[3].tolist() != [0, 0, 0, 1]:
+                self.fail(f"{key}[3]", f"the last row must be [0, 0, 0, 1], got {_show(value[3])} (a projective "
+                                       "transform has no normal matrix: give an affine one)")
+            if np.abs(m[:3, 3]).max() > COORDINATE_LIMIT:
+                self.fail(key, f"a translation out of range {_interval(-COORDINATE_LIMIT, COORDINATE_LIMIT)}")
+        else:
+            self.fail(key, "expected 4 rows of 4 numbers (row-major) or {\"translate\", \"rotate_deg\", "
+                           f"\"scale\"}}, got {_show(value)}")
+        singular = np.linalg.svd(m[:3, :3], compute_uv=False)
+        with np.errstate(over="ignore"):
+            if not (np.isfinite(singular).all() and singular[-1] > singular[0] * MIN_TRANSFORM_RATIO):
+                self.fail(key, "is singular: it flattens the mesh, and normals have no inverse transpose"
+                          + ("" if singular[-1] == 0 else f" (its smallest singular value is {singular[-1] / singular[0]:.3g} "
+                                                           "of its largest; float32 needs at least 2^-24)"))
+        return m
+
     def light(self, value, key: str) -> dict:
         l = {**LIGHT_DEFAULTS, **self.table(value, key, "light")}
         out = {k: self.colour(l[k], f"{key}.{k}") for k in ("ambient", "diffuse", "specular")}
@@ -415,8 +533,10 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
     if _depth(data, _MAX_JSON_DEPTH) > _MAX_JSON_DEPTH:
         r.fail("the file's top level", f"nested more than {_MAX_JSON_DEPTH} levels deep (a scene needs 4)")
     top = r.table(data, "", "top", label="the file's top level")
-    if "mesh" not in top:
-        r.fail("mesh", "missing (a scene needs a mesh: {\"path\": \"file.obj\"})")
+    if "mesh" in top and "meshes" in top:
+        r.fail("meshes", "give either mesh (one OBJ file) or meshes (a list of objects), not both")
+    if "mesh" not in top and "meshes" not in top:
+        r.fail("mesh", "missing (a scene needs a mesh: {\"path\": \"file.obj\"}, or meshes: [{\"path\": ...}, ...])")
     image = {**IMAGE_DEFAULTS, **r.table(top.get("image", {}), "image", "image")}
     width = r.integer(image["width"], "image.width", MAX_IMAGE_SIDE)
     height = r.integer(image["height"], "image.height", MAX_IMAGE_SIDE)
@@ -434,22 +554,83 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
     if not isinstance(lights_in, list) or not lights_in:
         r.fail("lights", f"expected a non-empty list of lights, got {_show(lights_in)}")
     lights = [r.light(l, f"lights[{i}]") for i, l in enumerate(lights_in)]
-    mat_in = top.get("material", {})
-    if isinstance(mat_in, dict) and ("front" in mat_in or "back" in mat_in):
-        unknown = sorted(set(mat_in) - {"front", "back"})
-        if unknown:
-            r.fail(f"material.{unknown[0]}", "unknown key (with front/back, expected only 'front' and 'back')")
-        for dup in getattr(mat_in, "duplicates", ()):
-            r.fail(f"material.{dup}", "appears more than once (which one is meant?)")
-        front = r.material(mat_in.get("front", {}), "material.front")
-        back = r.material(mat_in.get("back", {}), "material.back")
+    if "meshes" in top:
+        for other in ("material", "materials"):
+            if other in top:
+                r.fail(other, f"with meshes, each object has its own: give meshes[i].{other}")
+        if mesh is not None:
+            r.fail("meshes", "a scene of several meshes is read from its files, not passed in")
+        geometry = _read_objects(r, top["meshes"], base_dir)
     else:
-        front, back = r.material(mat_in, "material"), None
-    mesh_spec = r.table(top["mesh"], "mesh", "mesh")
-    if "path" not in mesh_spec or not isinstance(mesh_spec["path"], str) or not mesh_spec["path"]:
-        r.fail("mesh.path", "missing (expected the path of an OBJ file)" if "path" not in mesh_spec else
-               f"expected the path of an OBJ file, got {_show(mesh_spec['path'])}")
-    mesh_path = mesh_spec["path"]
+        geometry = _read_mesh(r, top, base_dir, mesh)
+    arr = lambda x: as_float(x, dt)
+    g = geometry
+    mesh = Mesh(arr(g.vertices), g.faces, arr(g.normals), g.face_material)
+    stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
+    material, back_material = _material_stack(arr, g.fronts, g.backs, stacked=g.names is not None)
+    return Scene(
+        mesh=mesh,
+        camera=Camera(**{k: arr(v) for k, v in camera.items()}),
+        lights=Light(**stacked),
+        light_model=LightModel(arr(light_model.ambient), light_model.local_viewer, light_model.two_side),
+        material=material,
+        back_material=back_material,
+        background=arr(background),
+        width=width, height=height, shading=shading, specular_model=specular_model,
+        mesh_path=g.mesh_path, material_names=g.names,
+        origin=MeshOrigin(g.objects, g.illum) if (g.objects or any(i is not None for i in g.illum)) else None,
+    )
+
+
+class _Geometry(NamedTuple):
+    """A scene's mesh as read (float64 host arrays) and its materials' glMaterial values."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    face_material: np.ndarray | None
+    names: tuple | None  # None: one material
+    fronts: list  # glMaterial dicts, one per material
+    backs: list  # per material a dict, or None where it has no back of its own
+    illum: tuple = ()
+    objects: tuple = ()
+    mesh_path: str | None = None
+
+
+def _material_stack(arr, fronts, backs, stacked: bool):
+    """(material, back_material or None) from glMaterial dicts: stacked (M, ...) for a
+    scene of several materials (on the host: `jnp.stack` of concrete arrays would compile
+    a program); a back material for all when any has one (the others' back is their
+    front, as when glMaterial set GL_FRONT_AND_BACK)."""
+    backs = [f if b is None else b for f, b in zip(fronts, backs)] if any(b is not None for b in backs) else None
+    if not stacked:
+        one = lambda m: Material(**{k: arr(v) for k, v in m.items()})
+        return one(fronts[0]), None if backs is None else one(backs[0])
+    stack = lambda ms: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
+                                   for k in MATERIAL_DEFAULTS})
+    return stack(fronts), None if backs is None else stack(backs)
+
+
+def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool = False) -> None:
+    """Vertices within COORDINATE_LIMIT and finite normals, or SceneError at `key`
+    (`placed`: the vertices an object's transform gave)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.size:
+        bad = ~(np.abs(vertices) <= COORDINATE_LIMIT)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            what = (f"places {path}'s vertex {i + 1} at coordinate" if placed else
+                    f"{path}: vertex {i + 1} has coordinate")
+            r.fail(key, f"{what} {vertices[i, j]:.7g}, out of range {_interval(-COORDINATE_LIMIT, COORDINATE_LIMIT)}")
+    if not np.isfinite(np.asarray(normals, dtype=np.float64)).all():
+        r.fail(key, f"{path}: the mesh has a normal that is not finite")
+
+
+def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geometry:
+    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'."""
+    mat_in = top.get("material", {})
+    front, back = r.sides(mat_in, "material")
+    mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
     materials_in = top.get("materials")
     if materials_in is not None and "material" in top:
         r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
@@ -470,49 +651,138 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         r.fail("mesh", "a mesh of several materials is read from its file, not passed in")
     if groups is None and materials_in is not None:
         r.fail("materials", "the mesh has no usemtl groups; give one material as material")
-    names = None
-    if groups is not None:
-        names, per_group = _group_materials(r, groups, materials_in, full)
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    if vertices.size:
-        bad = ~(np.abs(vertices) <= COORDINATE_LIMIT)
-        if bad.any():
-            i, j = np.argwhere(bad)[0]
-            r.fail("mesh.path", f"{mesh_path}: vertex {i + 1} has coordinate {vertices[i, j]:.7g}, out of range "
-                                f"{_interval(-COORDINATE_LIMIT, COORDINATE_LIMIT)}")
-    if not np.isfinite(np.asarray(mesh.normals, dtype=np.float64)).all():
-        r.fail("mesh.path", f"{mesh_path}: the mesh has a normal that is not finite")
-    arr = lambda x: as_float(x, dt)
-    mesh = Mesh(arr(mesh.vertices), mesh.faces, arr(mesh.normals), mesh.face_material)
-    stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
-    if names is not None:
-        # Stacked on the host: `jnp.stack` of concrete arrays would compile a program.
-        material = Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in per_group]))
-                               for k in MATERIAL_DEFAULTS})
-    else:
-        material = Material(**{k: arr(v) for k, v in front.items()})
-    return Scene(
-        mesh=mesh,
-        camera=Camera(**{k: arr(v) for k, v in camera.items()}),
-        lights=Light(**stacked),
-        light_model=LightModel(arr(light_model.ambient), light_model.local_viewer, light_model.two_side),
-        material=material,
-        back_material=None if back is None else Material(**{k: arr(v) for k, v in back.items()}),
-        background=arr(background),
-        width=width, height=height, shading=shading, specular_model=specular_model,
-        mesh_path=mesh_path, material_names=names,
-    )
+    _check_mesh(r, mesh.vertices, mesh.normals, "mesh.path", mesh_path)
+    arrays = (np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), np.asarray(mesh.normals, np.float64))
+    if groups is None:
+        return _Geometry(arrays[0], arrays[1], arrays[2], None, None, [front], [back], mesh_path=mesh_path)
+    mats = _group_materials(r, groups, materials_in, full)
+    return _Geometry(arrays[0], arrays[1], arrays[2], np.asarray(mesh.face_material),
+                     tuple(m[0] for m in mats), [m[1] for m in mats], [m[2] for m in mats],
+                     tuple(m[3] for m in mats), mesh_path=mesh_path)
 
 
-def _group_materials(r: "_Reader", groups, overrides, obj: str) -> tuple[tuple, list]:
-    """The names and glMaterial values of an OBJ's material groups: from its .mtl files,
-    fields overridden by the scene's `materials`; a group neither defines gets glMaterial's
-    defaults, with a `SceneWarning` (as does a missing .mtl file or what `read_mtl` warns
-    about). The faces before any `usemtl` are the material "default"."""
+class _Stack:
+    """The materials of a scene of several objects, in order of first appearance. The same
+    name from two objects is one material when the values agree (one .mtl's material
+    placed twice), else the later is renamed OBJECT/NAME with a `SceneWarning`."""
+
+    def __init__(self, r: _Reader):
+        self.r = r
+        self.names, self.fronts, self.backs, self.illum, self.owner = [], [], [], [], []
+
+    def add(self, name: str, front: dict, back: dict | None, illum, index: int, obj: str) -> int:
+        if name in self.names:
+            k = self.names.index(name)
+            if self.fronts[k] == front and self.backs[k] == back:
+                return k
+            new = _free_name(f"{obj}/{name}", self.names)
+            first = self.owner[k]
+            warnings.warn(f"{self.r.source}: meshes[{index}]: material {name!r} differs from the one of that name "
+                          f"in meshes[{first}]; named {new!r} here (fit it as materials.{new}.FIELD)",
+                          SceneWarning, stacklevel=3)
+            name = new
+        self.names.append(name)
+        self.fronts.append(front)
+        self.backs.append(back)
+        self.illum.append(illum)
+        self.owner.append(index)
+        return len(self.names) - 1
+
+
+def _object_names(r: _Reader, specs: list) -> list[str]:
+    """Each object's name: its `name`, else its file's name without the extension, made
+    distinct by -2, -3, ... where several objects share a file."""
+    given = {}
+    for i, spec in enumerate(specs):
+        r.path(spec, f"meshes[{i}]")
+        if "name" in spec:
+            name = spec["name"]
+            if not isinstance(name, str) or not name or name != name.strip() or not name.isprintable():
+                r.fail(f"meshes[{i}].name", f"expected a name (printable, no leading or trailing space), got {_show(name)}")
+            if name in given:
+                r.fail(f"meshes[{i}].name", f"{name!r} is already the name of meshes[{given[name]}]")
+            given[name] = i
+    taken, names = set(given), []
+    for spec in specs:
+        if "name" in spec:
+            names.append(spec["name"])
+            continue
+        stem = os.path.splitext(os.path.basename(spec["path"]))[0].strip() or "object"
+        name, k = stem, 2
+        while name in taken:
+            name, k = f"{stem}-{k}", k + 1
+        taken.add(name)
+        names.append(name)
+    return names
+
+
+def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
+    """The `meshes` key: objects drawn in list order, each placed by its transform and
+    concatenated into one mesh, their materials stacked (`_Stack`)."""
+    if not isinstance(entries, list) or not entries:
+        r.fail("meshes", f"expected a non-empty list of objects ({{\"path\": \"file.obj\", ...}}), got {_show(entries)}")
+    specs = [r.table(e, f"meshes[{i}]", "object", label=f"meshes[{i}]") for i, e in enumerate(entries)]
+    names = _object_names(r, specs)
+    stack = _Stack(r)
+    vertices, normals, faces, face_material, objects = [], [], [], [], []
+    n_vertices = n_faces = 0
+    for i, (spec, name) in enumerate(zip(specs, names)):
+        key = f"meshes[{i}]"
+        path = spec["path"]
+        full = os.path.abspath(path if os.path.isabs(path) else os.path.join(base_dir, path))
+        matrix = r.transform(spec["transform"], f"{key}.transform") if "transform" in spec else np.eye(4)
+        if "material" in spec and "materials" in spec:
+            r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
+        groups = None
+        try:
+            if "material" in spec:
+                mesh = load_obj(full)
+            else:
+                groups = load_obj_groups(full)
+                mesh = groups.mesh
+                groups = groups if groups.names else None
+        except MeshError as e:
+            r.fail(f"{key}.path", str(e))
+        if groups is None:
+            if "materials" in spec:
+                r.fail(f"{key}.materials", "the mesh has no usemtl groups; give one material as material")
+            front, back = r.sides(spec.get("material", {}), f"{key}.material")
+            mapping = ((None, stack.add(name, front, back, None, i, name)),)
+            local = np.zeros(mesh.faces.shape[0], np.int64)
+        else:
+            mats = _group_materials(r, groups, spec.get("materials"), full, key=f"{key}.materials",
+                                    path_key=f"{key}.path")
+            mapping = tuple((m[0], stack.add(*m, i, name)) for m in mats)
+            local = np.asarray(mesh.face_material, np.int64)
+        _check_mesh(r, mesh.vertices, mesh.normals, f"{key}.path", path)
+        v, n, f = transform_mesh(mesh.vertices, mesh.normals, mesh.faces, matrix)
+        _check_mesh(r, v, n, f"{key}.transform", path, placed=True)
+        vertices.append(v)
+        normals.append(n)
+        faces.append(np.asarray(f, np.int64) + n_vertices)
+        face_material.append(np.asarray([k for _, k in mapping], np.int64)[local])
+        objects.append(SceneObject(name, full, tuple(float(x) for x in matrix.reshape(-1)),
+                                   (n_faces, n_faces + len(f)), mapping))
+        n_vertices, n_faces = n_vertices + len(v), n_faces + len(f)
+    if n_vertices > np.iinfo(np.int32).max:
+        r.fail("meshes", f"{n_vertices} vertices in all, more than int32 face indices can address")
+    return _Geometry(np.concatenate(vertices), np.concatenate(faces), np.concatenate(normals),
+                     np.concatenate(face_material), tuple(stack.names), stack.fronts, stack.backs,
+                     tuple(stack.illum), tuple(objects))
+
+
+def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materials",
+                     path_key: str = "mesh.path") -> list[tuple]:
+    """(name, front, back, illum) of each of an OBJ's material groups: glMaterial values
+    from its .mtl files, fields overridden by the scene's `materials` (at `key`; a
+    material there may give front and back, each over the .mtl's values); a group neither
+    defines gets glMaterial's defaults, with a `SceneWarning` (as does a missing .mtl file
+    or what `read_mtl` warns about). The faces before any `usemtl` are the material
+    "default". `illum`: the .mtl's illumination model, or None."""
     from ._mtl import MaterialFileError, read_mtl
 
-    overrides = r.table(overrides if overrides is not None else {}, "materials", None)
-    library, missing = {}, []
+    overrides = r.table(overrides if overrides is not None else {}, key, None)
+    library, illum, missing = {}, {}, []
     for line, lib in groups.mtllibs:
         if not os.path.isfile(lib):
             missing.append((line, lib))
@@ -520,31 +790,31 @@ def _group_materials(r: "_Reader", groups, overrides, obj: str) -> tuple[tuple, 
         try:
             materials, notes = read_mtl(lib)
         except MaterialFileError as e:
-            r.fail("mesh.path", str(e))
+            r.fail(path_key, str(e))
         for note in notes:
-            warnings.warn(note, SceneWarning, stacklevel=3)
+            warnings.warn(note, SceneWarning, stacklevel=4)
         for m in materials:
             library.setdefault(m.name, m.values)
+            illum.setdefault(m.name, m.illum)
     names = tuple(n if n else _free_name("default", groups.names) for n in groups.names)
     unknown = sorted(set(overrides) - set(names))
     if unknown:
-        r.fail(f"materials.{unknown[0]}", f"no such material in the mesh (its materials: {', '.join(names)})")
-    values = []
+        r.fail(f"{key}.{unknown[0]}", f"no such material in the mesh (its materials: {', '.join(names)})")
+    out = []
     for name, group_name, line in zip(names, groups.names, groups.lines):
         base = library.get(group_name)
         if base is None and group_name and name not in overrides:
             where = ", ".join(lib for _, lib in groups.mtllibs) or "no mtllib"
             why = "its .mtl file is missing" if missing else f"not defined in {where}"
             warnings.warn(f"{obj}:{line}: usemtl {group_name}: {why}; drawn with the default material",
-                          SceneWarning, stacklevel=3)
-        given = overrides.get(name, {})
-        values.append(r.material({**(base or MATERIAL_DEFAULTS), **r.table(given, f"materials.{name}", "material")},
-                                 f"materials.{name}"))
+                          SceneWarning, stacklevel=4)
+        front, back = r.sides(overrides.get(name, {}), f"{key}.{name}", base or MATERIAL_DEFAULTS)
+        out.append((name, front, back, illum.get(group_name)))
     for line, lib in missing:
         if any(library.get(g) is None and n not in overrides for g, n in zip(groups.names, names) if g):
             warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
-                          SceneWarning, stacklevel=3)
-    return names, values
+                          SceneWarning, stacklevel=4)
+    return out
 
 
 def _free_name(name: str, taken) -> str:
@@ -603,33 +873,77 @@ def material_to_dict(m: Material) -> dict:
     return {k: _tolist(getattr(m, k)) for k in MATERIAL_DEFAULTS}
 
 
-def scene_to_dict(scene: Scene, mesh_path: str | None = None) -> dict:
-    """The scene-file form of `scene` (every key written out); `load_scene` reads it back."""
+def _material_entry(scene: Scene, i: int | None) -> dict:
+    """Material `i` of a stacked scene (None: the one material) as a scene file writes it:
+    its glMaterial keys, or {"front": ..., "back": ...} with a back material."""
+    pick = (lambda m: m) if i is None else (lambda m: {k: v[i] for k, v in m.items()})
+    front = pick(material_to_dict(scene.material))
+    if scene.back_material is None:
+        return front
+    return {"front": front, "back": pick(material_to_dict(scene.back_material))}
+
+
+def _objects_to_list(scene: Scene, relative_to: str | None) -> list:
+    """The `meshes` of a scene read from one: each object's name, path, transform (as its
+    4x4 matrix) and the current values of its materials (under the names its file gives,
+    so that reading it back stacks and names them as before)."""
+    out = []
+    for o in scene.origin.objects:
+        path = o.path if relative_to is None else os.path.relpath(o.path, relative_to)
+        entry = {"name": o.name, "path": path,
+                 "transform": np.asarray(o.transform, np.float64).reshape(4, 4).tolist()}
+        if len(o.materials) == 1 and o.materials[0][0] is None:
+            entry["material"] = _material_entry(scene, o.materials[0][1])
+        else:
+            entry["materials"] = {local: _material_entry(scene, k) for local, k in o.materials}
+        out.append(entry)
+    return out
+
+
+def scene_to_dict(scene: Scene, mesh_path: str | None = None, *, relative_to: str | None = None) -> dict:
+    """The scene-file form of `scene` (every key written out); `load_scene` reads it back.
+
+    Args:
+        mesh_path: the `mesh` path to write (default: `scene.mesh_path`), for a scene of
+            one mesh.
+        relative_to: for a scene of several objects (a scene file's `meshes`, kept in
+            `scene.origin`): the folder their paths are written relative to (`save_scene`
+            gives the saved file's); default full paths. Each transform is written as its
+            4x4 matrix, each object's materials with their current values.
+    """
     lights = [{k: _tolist(getattr(scene.lights, k)[i]) for k in LIGHT_DEFAULTS}
               for i in range(scene.lights.count)]
-    material = material_to_dict(scene.material)
-    if scene.back_material is not None:
-        material = {"front": material, "back": material_to_dict(scene.back_material)}
-    materials = None
-    if scene.material_names is not None:
-        materials = {n: {k: v[i] for k, v in material.items()} for i, n in enumerate(scene.material_names)}
     cam = scene.camera
-    return {
+    out = {
         "image": {"width": scene.width, "height": scene.height},
         "background": _tolist(scene.background),
         "camera": {k: _tolist(getattr(cam, k)) for k in CAMERA_DEFAULTS},
-        "mesh": {"path": mesh_path or scene.mesh_path},
+    }
+    if scene.origin is not None and scene.origin.objects:
+        out["meshes"] = _objects_to_list(scene, relative_to)
+    else:
+        out["mesh"] = {"path": mesh_path or scene.mesh_path}
+    out.update({
         "shading": scene.shading,
         "specular_model": scene.specular_model,
         "light_model": {"ambient": _tolist(scene.light_model.ambient),
                         "local_viewer": scene.light_model.local_viewer,
                         "two_side": scene.light_model.two_side},
         "lights": lights,
-        **({"material": material} if materials is None else {"materials": materials}),
-    }
+    })
+    if "meshes" in out:
+        return out
+    if scene.material_names is None:
+        out["material"] = _material_entry(scene, None)
+    else:
+        out["materials"] = {n: _material_entry(scene, i) for i, n in enumerate(scene.material_names)}
+    return out
 
 
 def save_scene(scene: Scene, path: str | os.PathLike, mesh_path: str | None = None) -> None:
-    """Write `scene` as a JSON scene file, atomically (a temporary file, then a rename)."""
+    """Write `scene` as a JSON scene file, atomically (a temporary file, then a rename).
+    The objects of a scene of several (`meshes`) are named by paths relative to the
+    written file's folder, as `load_scene` takes them."""
     from ._io import atomic_write_text
-    atomic_write_text(path, json.dumps(scene_to_dict(scene, mesh_path), indent=2) + "\n")
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    atomic_write_text(path, json.dumps(scene_to_dict(scene, mesh_path, relative_to=folder), indent=2) + "\n")

@@ -3,6 +3,7 @@
     jaxphong render [SCENE.json] --out OUT.png|OUT.npy [--shading S] [--size WxH]
     jaxphong fit --scene S.json --target T.png ... --free kd,ks,shininess --out RESULT.json
     jaxphong demo [--out DIR]            (fit and demo come from `fitting.cli`)
+    jaxphong export SCENE.json --obj OUT.obj   (and OUT.mtl beside it)
     jaxphong cache [--clear]
 
 Compiled programs are kept on disk between runs (see `jaxphong cache`); `--no-cache` or
@@ -60,6 +61,13 @@ def mesh_file(scene, scene_path: str) -> str:
     return os.path.join(os.path.dirname(os.path.abspath(scene_path)), scene.mesh_path or "")
 
 
+def mesh_files(scene, scene_path: str) -> list[str]:
+    """Every mesh file `scene` was read from: its `mesh`, or each of its `meshes`."""
+    if scene.origin is not None and scene.origin.objects:
+        return [o.path for o in scene.origin.objects]
+    return [mesh_file(scene, scene_path)]
+
+
 def check_not_an_input(path: str, flag: str, inputs) -> None:
     """Refuse an output that would replace one of the command's input files."""
     for given in inputs:
@@ -80,7 +88,7 @@ def cmd_render(args) -> int:
     scene_path = args.scene or jp.example_path("spot.json")
     check_not_an_input(out, "--out", [scene_path])
     scene = jp.load_scene(scene_path)
-    check_not_an_input(out, "--out", [mesh_file(scene, scene_path)])
+    check_not_an_input(out, "--out", mesh_files(scene, scene_path))
     changes = {}
     if args.shading:
         if args.shading not in SHADINGS:
@@ -96,6 +104,47 @@ def cmd_render(args) -> int:
     write_image(out, image)
     print(f"wrote {out} ({scene.width}x{scene.height}, {scene.shading} shading, "
           f"{scene.mesh.faces.shape[0]} triangles)")
+    return 0
+
+
+def cmd_export(args) -> int:
+    """The scene's mesh as OBJ (placed and concatenated as it is drawn) and its materials
+    as an .mtl of the same name beside it."""
+    import warnings
+
+    import jaxphong as jp
+    from jaxphong._io import atomic_write_text
+    from jaxphong._mesh import _read_obj, obj_text
+    from jaxphong._mtl import mtl_text, scene_materials
+    from jaxphong._scene import SceneWarning
+
+    out = args.obj
+    if not out.lower().endswith(".obj"):
+        raise CliError(f"--obj: {out}: must end in .obj")
+    check_out_dir(out, "--obj")
+    mtl = os.path.splitext(out)[0] + ".mtl"
+    if any(c.isspace() for c in os.path.basename(mtl)):
+        raise CliError(f"--obj: {out}: a file name with spaces cannot be named by the OBJ's mtllib line")
+    for path in (out, mtl):
+        check_not_an_input(path, "--obj", [args.scene])
+    scene = jp.load_scene(args.scene)
+    meshes = mesh_files(scene, args.scene)
+    # The .mtl files the meshes name are inputs too, read or not.
+    libraries = [os.path.join(os.path.dirname(m), lib) for m in meshes for _, lib in _read_obj(m).mtllibs]
+    for path in (out, mtl):
+        check_not_an_input(path, "--obj", meshes + libraries)
+    one = os.path.splitext(os.path.basename(scene.mesh_path or ""))[0].strip() or "material"
+    materials, illum = scene_materials(scene, name=one.replace("#", "_"))
+    if scene.back_material is not None:
+        warnings.warn(f"{args.scene}: the back material is not written (an .mtl material has one side)",
+                      SceneWarning, stacklevel=2)
+    m = scene.mesh
+    atomic_write_text(mtl, mtl_text(materials, illum, header=f"exported by jaxphong from {os.path.basename(args.scene)}"))
+    atomic_write_text(out, obj_text(m.vertices, m.normals, m.faces, m.face_material, list(materials),
+                                    mtllib=os.path.basename(mtl),
+                                    header=f"exported by jaxphong from {os.path.basename(args.scene)}"))
+    print(f"wrote {out} and {mtl} ({m.faces.shape[0]} triangles, {len(materials)} material"
+          f"{'' if len(materials) == 1 else 's'})")
     return 0
 
 
@@ -127,7 +176,7 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 def build_parser(more_commands=()) -> argparse.ArgumentParser:
-    """The parser of the renderer's commands (render, cache), and of each `more_commands`
+    """The parser of the renderer's commands (render, export, cache), and of each `more_commands`
     callable's (given the subparsers: how the layer above adds `fit` and `demo`)."""
     formatter = _Formatter
     p = argparse.ArgumentParser(prog="jaxphong", formatter_class=formatter,
@@ -145,6 +194,11 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
     r.add_argument("--shading", help="flat | gouraud | phong (overrides the file)")
     r.add_argument("--size", help="WIDTHxHEIGHT (overrides the file)")
     r.set_defaults(func=cmd_render)
+    e = sub.add_parser("export", help="write a scene's mesh (placed, as drawn) as OBJ + MTL",
+                       formatter_class=formatter)
+    e.add_argument("scene", help="scene JSON")
+    e.add_argument("--obj", required=True, help="OUT.obj; its materials go to OUT.mtl beside it")
+    e.set_defaults(func=cmd_export)
     c = sub.add_parser("cache", help="show where compiled programs are kept, and their size",
                        formatter_class=formatter)
     c.add_argument("--clear", action="store_true", help="remove every kept program")

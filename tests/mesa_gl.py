@@ -3,8 +3,15 @@
 Written against OpenGL, not against jaxphong: matrices are built here in NumPy from the
 gluLookAt / gluPerspective definitions, lighting is OpenGL's own fixed-function pipeline
 (gouraud, flat) or a GLSL 1.20 shader over the fixed-function light and material state
-(per-fragment "phong" shading, which fixed-function OpenGL lacks). Colours are read back
+(per-fragment "phong" shading, which fixed-function OpenGL lacks; normals normalised per
+vertex as GL_NORMALIZE does, interpolated, and normalised again per fragment). Colours are read back
 from a GL_RGBA32F framebuffer as float32.
+
+A scene of several objects (a scene file's `meshes`) is drawn object by object, each from
+its OBJ file's own vertices and normals under its own modelview matrix (the view times
+glTranslate / glRotate / glScale or glMultMatrix of its `transform`, as the file writes
+it), with GL_NORMALIZE, and glFrontFace(GL_CW) where the transform mirrors: not from
+jaxphong's placed vertices (`scene_objects`).
 
 `available()` says whether Mesa could be started; tests skip (or fail, with
 JAXPHONG_REQUIRE_MESA=1) when it cannot.
@@ -96,8 +103,28 @@ def renderer_string() -> str:
     return _remote_status()[2]
 
 
-def scene_data(scene) -> dict:
-    """The scene as plain NumPy arrays and flags (what the worker needs)."""
+def scene_objects(data: dict, base_dir: str, scene) -> list[dict]:
+    """The objects of a scene file's `meshes` as the reference draws them: each OBJ's own
+    (local) vertices, faces and normals, read again from its file, its `transform` as the
+    file gives it, and where its triangles are in `scene.mesh` (their materials, and the
+    triangle numbers `triangle_ids` reports)."""
+    import jaxphong as jp
+    from jaxphong._mesh import load_obj_groups
+
+    out = []
+    for spec, obj in zip(data["meshes"], scene.origin.objects):
+        path = os.path.join(base_dir, spec["path"])
+        mesh = jp.load_obj(path) if "material" in spec else load_obj_groups(path).mesh
+        out.append({"vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces),
+                    "normals": np.asarray(mesh.normals, np.float64), "transform": spec.get("transform"),
+                    "first_face": int(obj.faces[0])})
+    assert sum(len(o["faces"]) for o in out) == scene.mesh.faces.shape[0]
+    return out
+
+
+def scene_data(scene, objects=None) -> dict:
+    """The scene as plain NumPy arrays and flags (what the worker needs); `objects` from
+    `scene_objects` for a scene of several."""
     a = lambda x: np.asarray(x, np.float64)
     lights = {k: a(getattr(scene.lights, k)) for k in (
         "ambient", "diffuse", "specular", "position", "spot_direction", "spot_exponent", "spot_cutoff",
@@ -122,7 +149,7 @@ def scene_data(scene) -> dict:
         "front": mat(scene.material), "back": mat(scene.back_material or scene.material),
         "vertices": a(scene.mesh.vertices), "faces": np.asarray(scene.mesh.faces),
         "normals": a(scene.mesh.normals), "shading": scene.shading, "specular_model": scene.specular_model,
-        "groups": groups,
+        "groups": groups, "objects": objects,
     }
 
 
@@ -155,7 +182,11 @@ varying vec3 v_normal;
 void main() {
     vec4 eye = gl_ModelViewMatrix * gl_Vertex;
     v_pos = eye.xyz / eye.w;
-    v_normal = gl_NormalMatrix * gl_Normal;
+    // Normalised per vertex, as GL_NORMALIZE does before fixed-function lighting (under a
+    // non-uniform scale the normal matrix changes lengths, and interpolating unequal
+    // lengths would tilt the normal between vertices); a zero normal stays zero.
+    vec3 n = gl_NormalMatrix * gl_Normal;
+    v_normal = dot(n, n) > 0.0 ? normalize(n) : n;
     gl_Position = gl_ProjectionMatrix * eye;
 }
 """
@@ -233,20 +264,51 @@ def _program():
     return _programs["phong"]
 
 
-def triangle_ids(scene) -> np.ndarray:
+def triangle_ids(scene, objects=None) -> np.ndarray:
     """Mesa's visible triangle per pixel, (H, W) int, -1 where empty, row 0 at the top.
 
     Drawn unlit with flat shading, each triangle's (provoking) colour its index + 1,
     into an unclamped float framebuffer.
     """
-    return _worker().apply(_render_data, (scene_data(scene), True))
+    return _worker().apply(_render_data, (scene_data(scene, objects), True))
 
 
-def render(scene) -> np.ndarray:
-    """Draw a jaxphong `Scene` with Mesa and return (H, W, 4) float32, row 0 at the top."""
+def render(scene, objects=None) -> np.ndarray:
+    """Draw a jaxphong `Scene` with Mesa and return (H, W, 4) float32, row 0 at the top.
+    `objects` (from `scene_objects`): draw a scene of several objects each under its own
+    modelview matrix."""
     if not available():
         raise RuntimeError(f"Mesa unavailable: {why_unavailable()}")
-    return _worker().apply(_render_data, (scene_data(scene), False))
+    return _worker().apply(_render_data, (scene_data(scene, objects), False))
+
+
+def _mult_transform(transform) -> None:
+    """glMultMatrix by a scene file's `transform`: 4 rows of 4 numbers, or translate,
+    rotate_deg (X, then Y, then Z) and scale as OpenGL's own calls compose them."""
+    from OpenGL import GL
+
+    if transform is None:
+        return
+    if isinstance(transform, dict):
+        t = transform.get("translate", [0, 0, 0])
+        rx, ry, rz = transform.get("rotate_deg", [0, 0, 0])
+        scale = transform.get("scale", 1)
+        scale = list(scale) if isinstance(scale, (list, tuple)) else [scale] * 3
+        GL.glTranslated(*map(float, t))
+        GL.glRotated(float(rz), 0, 0, 1)
+        GL.glRotated(float(ry), 0, 1, 0)
+        GL.glRotated(float(rx), 1, 0, 0)
+        GL.glScaled(*map(float, scale))
+    else:  # row-major: OpenGL takes columns
+        GL.glMultMatrixd(np.ascontiguousarray(np.asarray(transform, np.float64).T))
+
+
+def _mirrors() -> bool:
+    """Whether the current modelview matrix mirrors (its upper 3x3 determinant < 0)."""
+    from OpenGL import GL
+
+    m = np.asarray(GL.glGetDoublev(GL.GL_MODELVIEW_MATRIX), np.float64).reshape(4, 4)
+    return float(np.linalg.det(m[:3, :3])) < 0
 
 
 class _NS:
@@ -334,8 +396,16 @@ def _render_data(data, ids=False) -> np.ndarray:
         if groups is None:
             set_materials(scene.material, scene.back_material or scene.material)
 
-        verts = np.asarray(scene.mesh.vertices, np.float64)
-        faces = np.asarray(scene.mesh.faces)
+        # What is drawn: each object's own vertices under its transform; one object, the
+        # mesh as it is, for a scene of one.
+        objects = data["objects"] or [{"vertices": scene.mesh.vertices, "faces": scene.mesh.faces,
+                                       "normals": scene.mesh.normals, "transform": None, "first_face": 0}]
+        objects = sorted(objects, key=lambda o: o["first_face"])
+        verts = np.concatenate([np.asarray(o["vertices"], np.float64)[np.asarray(o["faces"])] for o in objects])
+        corner_normals = np.concatenate([np.asarray(o["normals"], np.float64)[np.asarray(o["faces"])]
+                                         for o in objects])
+        faces = np.arange(3 * len(verts)).reshape(-1, 3)
+        verts = verts.reshape(-1, 3)
         if scene.shading == "flat":
             tri = verts[faces]
             n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -345,8 +415,8 @@ def _render_data(data, ids=False) -> np.ndarray:
             normals = np.repeat(n, 3, axis=0)
             GL.glShadeModel(GL.GL_FLAT)
         else:
-            positions = verts[faces].reshape(-1, 3)
-            normals = np.asarray(scene.mesh.normals, np.float64)[faces].reshape(-1, 3)
+            positions = verts
+            normals = corner_normals.reshape(-1, 3)
             GL.glShadeModel(GL.GL_SMOOTH)
         program = 0
         if ids:
@@ -374,18 +444,27 @@ def _render_data(data, ids=False) -> np.ndarray:
         GL.glEnableClientState(GL.GL_NORMAL_ARRAY)
         GL.glVertexPointer(3, GL.GL_FLOAT, 0, positions)
         GL.glNormalPointer(GL.GL_FLOAT, 0, normals)
-        if groups is None or ids:
-            GL.glDrawArrays(GL.GL_TRIANGLES, 0, len(positions))
-        else:
-            # Runs of consecutive faces with one material, in file order, each drawn after
-            # its glMaterial (depth ties still go to the first-drawn face).
-            fm = np.asarray(groups["face_material"])
-            starts = np.flatnonzero(np.r_[True, fm[1:] != fm[:-1]])
-            ends = np.r_[starts[1:], len(fm)]
-            for a, b in zip(starts, ends):
-                g = int(fm[a])
-                set_materials(_NS(groups["front"][g]), _NS(groups["back"][g]))
-                GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * a), int(3 * (b - a)))
+        fm = None if groups is None else np.asarray(groups["face_material"])
+        for k, obj in enumerate(objects):
+            first = obj["first_face"]
+            last = objects[k + 1]["first_face"] if k + 1 < len(objects) else len(faces)
+            GL.glPushMatrix()
+            _mult_transform(obj["transform"])
+            GL.glFrontFace(GL.GL_CW if _mirrors() else GL.GL_CCW)
+            if fm is None or ids:
+                GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * first), int(3 * (last - first)))
+            else:
+                # Runs of consecutive faces with one material, in file order, each drawn
+                # after its glMaterial (depth ties still go to the first-drawn face).
+                run = fm[first:last]
+                starts = first + np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
+                ends = np.r_[starts[1:], last]
+                for a, b in zip(starts, ends):
+                    g = int(fm[a])
+                    set_materials(_NS(groups["front"][g]), _NS(groups["back"][g]))
+                    GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * a), int(3 * (b - a)))
+            GL.glPopMatrix()
+        GL.glFrontFace(GL.GL_CCW)
         GL.glFinish()
         GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
         GL.glDisableClientState(GL.GL_NORMAL_ARRAY)

@@ -81,7 +81,7 @@ def test_the_renderer_does_not_import_the_fitting_layer():
     assert r.stdout.strip() == "[]"
     r = subprocess.run([sys.executable, "-m", "jaxphong.cli", "--help"], capture_output=True, text=True, timeout=300)
     commands = [line.split()[0] for line in r.stdout.split("COMMAND\n", 1)[1].split("\n\n")[0].splitlines()]
-    assert r.returncode == 0 and commands == ["render", "cache"], r.stdout
+    assert r.returncode == 0 and commands == ["render", "export", "cache"], r.stdout
 
 
 def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_path):

@@ -5,6 +5,7 @@ import json
 import shutil
 import warnings
 
+import jax
 import numpy as np
 import pytest
 
@@ -146,3 +147,78 @@ def test_the_command_line_prints_warnings_as_one_line_and_renders(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
     assert lines and all(line.startswith("jaxphong render: warning: ") for line in lines), r.stderr
+
+
+def back_materials(shading="phong"):
+    """The box seen from behind and above, lit on both sides: the outsides of the ceiling,
+    back wall and a side wall are back faces, with back materials of their own."""
+    with open(BOX) as fh:
+        data = json.load(fh)
+    data["image"] = {"width": 96, "height": 96}
+    data["shading"] = shading
+    data["camera"] = {"eye": [2.2, 3.6, -3.4], "target": [0, 0.9, 0], "fovy_deg": 45, "near": 0.5, "far": 20}
+    data["light_model"]["two_side"] = True
+    data["lights"].append({"position": [1, 2, -1, 0], "diffuse": [0.6, 0.6, 0.6, 1]})
+    data["materials"] = {
+        "ceiling": {"back": {"diffuse": [0.2, 0.3, 0.9, 1], "ambient": [0.1, 0.1, 0.3, 1]}},
+        "backWall": {"front": {"diffuse": [0.5, 0.5, 0.5, 1]},
+                     "back": {"diffuse": [0.9, 0.6, 0.1, 1], "specular": [0.5, 0.5, 0.5, 1], "shininess": 30}},
+        "shortBox": {"specular": [0.4, 0.4, 0.4, 1], "shininess": 20},
+    }
+    return jp.scene_from_dict(data, base_dir=jp.example_path("."), source="box.json")
+
+
+@pytest.mark.parametrize("shading", ["flat", "phong"])
+def test_back_materials_per_material_match_mesa(mesa, shading):
+    scene = back_materials(shading)
+    back, front = scene.back_material, scene.material
+    i, j = NAMES.index("ceiling"), NAMES.index("backWall")
+    # A side given alone starts from the .mtl's values; materials without a back use their front.
+    np.testing.assert_allclose(back.diffuse[i], [0.2, 0.3, 0.9, 1])
+    np.testing.assert_allclose(back.shininess[i], front.shininess[i])
+    np.testing.assert_allclose(front.diffuse[j], [0.5, 0.5, 0.5, 1])
+    np.testing.assert_allclose(back.ambient[j], front.ambient[j])
+    k = NAMES.index("floor")
+    for field in ("ambient", "diffuse", "specular", "emission", "shininess"):
+        np.testing.assert_array_equal(getattr(back, field)[k], getattr(front, field)[k])
+    fragments = jp.rasterize_scene(scene)
+    seen = np.asarray(fragments.coverage) & ~np.asarray(fragments.front_facing)
+    assert seen.mean() > 0.1, "the test should show back faces"
+    assert_matches_mesa(mesa, scene)
+
+
+def test_back_materials_per_material_save_and_read_back(tmp_path):
+    scene = back_materials()
+    written = jp.scene_to_dict(scene)
+    assert set(written["materials"]["floor"]) == {"front", "back"}
+    path = tmp_path / "again.json"
+    jp.save_scene(scene, path, mesh_path=jp.example_path("meshes/cornell-box.obj"))
+    again = jp.load_scene(path)
+    for a, b in zip(jax.tree.leaves(again), jax.tree.leaves(scene)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_fit_of_per_material_back_colours_from_a_mesa_image(mesa):
+    truth = back_materials("phong")
+    target = mesa.render(truth)
+    free = "materials.backWall.back.diffuse,materials.ceiling.back.diffuse,materials.backWall.diffuse"
+    params = fitting.resolve(free, truth)
+    assert [p.owner for p in params] == ["back_material", "back_material", "material"]
+    guess = truth
+    for p in params:
+        guess = p.set(guess, np.asarray([0.5, 0.5, 0.5], np.float32))
+    r = fitting.fit(guess, target, free)
+    # Seen from behind, the back wall shows only its back: its front colour is named as
+    # undetermined, the two back colours are recovered.
+    assert r.converged and r.unidentified == [f"materials.backWall.diffuse[{c}]" for c in "rgb"], r.unidentified
+    assert not r.ok
+    for p in params[:2]:
+        np.testing.assert_allclose(r.params[p.name], np.asarray(p.get(truth)), atol=1e-3)
+    # The fitted back colours are the scene's, the front ones untouched by them.
+    fitted = r.scenes[0]
+    np.testing.assert_allclose(fitted.back_material.diffuse[NAMES.index("backWall"), :3],
+                               r.params["materials.backWall.back.diffuse"], rtol=1e-6)
+    with pytest.raises(fitting.ParameterError, match="no back materials"):
+        fitting.resolve("materials.backWall.back.diffuse", box(size=48, shading="flat"))
+    with pytest.raises(fitting.ParameterError, match="no material 'glass.back'"):
+        fitting.resolve("materials.glass.back.diffuse", truth)

@@ -70,3 +70,31 @@ def test_written_text_reads_back_to_the_same_values(tmp_path):
     for before, after in zip((a, b, c), again):
         for key, value in before.values.items():
             np.testing.assert_allclose(after.values[key], value, rtol=1e-8)
+
+
+def test_illumination_models_above_2_and_d_are_kept_through_a_scene(tmp_path):
+    """What the renderer does not draw differently is still written as read: illum 3..10
+    (drawn as 2), and d / Tr as the diffuse alpha."""
+    import shutil
+    import warnings
+
+    import jaxphong as jp
+    from jaxphong._mtl import scene_materials
+
+    shutil.copy(jp.example_path("meshes/cornell-box.obj"), tmp_path)
+    with open(jp.example_path("meshes/cornell-box.mtl")) as fh:
+        box = fh.read()
+    box = box.replace("newmtl tallBox\n  Ns 10.0000\n  Ni 1.0000\n  illum 2", "newmtl tallBox\n  Ns 10.0000\n  Tr 0.25\n  illum 7")
+    assert "illum 7" in box
+    (tmp_path / "cornell-box.mtl").write_text(box)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", jp.SceneWarning)  # illum 7: drawn as 2
+        scene = jp.scene_from_dict({"mesh": {"path": "cornell-box.obj"}}, base_dir=str(tmp_path))
+    materials, illum = scene_materials(scene)
+    assert illum["tallBox"] == 7 and illum["floor"] == 2
+    (tmp_path / "again.mtl").write_text(mtl_text(materials, illum))
+    again, notes = read_mtl(tmp_path / "again.mtl")
+    tall = next(m for m in again if m.name == "tallBox")
+    assert tall.illum == 7 and tall.values["diffuse"][3] == 0.75
+    assert any("illum 7 of material tallBox" in n for n in notes)
+    assert [m.illum for m in again if m.name != "tallBox"] == [2] * 7

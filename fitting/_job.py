@@ -1,0 +1,622 @@
+"""`jaxphong fit-many`: a manifest of fits, solved in chunks, one JSON line of result each.
+
+A manifest holds one JSON object a line, one fitting problem each (see `read_manifest`).
+Results are appended to a JSON-lines file as each chunk of problems finishes, one line a
+problem, written with one write and an fsync: a crash or a kill loses at most the problems
+in flight, and a re-run skips every id the results file already holds (a bad-input line
+excepted: that one is tried again, the file perhaps fixed). A kill in the middle of a write
+leaves a torn last line; the next run cuts it off.
+
+Past one machine, JAX's multi-process runtime (`jax.distributed`) splits the manifest:
+process I of N takes the lines L with (L - 1) % N == I and appends to a file of its own,
+RESULTS.process-I (so that no two processes write one file and no lock is needed, on a
+shared file system too); after a barrier of all processes, process 0 merges those files
+into RESULTS. A part file left by a run that did not reach the merge is read back as done
+by the next run, whatever its number of processes, and merged at its end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import math
+import os
+import sys
+import time
+
+from jaxphong._errors import CliError
+
+from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, exit_code, read_inputs, result_json
+
+EXIT_BAD_INPUT = 2       # the command's own input (manifest, options, --out): nothing written
+EXIT_BAD_LINES = 5       # one or more manifest lines were bad input, reported and skipped
+
+# A result line's "outcome", and the per-problem exit code it stands for (`exit_code`'s).
+OUTCOMES = {EXIT_OK: "ok", EXIT_FLAGGED: "flagged", EXIT_NOT_CONVERGED: "not converged",
+            EXIT_BAD_INPUT: "bad input"}
+BAD_INPUT = "bad-input"  # the status of a line that could not be fitted
+
+KEYS = ("id", "scene", "scenes", "target", "targets", "mask", "masks", "free", "solver", "max_steps", "noise",
+        "srgb")
+
+
+@dataclasses.dataclass
+class Problem:
+    """One manifest line: the files (full paths, one scene per target) and options of one
+    fit, or `error`, why the line cannot be fitted."""
+
+    line: int
+    id: str
+    entry: object = None           # the line as given (parsed JSON, or its text if not JSON)
+    scenes: list = dataclasses.field(default_factory=list)
+    targets: list = dataclasses.field(default_factory=list)
+    masks: list = dataclasses.field(default_factory=list)
+    free: str | None = None
+    solver: str = "lm"
+    max_steps: int = 100
+    noise: float | None = None
+    srgb: bool = False
+    error: str | None = None
+
+    def options(self) -> tuple:
+        """What problems must share to be solved in one batch."""
+        return (self.free, self.solver, self.max_steps, self.noise)
+
+    def spec(self) -> dict:
+        """The inputs and options as resolved: a stored result is for this problem only if
+        its spec is equal."""
+        return {"scenes": self.scenes, "targets": self.targets, "masks": self.masks, "free": self.free,
+                "solver": self.solver, "max_steps": self.max_steps, "noise": self.noise, "srgb": self.srgb}
+
+# ---------------------------------------------------------------------------------------
+# The manifest
+
+
+def read_manifest(path: str, defaults: dict) -> list[Problem]:
+    """Every problem of the manifest, in order; a line that cannot be a problem has its
+    `error` set (and is reported, not fitted). Blank lines are skipped.
+
+    A line: {"id": optional string (default: the line number), "scene": path or "scenes":
+    [paths], "target": path or "targets": [paths], "mask": path or "masks": [paths]
+    (optional: one for all targets or one per target), and optional "free", "solver",
+    "max_steps", "noise", "srgb" in place of the command's options}. One scene serves every
+    target, or give one per target. Relative paths are taken from the manifest's folder.
+
+    Raises:
+        CliError: the manifest cannot be read at all.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        raise CliError(f"{path}: cannot read the manifest ({e.strerror or e})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise CliError(f"{path}: not a UTF-8 text file (byte {e.start}); a manifest is JSON lines") from None
+    base = os.path.dirname(os.path.abspath(path))
+    problems, seen = [], {}
+    for number, raw in enumerate(text.splitlines(), start=1):
+        if not raw.strip():
+            continue
+        p = _problem(raw, number, base, defaults)
+        if p.error is None and p.id in seen:
+            p.error = f"id {p.id!r} is also line {seen[p.id]}'s; ids must be unique"
+        seen.setdefault(p.id, number)
+        problems.append(p)
+    return problems
+
+
+def _problem(raw: str, number: int, base: str, defaults: dict) -> Problem:
+    """The problem of one manifest line, or one with `error` saying what is wrong with it."""
+    try:
+        entry = json.loads(raw)
+    except ValueError as e:
+        return Problem(number, str(number), entry=raw, error=f"not JSON ({e})")
+    if not isinstance(entry, dict):
+        return Problem(number, str(number), entry=entry,
+                       error=f"expected a JSON object, got {type(entry).__name__}")
+    given_id = entry.get("id", number)
+    pid = str(given_id) if isinstance(given_id, (str, int)) and not isinstance(given_id, bool) else str(number)
+    p = Problem(number, pid, entry=entry)
+    try:
+        if pid != str(given_id) or not pid.strip():
+            raise ValueError(f"id: expected a non-empty string, got {given_id!r}")
+        unknown = sorted(set(entry) - set(KEYS))
+        if unknown:
+            raise ValueError(f"unknown key {unknown[0]!r}; a line has {', '.join(KEYS)}")
+        p.scenes = _paths(entry, "scene", base, required=True)
+        p.targets = _paths(entry, "target", base, required=True)
+        p.masks = _paths(entry, "mask", base, required=False)
+        if len(p.scenes) == 1:
+            p.scenes = p.scenes * len(p.targets)
+        if len(p.scenes) != len(p.targets):
+            raise ValueError(f"{len(p.scenes)} scenes but {len(p.targets)} targets (one scene for all, or one each)")
+        if len(p.masks) not in (0, 1, len(p.targets)):
+            raise ValueError(f"{len(p.masks)} masks for {len(p.targets)} targets (one for all, or one each)")
+        _options(p, entry, defaults)
+    except ValueError as e:
+        p.error = str(e)
+    return p
+
+
+def _paths(entry: dict, key: str, base: str, required: bool) -> list[str]:
+    """The full paths under `key` (one path) or `key`s (a list of them)."""
+    if key in entry and key + "s" in entry:
+        raise ValueError(f"give {key!r} or {key + 's'!r}, not both")
+    if key in entry:
+        values = [entry[key]]
+    elif key + "s" in entry:
+        values = entry[key + "s"]
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"{key}s: expected a non-empty list of paths, got {json.dumps(values)[:60]}")
+    elif required:
+        raise ValueError(f"no {key!r}: each line names its {key} file")
+    else:
+        return []
+    for v in values:
+        if not isinstance(v, str) or not v:
+            raise ValueError(f"{key}: expected a path (a string), got {json.dumps(v)[:60]}")
+    return [os.path.normpath(os.path.join(base, v)) for v in values]
+
+
+def _options(p: Problem, entry: dict, defaults: dict) -> None:
+    """Set the line's options: its own, else the command's; ValueError for a bad one."""
+    from ._fit import SOLVERS
+
+    free = entry.get("free", defaults["free"])
+    if isinstance(free, list) and free and all(isinstance(f, str) for f in free):
+        free = ",".join(free)
+    if free is None:
+        raise ValueError("no free parameters: give the line a 'free' or the command --free")
+    if not isinstance(free, str) or not free.strip():
+        raise ValueError(f"free: expected names such as \"kd,ks\" (or a list of them), got {json.dumps(free)[:60]}")
+    p.free = free
+    p.solver = entry.get("solver", defaults["solver"])
+    if p.solver not in SOLVERS:
+        raise ValueError(f"solver: expected one of {list(SOLVERS)}, got {json.dumps(p.solver)[:40]}")
+    p.max_steps = entry.get("max_steps", defaults["max_steps"])
+    if isinstance(p.max_steps, bool) or not isinstance(p.max_steps, int) or p.max_steps < 1:
+        raise ValueError(f"max_steps: expected an integer of at least 1, got {json.dumps(p.max_steps)[:40]}")
+    p.noise = entry.get("noise", defaults["noise"])
+    if p.noise is not None and (isinstance(p.noise, bool) or not isinstance(p.noise, (int, float))
+                                or not (math.isfinite(p.noise) and p.noise > 0)):
+        raise ValueError(f"noise: expected a positive finite number or null, got {json.dumps(p.noise)[:40]}")
+    p.noise = None if p.noise is None else float(p.noise)
+    p.srgb = entry.get("srgb", defaults["srgb"])
+    if not isinstance(p.srgb, bool):
+        raise ValueError(f"srgb: expected true or false, got {json.dumps(p.srgb)[:40]}")
+
+
+def input_files(problems) -> list[str]:
+    """Every file the problems read (bar the meshes, known once their scenes are read)."""
+    return [f for p in problems for f in (*p.scenes, *p.targets, *p.masks)]
+
+
+# ---------------------------------------------------------------------------------------
+# The results file
+
+
+def part_path(out: str, process: int) -> str:
+    """Process `process`'s own results file of a multi-process run."""
+    return f"{out}.process-{process}"
+
+
+def part_paths(out: str) -> list[str]:
+    """The part files of `out` there are now, of any earlier run and process count."""
+    return sorted(p for p in glob.glob(glob.escape(out) + ".process-*") if p[len(out) + 9:].isdigit())
+
+
+def read_results(path: str, repair: bool) -> list[dict]:
+    """The result lines of a results file (none if it does not exist).
+
+    A last line without its newline that starts as a result line does is a write a kill
+    cut short: with `repair` it is cut off the file (the file is this process's to append
+    to), else only skipped.
+
+    Raises:
+        CliError: a line is not a result (not this command's file, or damaged), naming
+            the line; nothing is changed then.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        return []
+    except OSError as e:
+        raise CliError(f"{path}: cannot read the results ({e.strerror or e})") from None
+    complete = data.rfind(b"\n") + 1
+    results = []
+    for number, raw in enumerate(data[:complete].split(b"\n")[:-1], start=1):
+        results.append(_result(raw, path, number))
+    torn = data[complete:]
+    if torn:
+        if not torn.startswith(_LINE_START):  # not a line of ours cut short: someone else's file
+            _result(torn, path, len(results) + 1)
+        if repair:
+            os.truncate(path, complete)
+            print(f"jaxphong fit-many: {path}: dropped a last line cut short (a run was stopped while "
+                  "writing it); its problem is fitted again", file=sys.stderr)
+    return results
+
+
+# How every result line starts (`result_line`, `bad_line`): a torn last line must too.
+_LINE_START = b'{"id": '
+
+
+def _result(raw: bytes, path: str, number: int) -> dict:
+    """A result line, parsed; CliError if it is not one."""
+    try:
+        line = json.loads(raw)
+        if not isinstance(line, dict) or not isinstance(line.get("id"), str):
+            raise ValueError("not a result")
+    except ValueError:
+        raise CliError(f"{path}: line {number} is not a result line of jaxphong fit-many (another file, or "
+                       "damaged?); give another --out, or remove that line") from None
+    return line
+
+
+class ResultsFile:
+    """A results file opened for appending: each line one write, flushed to the disk."""
+
+    def __init__(self, path: str):
+        self.path = path
+        new = not os.path.exists(path)
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        if new:  # the file's name is on the disk too, not only its lines
+            _fsync_dir(path)
+
+    def append(self, line: dict) -> None:
+        data = (json.dumps(line, allow_nan=False) + "\n").encode("utf-8")
+        view = memoryview(data)
+        while view:  # one write in practice; a short write goes on, never a half line left
+            view = view[os.write(self.fd, view):]
+        os.fsync(self.fd)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # not every file system syncs a directory
+    finally:
+        os.close(fd)
+
+
+def merge(out: str) -> list[dict]:
+    """Fold every part file into `out` (one line an id, a later result replacing an earlier
+    one, ordered by manifest line), atomically, and remove the parts. Returns the lines."""
+    from jaxphong._io import atomic_write_text
+
+    parts = part_paths(out)
+    lines = read_results(out, repair=False) + [r for p in parts for r in read_results(p, repair=False)]
+    latest = {}
+    for r in lines:
+        latest.pop(r["id"], None)  # re-insert: the later one, in its place
+        latest[r["id"]] = r
+    if parts or len(latest) != len(lines):
+        merged = sorted(latest.values(), key=lambda r: r.get("line", 0)) if parts else list(latest.values())
+        atomic_write_text(out, "".join(json.dumps(r, allow_nan=False) + "\n" for r in merged))
+        for p in parts:
+            os.unlink(p)
+    return list(latest.values())
+
+
+def done_results(out: str, own: str) -> dict:
+    """id -> the result line already written for it, in `out` or any part file; `own`, the
+    file this process appends to, has a torn last line cut off. Bad-input results are not
+    kept as done: the line is tried again (its files may have been fixed since)."""
+    done = {}
+    for path in dict.fromkeys([out, *part_paths(out), own]):
+        for r in read_results(path, repair=path == own):
+            if r.get("status") == BAD_INPUT:
+                done.pop(r["id"], None)
+            else:
+                done[r["id"]] = r
+    return done
+
+
+# ---------------------------------------------------------------------------------------
+# Solving
+
+
+def solve_batch(scenes, targets, free, masks, **options) -> list:
+    """`fitting._many.fit_many`: one entry a problem in each argument (a scene, target and
+    mask, or a list of them for a problem of several targets; masks None for none).
+
+    TEMPORARY: the fallback to a loop of `fitting.fit` is for a tree without
+    `fitting._many`; remove it (and `_fit_loop`) once that module is in.
+    """
+    try:
+        from ._many import fit_many
+    except ImportError:
+        fit_many = _fit_loop
+    return fit_many(scenes, targets, free, masks=masks, **options)
+
+
+def _fit_loop(scenes, targets, free, masks=None, **options) -> list:
+    """TEMPORARY stand-in for `fitting._many.fit_many` (see `solve_batch`): one `fit` each.
+    An interrupted fit ends the loop, as it ends a batch."""
+    from . import fit
+
+    results = []
+    for i, (scene, target) in enumerate(zip(scenes, targets)):
+        results.append(fit(scene, target, free, masks=None if masks is None else masks[i], **options))
+        if _interrupted(results[-1]):
+            break
+    return results
+
+
+# `fit_many`'s message for a problem it could not set up (its inputs: a bad input line).
+SETUP_FAILED = "setup failed: "
+
+
+def _solve(problems, inputs) -> list:
+    """The results of `problems` (of one options tuple), `inputs` their (scenes, targets,
+    masks) as read: in one batch, or one by one with `fit` for a model to choose ("auto").
+    A problem that cannot be fitted has a FitError as its result. Stops after an
+    interrupted fit: the problems after it have None."""
+    from . import FitError, fit
+
+    free, solver, max_steps, noise = problems[0].options()
+    options = {"solver": solver, "max_steps": max_steps, "noise": noise}
+    if free.strip() != "auto":
+        results = _batch(inputs, free, options)
+        return results + [None] * (len(problems) - len(results))
+    results = [None] * len(problems)
+    for i, (scenes, targets, masks) in enumerate(inputs):
+        try:
+            results[i] = fit(scenes, targets, free, masks=masks or None, **options)
+        except FitError as e:
+            results[i] = e
+        if _interrupted(results[i]):
+            break
+    return results
+
+
+def _batch(inputs, free, options) -> list:
+    """`solve_batch` on problems of one free-parameter set. A FitError (one problem's
+    inputs) makes the batch be solved a problem at a time, so that only that problem
+    fails, the error its result; so does `fit_many`'s setup failure."""
+    from . import FitError
+
+    one = lambda xs: xs[0] if len(xs) == 1 else xs  # a problem of one target: its scene, not a list
+    masks = [one(m) if m else None for _, _, m in inputs]
+    try:
+        results = solve_batch([one(s) for s, _, _ in inputs], [one(t) for _, t, _ in inputs], free,
+                              masks if any(m is not None for m in masks) else None, **options)
+    except FitError as e:
+        if len(inputs) == 1:
+            return [e]
+        results = []
+        for item in inputs:
+            results += _batch([item], free, options)
+            if _interrupted(results[-1]):
+                break
+        return results
+    return [FitError(r.message[len(SETUP_FAILED):]) if r.status == "failed" and r.message.startswith(SETUP_FAILED)
+            else r for r in results]
+
+
+def _interrupted(result) -> bool:
+    return getattr(result, "status", None) == "interrupted"
+
+
+# ---------------------------------------------------------------------------------------
+# The job
+
+
+@dataclasses.dataclass
+class Job:
+    """What `run` needs: the manifest, results file, shared options, chunk size, the
+    command line (for the record) and this process's place among `processes`."""
+
+    manifest: str
+    out: str
+    defaults: dict
+    chunk: int = 32
+    command: tuple = ()
+    process: int = 0
+    processes: int = 1
+
+
+def run(job: Job) -> int:
+    """Fit the manifest's problems not done yet (this process's share), appending a line
+    each; then the summary, and the exit code over every problem of the share (all of
+    them in the merged file, for process 0 of several)."""
+    start = time.perf_counter()
+    problems = read_manifest(job.manifest, job.defaults)
+    check_outputs(job, problems)
+    mine = [p for p in problems if (p.line - 1) % job.processes == job.process]
+    own = job.out if job.processes == 1 else part_path(job.out, job.process)
+    done = done_results(job.out, own)
+    _warn_changed(mine, done)
+    todo = [p for p in mine if p.id not in done]
+    if done and todo:
+        print(f"resuming: {len(mine) - len(todo)} of {len(mine)} problems already in {job.out}")
+    writer = ResultsFile(own)
+    interrupted = False
+    try:
+        _run_problems(job, todo, writer, done, len(mine))
+    except KeyboardInterrupt:
+        interrupted = True
+        print("jaxphong fit-many: interrupted; the problems in flight are not written, a re-run fits them",
+              file=sys.stderr)
+    finally:
+        writer.close()
+    share = mine
+    if not interrupted:
+        merged = _finish(job)
+        if merged is not None:
+            done, share = {r["id"]: r for r in merged}, problems
+    return _summary(share, done, time.perf_counter() - start, interrupted, job)
+
+
+def check_outputs(job: Job, problems) -> None:
+    """--out (and the part files) must not be an input of the job."""
+    from jaxphong.cli import check_not_an_input, check_out_dir
+
+    check_out_dir(job.out, "--out")
+    inputs = [job.manifest, *input_files(problems)]
+    for path in (job.out, part_path(job.out, job.process)):
+        check_not_an_input(path, "--out", inputs)
+
+
+def _warn_changed(problems, done: dict) -> None:
+    """A kept result for other inputs or options than the manifest now gives: said, not redone."""
+    for p in problems:
+        stored = done.get(p.id, {}).get("problem")
+        if p.error is None and stored is not None and stored != p.spec():
+            print(f"jaxphong fit-many: warning: line {p.line} (id {p.id!r}): the result kept is for other files or "
+                  "options than the manifest gives now; remove its line from the results to fit it again",
+                  file=sys.stderr)
+
+
+def _run_problems(job: Job, todo, writer: ResultsFile, done: dict, total: int) -> None:
+    """Bad lines reported first, then chunks of problems of equal options, each chunk's
+    results written as soon as it is solved."""
+    counter = [total - len(todo)]
+
+    def record(p, line):
+        writer.append(line)
+        done[p.id] = line
+        counter[0] += 1
+        _progress(p, line, counter[0], total)
+
+    for p in todo:
+        if p.error is not None:
+            record(p, bad_line(p, p.error, job))
+    groups = {}
+    for p in todo:
+        if p.error is None:
+            groups.setdefault(p.options(), []).append(p)
+    for group in groups.values():
+        for i in range(0, len(group), job.chunk):
+            _run_chunk(job, group[i:i + job.chunk], record)
+
+
+def _run_chunk(job: Job, chunk, record) -> None:
+    """Read the chunk's files (a bad one makes its line bad input), solve the rest, write."""
+    ready, inputs = [], []
+    for p in chunk:
+        try:
+            inputs.append(_read(p, job))
+            ready.append(p)
+        except _bad_input_errors() as e:  # evaluated only when raised
+            record(p, bad_line(p, str(e), job))
+    if not ready:
+        return
+    results = _solve(ready, inputs)
+    stopped = False
+    for p, r in zip(ready, results):
+        if r is None or _interrupted(r):
+            stopped = True
+        elif isinstance(r, Exception):
+            record(p, bad_line(p, str(r), job))
+        else:
+            record(p, result_line(p, r, job))
+    if stopped:
+        raise KeyboardInterrupt
+
+
+def _read(p: Problem, job: Job):
+    """(scenes, targets, masks) of a problem; also refuses a scene whose mesh is --out."""
+    from jaxphong.cli import check_not_an_input, mesh_files
+
+    scenes, targets, masks = read_inputs(p.scenes, p.targets, p.masks, srgb=p.srgb, free=p.free, free_label="free")
+    meshes = [m for s, path in zip(scenes, p.scenes) for m in mesh_files(s, path)]
+    for path in (job.out, part_path(job.out, job.process)):
+        check_not_an_input(path, "--out", meshes)
+    return scenes, targets, masks
+
+
+def _bad_input_errors() -> tuple:
+    """What makes a problem's files bad input (imported here: not needed until one is)."""
+    import jaxphong as jp
+    from jaxphong._mesh import MeshError
+
+    from . import FitError, ParameterError
+    return (CliError, jp.SceneError, MeshError, FitError, ParameterError, OSError)
+
+
+def result_line(p: Problem, result, job: Job) -> dict:
+    """A fit's result line: which problem, its outcome, then what RESULT.json holds."""
+    code = exit_code(result)
+    body = result_json(result, command=job.command, scene_paths=p.scenes, target_paths=p.targets,
+                       mask_paths=p.masks, srgb=p.srgb, free_given=p.free)
+    body["inputs"]["manifest"] = os.path.abspath(job.manifest)
+    return {"id": p.id, "line": p.line, "outcome": OUTCOMES[code], "exit_code": code, **body,
+            "problem": p.spec()}
+
+
+def bad_line(p: Problem, message: str, job: Job) -> dict:
+    """The result line of a problem that could not be fitted, and its message on stderr."""
+    print(f"jaxphong fit-many: {job.manifest}: line {p.line} (id {p.id!r}): bad input: {message}", file=sys.stderr)
+    return {"id": p.id, "line": p.line, "outcome": OUTCOMES[EXIT_BAD_INPUT], "exit_code": EXIT_BAD_INPUT,
+            "ok": False, "status": BAD_INPUT, "message": message,
+            "inputs": {"command": list(job.command), "manifest": os.path.abspath(job.manifest), "entry": p.entry}}
+
+
+def _progress(p: Problem, line: dict, count: int, total: int) -> None:
+    what = line["outcome"]
+    if line["status"] != BAD_INPUT:
+        what += f" ({line['status']}, {line['steps']} steps, rmse {line['rmse']:.3g})"
+    print(f"[{count}/{total}] {p.id}: {what}", flush=True)
+
+
+def _finish(job: Job):
+    """Alone: fold in part files an earlier run left, and keep one line an id (a bad line
+    tried again is written again). Of several processes: wait for all, then process 0
+    merges the parts. The merged lines (alone or process 0), or None."""
+    if job.processes == 1:
+        return merge(job.out)
+    _barrier("jaxphong fit-many: every part written")
+    if job.process != 0:
+        return None
+    merged = merge(job.out)
+    print(f"merged the results of {job.processes} processes into {job.out}")
+    return merged
+
+
+# How long a process that has done its share waits for the others at the end.
+FINISH_WAIT_SECONDS = 7 * 24 * 3600
+
+
+def _barrier(name: str) -> None:
+    """Wait until every process is here: the barrier of JAX's coordination service (the one
+    JAX's own checkpointing uses). Not `multihost_utils.sync_global_devices`: its CPU
+    collective (gloo) gives up when the processes arrive more than 30 s apart, as they do
+    when one share takes longer. A process that dies is seen by the service's heartbeat,
+    which ends the others; their part files stay, and a re-run merges them."""
+    from jax._src import distributed
+
+    distributed.global_state.client.wait_at_barrier(name, FINISH_WAIT_SECONDS * 1000)
+
+
+def _summary(problems, done: dict, seconds: float, interrupted: bool, job: Job) -> int:
+    """Counts by outcome of `problems`' results, a line of it, and the job's exit code."""
+    counts = {name: 0 for name in OUTCOMES.values()}
+    for p in problems:
+        if p.id in done:
+            counts[done[p.id]["outcome"]] += 1
+    missing = sum(1 for p in problems if p.id not in done)
+    who = f" (process {job.process} of {job.processes})" if job.processes > 1 else ""
+    parts = [f"{n} {name}" for name, n in counts.items()] + ([f"{missing} not done"] if missing else [])
+    print(f"fit-many{who}: {len(problems)} problems: {', '.join(parts)}; {seconds:.1f} s; results in {job.out}")
+    if interrupted:
+        return EXIT_INTERRUPTED
+    if counts["bad input"]:
+        return EXIT_BAD_LINES
+    if counts["not converged"]:
+        return EXIT_NOT_CONVERGED
+    if counts["flagged"]:
+        return EXIT_FLAGGED
+    return EXIT_OK
