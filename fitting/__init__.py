@@ -8,3 +8,5 @@ from ._fit import fit as fit, identifiability as identifiability, make_solver as
 from ._fit import make_target as make_target
 from ._params import Param as Param, ParameterError as ParameterError, resolve as resolve
 from ._select import select_model as select_model
+from ._many import fit_many as fit_many
+from ._many import MultiStartResult as MultiStartResult, fit_multistart as fit_multistart

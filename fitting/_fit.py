@@ -18,6 +18,7 @@ from typing import Callable, Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optax
 import optimistix as optx
@@ -45,14 +46,87 @@ class FitError(ValueError):
     """Inputs to a fit that cannot work: a target of the wrong size, an empty mask, ..."""
 
 
+class _Layout(eqx.Module):
+    """How a flat solution vector maps onto the operator's input pytree, and how many rows
+    the operator has (static: part of the solver state's structure)."""
+
+    treedef: object = eqx.field(static=True)
+    shapes: tuple = eqx.field(static=True)
+    rows: int = eqx.field(static=True)
+
+    def unravel(self, x):
+        out, start = [], 0
+        for shape in self.shapes:
+            size = math.prod(shape)
+            out.append(x[start:start + size].reshape(shape))
+            start += size
+        return jax.tree.unflatten(self.treedef, out)
+
+
+class TallQR(lx.AbstractLinearSolver):
+    """Least squares for a tall operator by QR, as `lineax.QR`, in blocks of rows (TSQR).
+
+    The least-squares solvers' linear systems are N x p with N residuals (~50k) and p free
+    scalars (a few): one Householder QR of the whole matrix is a sequence of
+    matrix-vector products over all N rows, which LAPACK's BLAS splits over threads,
+    and on a machine whose cores are busy (its own XLA threads, other processes) those
+    threads wait for each other: 30-60 ms a solve where one thread takes 1 ms. QR of
+    blocks of BLOCK_ROWS rows (each small enough for BLAS to run on one thread), then QR
+    of their stacked R factors, is the same factorisation (backward stable like one QR;
+    the solution equal up to rounding) at 1-2 ms on any load. Operators with fewer than
+    two blocks of rows go to `lineax.QR`.
+    """
+
+    BLOCK_ROWS = 1024
+
+    def init(self, operator, options):
+        matrix = operator.as_matrix()
+        m, n = matrix.shape
+        if m < 2 * self.BLOCK_ROWS or n > self.BLOCK_ROWS // 4:
+            return None, lx.QR().init(operator, options)
+        structure = jax.tree.leaves(operator.in_structure())
+        layout = _Layout(jax.tree.structure(operator.in_structure()), tuple(x.shape for x in structure), m)
+        blocks = -(-m // self.BLOCK_ROWS)
+        # Zero rows change neither the least-squares solution nor R.
+        matrix = jnp.pad(matrix, ((0, blocks * self.BLOCK_ROWS - m), (0, 0)))
+        h, taus = jnp.linalg.qr(matrix.reshape(blocks, self.BLOCK_ROWS, n), mode="raw")
+        a = jnp.swapaxes(h, -1, -2)  # per block: R on and above the diagonal, reflectors below
+        top, top_taus = jnp.linalg.qr(jnp.triu(a[:, :n]).reshape(blocks * n, n), mode="raw")
+        return (a, taus, top.mT, top_taus, layout), None
+
+    def compute(self, state, vector, options):
+        factors, fallback = state
+        if factors is None:
+            return lx.QR().compute(fallback, vector, options)
+        a, taus, top, top_taus, layout = factors
+        blocks, rows, n = a.shape
+        # The operator's rows are its output leaves raveled in order (`as_matrix`).
+        b = jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(vector)])
+        b = jnp.pad(b, (0, blocks * rows - layout.rows)).reshape(blocks, rows, 1)
+        c = jax.lax.linalg.ormqr(a, taus, b, transpose=True)[:, :n, 0].reshape(blocks * n, 1)
+        c = jax.lax.linalg.ormqr(top, top_taus, c, transpose=True)[:n, 0]
+        x = jax.scipy.linalg.solve_triangular(top[:n], c, trans="N", unit_diagonal=False)
+        return layout.unravel(x), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("TallQR solves least-squares problems; it has no transpose")
+
+    def conj(self, state, options):
+        raise NotImplementedError("TallQR solves real least-squares problems")
+
+    def assume_full_rank(self):
+        return True
+
+
 def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02):
-    """The optimistix solver for a name in `SOLVERS`."""
+    """The optimistix solver for a name in `SOLVERS` (the least-squares ones with
+    `TallQR` for their linear solves: what `lineax.QR` computes, faster)."""
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=TallQR())
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=rtol, atol=atol)
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=TallQR())
     if name == "dogleg":
-        return optx.Dogleg(rtol=rtol, atol=atol)
+        return optx.Dogleg(rtol=rtol, atol=atol, linear_solver=TallQR())
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "adam":
@@ -186,9 +260,10 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
     gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
     at = surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
                     scene.width, scene.height, scene.shading)
-    points, normals = np.asarray(at.points), np.asarray(at.normals)
-    corners = np.asarray(at.pixel_vertices)
-    index = None if at.material_index is None else np.asarray(at.material_index)
+    # One transfer for all of the surface's arrays.
+    (points, normals, corners, pixel_weights, front_facing, covered, view, index) = jax.device_get(
+        (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
+         at.material_index))
     if scene.shading == "gouraud":
         # Light only the vertices the fitted pixels use, numbered afresh.
         used, corners = np.unique(corners, return_inverse=True)
@@ -196,10 +271,8 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
         keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
         points, normals = points[keep], normals[keep]
         index = None if index is None else index[keep]
-    surface = jp.Surface(*jax.device_put([points, normals, corners, np.asarray(at.pixel_weights),
-                                          np.asarray(at.front_facing), np.asarray(at.coverage),
-                                          np.asarray(at.view)]), scene.shading,
-                         None if index is None else jax.device_put(index))
+    surface = jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
+                         scene.shading, None if index is None else jax.device_put(index))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
@@ -306,8 +379,9 @@ class FitResult:
     selection: with free="auto", one entry per model tried (see `fitting.select_model`).
     setup_seconds: wall time of building the problem before the solve: resolving the
         free parameters and each target's visibility (run once), less compilation.
-    report_seconds: wall time after the solve: the identifiability Jacobian and warnings,
-        less compilation.
+    report_seconds: wall time after the solve: the identifiability report and warnings,
+        less compilation (the Jacobian comes from the least-squares solvers' last state
+        when that is at the best point, else it is computed afresh).
         A fit's whole wall time is setup + seconds + report + compile + trace.
     free, solver, noise, max_steps: what was asked for (the free parameters by name, as
         resolved: "kd" is "material.diffuse"), so that the fit can be repeated.
@@ -366,17 +440,23 @@ def _init(solver, problem, u):
     return tuple(state), loss
 
 
-def _step_parts(solver, problem, u, state_arrays):
+def _state(solver, problem, u, state_arrays):
     # The state travels between steps as its arrays alone (so that a kept program needs no
     # Python structure from the host); its structure comes from tracing init abstractly.
     template = eqx.filter_eval_shape(_init_state, solver, problem, u)[0]
     shapes, fixed = eqx.partition(template, lambda x: isinstance(x, jax.ShapeDtypeStruct))
-    state = eqx.combine(jax.tree.unflatten(jax.tree.structure(shapes), state_arrays), fixed)
+    return eqx.combine(jax.tree.unflatten(jax.tree.structure(shapes), state_arrays), fixed)
+
+
+def _step_parts(solver, problem, u, state_arrays):
+    state = _state(solver, problem, u, state_arrays)
     fn = _solver_fn(solver, problem)
     new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
     done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
     result = optx.RESULTS.where(jnp.all(jnp.isfinite(new_u)), result, optx.RESULTS.nonfinite)
-    r = problem.residuals(new_u)
+    # The least-squares solvers hold the residual at the point they return (their last
+    # accepted one); a minimiser's state has only the loss, so it is evaluated again.
+    r = new_state.f_info.residual if isinstance(solver, optx.AbstractGaussNewton) else problem.residuals(new_u)
     # Whether the solver kept u (a rejected step) and whether it succeeded, computed here:
     # an eager comparison after the call would be one more dispatch (and in a new process
     # one more compiled program) per step.
@@ -392,6 +472,30 @@ def _step(solver, problem, u, state):
     new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
                                                                    u, tuple(state))
     return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
+
+
+def _state_jacobian_parts(solver, problem, u, state_arrays):
+    # A least-squares solver's state holds the Jacobian in the unconstrained u at the point
+    # it returned; in scene units its columns are divided by d value / d u (elementwise
+    # transforms: a diagonal). Where that derivative is tiny the quotient is not to be
+    # trusted, and the caller computes the Jacobian afresh.
+    jac_u = _state(solver, problem, u, state_arrays).f_info.jac.as_matrix()
+    flat = lambda v: jnp.concatenate([jnp.ravel(x) for x in problem.natural(v)])
+    dvalue = jax.jacfwd(flat)(u)
+    slope = jnp.diagonal(dvalue)
+    usable = (jnp.all(dvalue == jnp.diag(slope)) & jnp.all(jnp.isfinite(slope))
+              & jnp.all(jnp.abs(slope) >= 1e-20))
+    return jac_u / jnp.where(usable, slope, 1), usable
+
+
+def _state_jacobian(solver, problem, u, state):
+    """d residuals / d parameters in scene units at `u`, the point `state` was returned
+    with, from the Jacobian in the state; None where it cannot be used."""
+    if not isinstance(solver, optx.AbstractGaussNewton):
+        return None
+    jac, usable = jax.device_get(kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
+                                           tuple(state)))
+    return jac if usable else None
 
 
 def _loss(problem, u):
@@ -470,7 +574,36 @@ class _Parts:
 def _solver_fn(solver, problem):
     if isinstance(solver, optx.AbstractMinimiser):
         return lambda u, args: (0.5 * jnp.sum(problem.residuals(u) ** 2), None)
-    return lambda u, args: (problem.residuals(u), None)
+    return lambda u, args: (_residuals_jacobian_kept(u, problem=problem), None)
+
+
+@eqx.filter_custom_jvp
+def _residuals_jacobian_kept(u, *, problem):
+    """`problem.residuals(u)`, whose linearisation keeps the Jacobian itself.
+
+    The least-squares solvers linearise the residual at each point (`jax.linearize`) and
+    then materialise the linear map as an N x p matrix for the QR, p tangents through
+    it. Linearised as it is, the map would carry every intermediate array of the
+    shading (~100 arrays, 2M numbers, in and out of each step) and its p tangents would
+    run apart from the evaluation. Here its derivative rule computes the value and the
+    p columns together (forward mode, the same arithmetic), so the linear map is a
+    product with the stored N x p matrix, and materialising it is exact.
+    """
+    return problem.residuals(u)
+
+
+@_residuals_jacobian_kept.def_jvp
+def _residuals_jacobian_kept_jvp(primals, tangents, *, problem):
+    (u,), (du,) = primals, tangents
+    value, jac = _value_and_jacobian(problem.residuals, u)
+    return value, None if du is None else jac @ du
+
+
+def _value_and_jacobian(f, u):
+    """(f(u), d f / d u) by forward mode, for a vector u."""
+    basis = jnp.eye(u.shape[0], dtype=u.dtype)
+    value, columns = jax.vmap(lambda t: jax.jvp(f, (u,), (t,)), out_axes=(None, -1))(basis)
+    return value, columns
 
 
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
@@ -543,10 +676,14 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     n_res = max(problem.n_pixels * 3, 1)
     rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
+    last_u = None  # the u the current state was returned with
     try:
         while steps < max_steps:
             new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
+            last_u = new_u
             steps += 1
+            # One transfer for the step's scalars (each float() or bool() waits on its own).
+            done, result, succeeded, loss, kept = jax.device_get((done, result, succeeded, loss, kept))
             loss, succeeded = float(loss), bool(succeeded)
             rejected = rejected + 1 if bool(kept) else 0
             if rejected >= 2 and best_loss <= rounding_floor and succeeded:
@@ -572,7 +709,18 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
     values = _natural(problem, best_u)
-    report = identifiability(problem, values, best_loss, n_res, noise)
+    # A least-squares solver's last state holds the Jacobian at the point it returned,
+    # which is the best point unless the loop ended elsewhere (interrupted, diverged):
+    # there the report needs no Jacobian of its own.
+    jac = None
+    if last_u is not None and np.array_equal(np.asarray(last_u), np.asarray(best_u)):
+        jac = _state_jacobian(opt, problem, last_u, state)
+    if jac is None:
+        report = identifiability(problem, values, best_loss, n_res, noise)
+    else:
+        flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
+        report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, best_loss, n_res,
+                                     noise)
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
@@ -700,6 +848,28 @@ def _jacobian(problem, flat, sizes):
     return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
+# Rows per block of `_r_factor`: few enough that BLAS runs each block's QR on one thread.
+QR_BLOCK_ROWS = 1024
+
+
+def _r_factor(a: np.ndarray) -> np.ndarray:
+    """The p x p R of a QR of a tall N x p matrix, in float64: R^T R = a^T a, and a and R
+    have the same singular values and right singular vectors.
+
+    In blocks of rows (the R of each block, then of their stack): for N ~ 50k, LAPACK's QR
+    or SVD of the whole matrix runs its matrix-vector products over threads that, on busy
+    cores, wait for each other (20-80 ms); the blocks take a few ms on any load.
+    """
+    m, n = a.shape
+    if m < 2 * QR_BLOCK_ROWS or n > QR_BLOCK_ROWS // 4:
+        return np.linalg.qr(np.asarray(a, np.float64), mode="r")
+    blocks = -(-m // QR_BLOCK_ROWS)
+    padded = np.zeros((blocks * QR_BLOCK_ROWS, n), np.float64)  # zero rows leave R as it is
+    padded[:m] = a
+    r = np.linalg.qr(padded.reshape(blocks, QR_BLOCK_ROWS, n), mode="r")
+    return np.linalg.qr(r.reshape(blocks * n, n), mode="r")
+
+
 def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: float | None = None) -> dict:
     """Standard errors and what the images do not determine, from the Jacobian at `values`.
 
@@ -721,15 +891,21 @@ def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: flo
     """
     flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
     sizes = [int(np.size(v)) for v in values]
-    names = [c for p in problem.params for c in p.components]
+    J = np.asarray(_jacobian(problem, jax.device_put(flat), tuple(sizes)))
+    return _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise)
 
-    J = np.asarray(_jacobian(problem, jax.device_put(flat), tuple(sizes)), np.float64)
+
+def _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise) -> dict:
+    """`identifiability` from the Jacobian J (N x p, scene units) at the values `flat`."""
+    names = [c for p in problem.params for c in p.components]
     n_par = J.shape[1]
     sigma2 = ssr / max(n_res - n_par, 1)
     if noise is not None:
         sigma2 = max(sigma2, noise ** 2)
     scale = np.maximum(np.abs(flat.astype(np.float64)), 0.05)
-    Z = J * scale
+    # Z = J D = Q (R D): everything below reads Z through its p x p factor R D (the same
+    # singular values, right singular vectors and column norms), never its N rows again.
+    Z = _r_factor(J) * scale
     level = max(np.sqrt(sigma2), NOISE_FLOOR)
     column = np.linalg.norm(Z, axis=0)
     seen = column > 1e-12 * max(column.max(initial=0.0), 1e-300)

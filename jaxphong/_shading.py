@@ -212,10 +212,13 @@ def shade_surface_both(surf: Surface, lights: Light, material: Material, light_m
         # interpolation, which a loss that reads the image (every fit's) computes anyway;
         # the gradient of a plain sum of the image needed none (+45% there, 512x512).
         clamped = lambda c: _clamp01(interpolate(_clamp01(c)))
-        front = light(surf.points, surf.normals, jnp.ones(n_vert, bool))
+        # The vertex colours are computed once and then gathered: left to itself XLA fuses
+        # the lighting into the gather, and lights each vertex again for every pixel
+        # corner that reads it (~30x the vertices; in a Jacobian, for every tangent too).
+        front = jax.lax.optimization_barrier(light(surf.points, surf.normals, jnp.ones(n_vert, bool)))
         images = [clamped(front), interpolate(front)]
         if light_model.two_side:
-            back = light(surf.points, surf.normals, jnp.zeros(n_vert, bool))
+            back = jax.lax.optimization_barrier(light(surf.points, surf.normals, jnp.zeros(n_vert, bool)))
             backs = [clamped(back), interpolate(back)]
             images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
     else:

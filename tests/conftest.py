@@ -13,6 +13,13 @@ import mesa_gl  # noqa: E402
 # which inherit JAXPHONG_CACHE_DIR): a program compiled once in the run is loaded, not
 # compiled again, wherever else it is needed. It lives in pytest's cache folder, so a
 # fresh clone starts empty and a developer's next run starts warm.
+# Most of the suite's time is XLA compiling (hundreds of programs, nearly all run once on a
+# small image). XLA's backend optimisation level 0 compiles them in about two thirds of the
+# CPU time; it changes no float semantics (no fast math either way), only the rounding of
+# some sums (renders differ by ~1e-6, far inside every tolerance here). An XLA_FLAGS set
+# by the caller is left alone: `XLA_FLAGS= python -m pytest` runs at full optimisation,
+# as users' programs do, and CI runs the OpenGL comparisons that way too (`.ci/run`).
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 os.environ.setdefault("JAXPHONG_CACHE_DIR", os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), ".pytest_cache", "jaxphong-compilation"))
 import jaxphong  # noqa: E402

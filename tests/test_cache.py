@@ -167,7 +167,7 @@ def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
         assert r.returncode == 0, r.stderr
         runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
     first, second = runs
-    kept = {"visibility", "shade", "surface", "fit_init", "fit_step", "fit_jacobian"}
+    kept = {"visibility", "shade", "surface", "fit_init", "fit_step", "fit_state_jacobian"}
     assert kept <= {name for name, _ in first["traced"]}, first["traced"]
     # The second process traced none of the big functions (it loaded what the first kept),
     # only the thin wrappers that call them.

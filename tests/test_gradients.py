@@ -3,7 +3,6 @@
 Float64 checks run inside `jax.enable_x64(True)`, so the rest of the suite stays float32.
 """
 
-import functools
 
 import equinox as eqx
 import jax

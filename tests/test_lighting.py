@@ -4,7 +4,6 @@ Expected colours come from `reference.gl_colour` (NumPy, float64) evaluated at t
 ray-plane intersection of each pixel centre's ray, not from anything jaxphong computes.
 """
 
-import jax
 import numpy as np
 import pytest
 

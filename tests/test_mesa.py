@@ -14,7 +14,6 @@ lies within a few ulps of a rounding boundary. Such pixels must be at most 0.1% 
 two triangles must touch (share a vertex position), or the pixel must be a silhouette.
 """
 
-import jax
 import numpy as np
 import pytest
 

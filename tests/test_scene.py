@@ -1,7 +1,6 @@
 """Scene files: defaults, round trips, and one readable error per kind of bad input."""
 
 import json
-import os
 
 import numpy as np
 import pytest
