@@ -4,6 +4,8 @@ Float64 checks run inside `jax.enable_x64(True)`, so the rest of the suite stays
 """
 
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -139,7 +141,7 @@ def test_image_jacobian_float64_forward_and_reverse(shading):
     with jax.enable_x64(True):
         scene = random_scene(7, shading, "blinn", jnp.float64)
         surf = jp.scene_surface(scene)
-        f = lambda kd: jp.shade_scene(set_params(scene, {**get_params(scene), "material.diffuse": kd}), surf)
+        f = jax.jit(lambda kd: jp.shade_scene(set_params(scene, {**get_params(scene), "material.diffuse": kd}), surf))
         kd = scene.material.diffuse
         jf = np.asarray(jax.jacfwd(f)(kd))
         jr = np.asarray(jax.jacrev(f)(kd))
@@ -170,12 +172,12 @@ def test_float32_gradients_within_stated_tolerance(shading):
 def test_cached_fragments_gradient_equals_full_render():
     scene = random_scene(11, "phong", "blinn", jnp.float32)
     weights = jnp.asarray(np.random.default_rng(1).normal(size=(20, 24, 4)), jnp.float32)
-    full = jax.grad(lambda p: jnp.sum(weights * jp.render(set_params(scene, p))))(get_params(scene))
+    full = jax.jit(jax.grad(lambda p: jnp.sum(weights * jp.render(set_params(scene, p)))))(get_params(scene))
     fragments = jp.rasterize_scene(scene)
-    cached = jax.grad(lambda p: jnp.sum(weights * jp.shade(
+    cached = jax.jit(jax.grad(lambda p: jnp.sum(weights * jp.shade(
         fragments, scene.mesh, scene.camera, set_params(scene, p).lights, set_params(scene, p).material,
         set_params(scene, p).light_model, shading=scene.shading, specular_model=scene.specular_model,
-        background=scene.background)))(get_params(scene))
+        background=scene.background))))(get_params(scene))
     # `render` sums over its packed covered pixels, in another order: float32 rounding
     # (3.7e-5 relative seen).
     for k in PARAMS:
@@ -195,6 +197,7 @@ def finite(tree):
 
 def test_kink_diffuse_at_n_dot_l_zero_takes_the_lit_side():
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(1, 1, 1, 1))
+    @jax.jit
     def red(t):  # a directional light towards (1, 0, t): n.L = t / sqrt(1 + t^2), exactly 0 at t = 0
         light = jp.Light(position=jnp.stack([1.0, 0.0, t, 0.0]), specular=(0, 0, 0, 1))
         return lit([0, 0, 0], [0, 0, 1], m, light)[0]
@@ -207,6 +210,7 @@ def test_kink_diffuse_at_n_dot_l_zero_takes_the_lit_side():
 
 def test_kink_specular_switch_at_n_dot_l_zero_is_zero_and_finite():
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(0, 0, 0, 1), specular=(1, 1, 1, 1), shininess=0.0)
+    @jax.jit
     def spec(pos):
         return lit([0, 0, 0], [0, 0, 1], m, jp.Light(position=pos))[0]
     pos = jnp.array([1.0, 0.0, 0.0, 0.0])  # grazing: n.L = 0, so f_i = 0
@@ -220,7 +224,7 @@ def test_kink_pow_at_zero_base_and_zero_exponent(shininess):
     # n.h = 0: the light straight above, the viewer at grazing with a local viewer.
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(0, 0, 0, 1), specular=(1, 1, 1, 1), shininess=shininess)
     light = jp.Light(position=(0.0, 0.0, 1.0, 0.0))
-    f = lambda s, n: lit([0, 0, 0], n, eqx.tree_at(lambda m: m.shininess, m, s), light)[0]
+    f = jax.jit(lambda s, n: lit([0, 0, 0], n, eqx.tree_at(lambda m: m.shininess, m, s), light)[0])
     n = jnp.array([0.0, 1.0, 0.0])  # n.L = 0 too
     val = f(jnp.asarray(shininess), jnp.array([0.0, 0.0, 1.0]))
     assert np.isfinite(float(val))
@@ -230,13 +234,14 @@ def test_kink_pow_at_zero_base_and_zero_exponent(shininess):
     light2 = jp.Light(position=(1.0, 0.0, 1.0, 0.0))  # n.L > 0; half vector (sin, 0, cos)
     m0 = eqx.tree_at(lambda m: m.shininess, m, jnp.asarray(0.0))
     assert float(lit([0, 0, 0], [0, 0, 1], m0, light2)[0]) == pytest.approx(1.0)
-    assert finite(jax.grad(lambda s: lit([0, 0, 0], [-1, 0, 0.0001], eqx.tree_at(
-        lambda m: m.shininess, m, s), light2)[0])(jnp.asarray(shininess)))
+    assert finite(jax.grad(jax.jit(lambda s: lit([0, 0, 0], [-1, 0, 0.0001], eqx.tree_at(
+        lambda m: m.shininess, m, s), light2)[0]))(jnp.asarray(shininess)))
 
 
 def test_kink_spot_cone_edge_inside_derivative_and_outside_zero():
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(1, 1, 1, 1))
     cutoff = 30.0
+    @jax.jit
     def red(angle_deg):  # the spot axis tilted so that the point sits at angle_deg off-axis
         a = jnp.deg2rad(angle_deg)
         light = jp.Light(position=(0, 0, 1, 1), spot_direction=jnp.stack([jnp.sin(a), 0.0, -jnp.cos(a)]),
@@ -252,6 +257,7 @@ def test_kink_spot_cone_edge_inside_derivative_and_outside_zero():
 def test_spot_cutoff_gradient_zero_with_hard_cone_nonzero_with_smooth_edge():
     scene = scenes.make("spot", "spot", "phong", size=(32, 32))
     surf = jp.scene_surface(scene)
+    @functools.partial(jax.jit, static_argnums=1)
     def total(cutoff, edge):
         lights = eqx.tree_at(lambda l: l.spot_cutoff, scene.lights, cutoff)
         return jnp.sum(jp.shade_scene(scene.replace(lights=lights), surf, spot_edge_deg=edge))
@@ -272,6 +278,7 @@ def test_kink_final_clamp_saturated_is_zero_unclamped_is_not():
         m = eqx.tree_at(lambda m: m.diffuse, scene.material, kd)
         return jnp.sum(jp.shade_scene(scene.replace(material=m), surf, clamp=clamp)[..., 0])
     bright = jnp.array([5.0, 0.5, 0.5, 1.0])  # red saturates where well lit
+    @functools.partial(jax.jit, static_argnums=1)
     def red(kd0, clamp):
         m = eqx.tree_at(lambda m: m.diffuse, scene.material, bright.at[0].set(kd0))
         return jp.shade_scene(scene.replace(material=m), surf, clamp=clamp)[..., 0]
@@ -287,6 +294,7 @@ def test_kink_final_clamp_saturated_is_zero_unclamped_is_not():
 
 def test_kink_light_on_a_surface_point_and_zero_normals():
     m = jp.Material(specular=(1, 1, 1, 1), shininess=10.0)
+    @jax.jit
     def f(pos, n):
         light = jp.Light(position=pos, constant_attenuation=0.0, linear_attenuation=1.0)
         return jnp.sum(lit([0.3, 0.2, -1.0], n, m, light, local_viewer=True))
@@ -301,6 +309,6 @@ def test_background_pixels_have_zero_gradient():
     surf = jp.scene_surface(scene)
     empty = ~np.asarray(surf.coverage)
     assert empty.any()
-    jac = jax.jacrev(lambda kd: jp.shade_scene(scene.replace(material=eqx.tree_at(
-        lambda m: m.diffuse, scene.material, kd)), surf))(scene.material.diffuse)
+    jac = jax.jit(jax.jacrev(lambda kd: jp.shade_scene(scene.replace(material=eqx.tree_at(
+        lambda m: m.diffuse, scene.material, kd)), surf)))(scene.material.diffuse)
     assert np.all(np.asarray(jac)[empty] == 0)
