@@ -11,10 +11,12 @@ ks (0.2, 0.25, 0.3), shininess 15: the fits benchmark's).
 
 Timed, both warm (every program compiled by an untimed first call) in one process: the
 whole `fit_many(first B problems)` call, and a loop of `fit` over the same B problems;
-median over repeats; fits per second = B / median seconds. Beside them, fit_many with
-compaction off (stopped problems frozen in the first batch to the end), and each
+median over repeats; fits per second = B / median seconds. Beside them each
 problem's values against the loop's (the largest absolute difference over every value,
-and whether status, steps, unidentified and ok agree).
+and whether status, steps, unidentified and ok agree). fit_many runs both ways:
+batch="vmap" (each step one call for the whole batch) and batch="loop" (one problem
+after another through fit's own programs); its default "auto" is the faster on the
+backend.
 
 Devices: each count of `--devices` runs in its own process with
 XLA_FLAGS=--xla_force_host_platform_device_count=N (the flag must precede importing
@@ -97,7 +99,7 @@ def worker(size: int, batch: int, repeats: int) -> dict:
 
     import fitting
     guess, targets, _ = problems(batch, size)
-    first, times, results = timed(lambda: fitting.fit_many([guess] * batch, targets, FREE), repeats)
+    first, times, results = timed(lambda: fitting.fit_many([guess] * batch, targets, FREE, batch="vmap"), repeats)
     return {"devices": len(jax.devices()), "batch": batch, "first_s": first, "median_s": statistics.median(times),
             "fits_per_s": batch / statistics.median(times),
             "params": [r.params for r in results], "steps": [r.steps for r in results]}
@@ -122,7 +124,8 @@ def chart(rows: list[dict], device_rows: list[dict], path: str) -> bool:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
     b = [r["batch"] for r in rows]
-    ax.plot(b, [r["many_fits_per_s"] for r in rows], "o-", label="fit_many, 1 device")
+    ax.plot(b, [r["many_fits_per_s"] for r in rows], "o-", label="fit_many batch='vmap', 1 device")
+    ax.plot(b, [r["many_loop_fits_per_s"] for r in rows], "x-", label="fit_many batch='loop'")
     ax.plot(b, [r["loop_fits_per_s"] for r in rows], "s--", label="loop of fit")
     for d in device_rows:
         ax.plot([d["batch"]], [d["fits_per_s"]], "^", label=f"fit_many, {d['devices']} forced CPU devices")
@@ -158,22 +161,23 @@ def main(argv=None) -> int:
     rows = []
     for b in batches:
         scenes = [guess] * b
-        many_first, many_t, many = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE), args.repeats)
-        frozen_first, frozen_t, _ = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, compact=False),
+        many_first, many_t, many = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="vmap"),
+                                         args.repeats)
+        loop_mode_first, loop_mode_t, _ = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="loop"),
                                           args.repeats)
         loop_first, loop_t, loop = timed(lambda: [fitting.fit(guess, t, FREE) for t in targets[:b]], args.repeats)
-        m, fz, lp = (statistics.median(t) for t in (many_t, frozen_t, loop_t))
-        rows.append({"batch": b, "many_s": m, "many_frozen_s": fz, "loop_s": lp, "many_first_s": many_first,
-                     "many_fits_per_s": b / m, "many_frozen_fits_per_s": b / fz, "loop_fits_per_s": b / lp,
+        m, fz, lp = (statistics.median(t) for t in (many_t, loop_mode_t, loop_t))
+        rows.append({"batch": b, "many_s": m, "many_loop_s": fz, "loop_s": lp, "many_first_s": many_first,
+                     "many_fits_per_s": b / m, "many_loop_fits_per_s": b / fz, "loop_fits_per_s": b / lp,
                      "speedup": lp / m, "steps_mean": statistics.mean(r.steps for r in loop),
                      **compare(many, loop)})
-        log(f"  batch {b}: fit_many {m:.3f} s (frozen {fz:.3f} s), loop {lp:.3f} s, x{lp / m:.2f}")
+        log(f"  batch {b}: fit_many vmap {m:.3f} s, fit_many loop {fz:.3f} s, loop of fit {lp:.3f} s, x{lp / m:.2f}")
     log(f"\nfit_many against a loop of fit: spot example {args.size}x{args.size} gouraud, {FREE}, "
         f"warm, median of {args.repeats}")
-    log(table([[r["batch"], fmt(r["many_fits_per_s"], ".2f"), fmt(r["many_frozen_fits_per_s"], ".2f"),
+    log(table([[r["batch"], fmt(r["many_fits_per_s"], ".2f"), fmt(r["many_loop_fits_per_s"], ".2f"),
                 fmt(r["loop_fits_per_s"], ".2f"), fmt(r["speedup"], ".2f"), fmt(r["steps_mean"], ".1f"),
                 f"{r['max_value_diff']:.1e}", f"{r['agree']}/{r['n']}", fmt(r["many_first_s"], ".1f")] for r in rows],
-              ["batch", "fit_many fits/s", "no compaction", "loop fits/s", "speedup", "steps", "max |diff|",
+              ["batch", "vmap fits/s", "fit_many loop fits/s", "loop of fit fits/s", "vmap speedup", "steps", "max |diff|",
                "same status/steps", "first call s"]))
     device_rows = []
     for d in [int(x) for x in args.devices.split(",")]:

@@ -9,4 +9,4 @@ from ._fit import make_target as make_target
 from ._params import Param as Param, ParameterError as ParameterError, resolve as resolve
 from ._select import select_model as select_model
 from ._many import fit_many as fit_many
-from ._many import MultiStartResult as MultiStartResult, fit_multistart as fit_multistart
+from ._many import fit_multistart as fit_multistart

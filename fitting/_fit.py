@@ -210,6 +210,13 @@ def check_noise(noise) -> float | None:
     return value
 
 
+def check_starts(starts) -> int:
+    """The number of starting points as an int >= 1 (else FitError)."""
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise FitError(f"starts: expected a whole number >= 1, got {starts!r}")
+    return int(starts)
+
+
 def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool = True) -> Target:
     """Prepare one target: rasterise once, and decide which pixels count.
 
@@ -385,6 +392,15 @@ class FitResult:
         A fit's whole wall time is setup + seconds + report + compile + trace.
     free, solver, noise, max_steps: what was asked for (the free parameters by name, as
         resolved: "kd" is "material.diffuse"), so that the fit can be repeated.
+    starts: how many starting points were fitted (`fit(..., starts=K)`); the result is
+        the best of them.
+    starts_agreeing: how many of the starts reached the best one's values (each
+        component within `fitting.fit_multistart`'s `agree`, relative), the best
+        included; None for a fit from one start. 1 of several comes with a warning.
+    start_rmse: each start's final RMSE (NaN where it diverged or failed), in start
+        order (start 0 is the scenes' own guess); empty for one start.
+    start_status: each start's status; empty for one start.
+    best_start: which start the result is (0 for one start).
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -411,6 +427,11 @@ class FitResult:
     solver: str = "lm"
     noise: float | None = None
     max_steps: int = 100
+    starts: int = 1
+    starts_agreeing: int | None = None
+    start_rmse: list = dataclasses.field(default_factory=list)
+    start_status: list = dataclasses.field(default_factory=list)
+    best_start: int = 0
 
     @property
     def converged(self) -> bool:
@@ -609,7 +630,7 @@ def _value_and_jacobian(f, u):
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
-        buckets: bool = True, callback: Callable | None = None) -> FitResult:
+        buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
@@ -639,12 +660,25 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             least COARSE_MIN_SIZE pixels a side; otherwise one full-resolution fit.
         callback: called after each step as callback(step, loss, step_size, values) where
             values maps names to current values; may raise KeyboardInterrupt to stop.
+        starts: how many starting points (>= 1). Above 1, the scenes' own guess and
+            starts - 1 points spread over each free value's plausible range (a Latin
+            hypercube seeded by `seed`) are each fitted, and the best is returned with
+            `starts` and `starts_agreeing` set (`fitting.fit_multistart`); not with
+            free="auto", coarse_to_fine or a callback.
+        seed: the spread starts' seed (only with starts > 1).
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
         "interrupted" and the best parameters seen so far.
+
+    Raises:
+        FitError: on inputs that cannot work (see `make_target`), or starts < 1.
     """
     noise = check_noise(noise)
+    starts = check_starts(starts)
+    if starts > 1 and ((isinstance(free, str) and free.strip() == "auto") or coarse_to_fine or callback):
+        raise FitError("starts > 1 runs the starts as one batch: not with free='auto', coarse_to_fine "
+                       "or a callback")
     if isinstance(free, str) and free.strip() == "auto":
         from ._select import select_model
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
@@ -660,12 +694,45 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                                noise=noise, simplify=simplify, buckets=buckets, callback=callback)
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
+    if starts > 1:
+        from ._many import fit_multistart
+        return fit_multistart(scenes, targets, free, starts=starts, seed=seed, masks=masks, weights=weights,
+                              solver=solver, max_steps=max_steps, rtol=rtol, atol=atol,
+                              learning_rate=learning_rate, noise=noise, simplify=simplify, buckets=buckets)
     parts = _Parts()
     problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
     opt = make_solver(solver, rtol, atol, learning_rate)
     u0 = _initial(problem)
     setup_seconds = parts.lap()
+    run = _run(opt, problem, u0, max_steps, parts, callback)
+    return _result(opt, problem, scenes, run, parts, setup_seconds, solver=solver, noise=noise,
+                   max_steps=max_steps)
 
+
+@dataclasses.dataclass
+class _Run:
+    """`fit`'s solver loop at its end, for one problem from one start.
+
+    best_u: (p,) unconstrained values of the lowest loss seen; last_u and state: the
+    point the solver's last state was returned with, and that state's arrays (None
+    before a first step); interrupted: the loop ended on a KeyboardInterrupt.
+    """
+
+    status: str
+    message: str
+    steps: int
+    loss0: float
+    best_u: jax.Array
+    best_loss: float
+    last_u: jax.Array | None
+    state: tuple
+    seconds: float
+    interrupted: bool = False
+
+
+def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None) -> _Run:
+    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,).
+    A KeyboardInterrupt ends it with status "interrupted" (and `interrupted` set)."""
     state, loss0 = _init(opt, problem, u0)
     loss0 = float(loss0)
     u, best_u, best_loss = u0, u0, loss0
@@ -677,6 +744,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
     last_u = None  # the u the current state was returned with
+    interrupted = False
     try:
         while steps < max_steps:
             new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
@@ -704,31 +772,39 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                 status, message = "converged", "converged"
                 break
     except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted after {steps} steps"
+        status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
     seconds = parts.lap()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
-    values = _natural(problem, best_u)
+    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted)
+
+
+def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", setup_seconds: float, *,
+            solver: str, noise: float | None, max_steps: int) -> FitResult:
+    """The `FitResult` of a finished `_run`: the report at its best values (`parts`: the
+    call's clock, its compile and trace totals read here)."""
+    values = _natural(problem, run.best_u)
+    n_res = max(problem.n_pixels * 3, 1)
     # A least-squares solver's last state holds the Jacobian at the point it returned,
     # which is the best point unless the loop ended elsewhere (interrupted, diverged):
     # there the report needs no Jacobian of its own.
     jac = None
-    if last_u is not None and np.array_equal(np.asarray(last_u), np.asarray(best_u)):
-        jac = _state_jacobian(opt, problem, last_u, state)
+    if run.last_u is not None and np.array_equal(np.asarray(run.last_u), np.asarray(run.best_u)):
+        jac = _state_jacobian(opt, problem, run.last_u, run.state)
     if jac is None:
-        report = identifiability(problem, values, best_loss, n_res, noise)
+        report = identifiability(problem, values, run.best_loss, n_res, noise)
     else:
         flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
-        report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, best_loss, n_res,
-                                     noise)
-    rmse = float(np.sqrt(best_loss / n_res))
+        report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, run.best_loss,
+                                     n_res, noise)
+    rmse = float(np.sqrt(run.best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
     report_seconds = parts.lap()
     return FitResult(
-        status=status, message=message, steps=steps, seconds=seconds,
+        status=run.status, message=run.message, steps=run.steps, seconds=run.seconds,
         compile_seconds=parts.compile, trace_seconds=parts.trace,
-        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
+        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(run.loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
         warnings=warnings, scenes=fitted, setup_seconds=setup_seconds, report_seconds=report_seconds,

@@ -17,12 +17,15 @@ by the next run, whatever its number of processes, and merged at its end.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 
 from jaxphong._errors import CliError
@@ -31,6 +34,7 @@ from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, ex
 
 EXIT_BAD_INPUT = 2       # the command's own input (manifest, options, --out): nothing written
 EXIT_BAD_LINES = 5       # one or more manifest lines were bad input, reported and skipped
+EXIT_TERMINATED = 143    # stopped by SIGTERM, as by Ctrl-C (EXIT_INTERRUPTED): the results written kept
 
 # A result line's "outcome", and the per-problem exit code it stands for (`exit_code`'s).
 OUTCOMES = {EXIT_OK: "ok", EXIT_FLAGGED: "flagged", EXIT_NOT_CONVERGED: "not converged",
@@ -359,6 +363,19 @@ def _fit_loop(scenes, targets, free, masks=None, **options) -> list:
 SETUP_FAILED = "setup failed: "
 
 
+def _setup_error(result) -> str | None:
+    """Why `fit_many` could not set a problem up (its inputs are bad), or None for a result
+    of the solver. FitResult has no field of its own for this: a setup failure is the one
+    result `fit_many` gives status "failed" without taking a step, its message starting
+    SETUP_FAILED (`_many._setup_failure`); a solver's "failed" has steps, and another
+    message. Both are checked, so that a change of wording there makes such a problem a
+    "not converged" result line here, never a crash. A structured marker on FitResult (say
+    `setup_error`) would be the better test, once `fitting._many` gives one."""
+    if getattr(result, "status", None) == "failed" and result.steps == 0 and result.message.startswith(SETUP_FAILED):
+        return result.message[len(SETUP_FAILED):]
+    return None
+
+
 def _solve(problems, inputs) -> list:
     """The results of `problems` (of one options tuple), `inputs` their (scenes, targets,
     masks) as read: in one batch, or one by one with `fit` for a model to choose ("auto").
@@ -402,8 +419,7 @@ def _batch(inputs, free, options) -> list:
             if _interrupted(results[-1]):
                 break
         return results
-    return [FitError(r.message[len(SETUP_FAILED):]) if r.status == "failed" and r.message.startswith(SETUP_FAILED)
-            else r for r in results]
+    return [r if _setup_error(r) is None else FitError(_setup_error(r)) for r in results]
 
 
 def _interrupted(result) -> bool:
@@ -443,12 +459,14 @@ def run(job: Job) -> int:
     if done and todo:
         print(f"resuming: {len(mine) - len(todo)} of {len(mine)} problems already in {job.out}")
     writer = ResultsFile(own)
-    interrupted = False
+    interrupted, stopped_by = 0, []  # the exit status if stopped; the signal that stopped it
     try:
-        _run_problems(job, todo, writer, done, len(mine))
+        with _sigterm_as_interrupt(stopped_by):
+            _run_problems(job, todo, writer, done, len(mine))
     except KeyboardInterrupt:
-        interrupted = True
-        print("jaxphong fit-many: interrupted; the problems in flight are not written, a re-run fits them",
+        interrupted = EXIT_TERMINATED if stopped_by else EXIT_INTERRUPTED
+        why = "stopped (SIGTERM)" if stopped_by else "interrupted"
+        print(f"jaxphong fit-many: {why}; the problems in flight are not written, a re-run fits them",
               file=sys.stderr)
     finally:
         writer.close()
@@ -458,6 +476,30 @@ def run(job: Job) -> int:
         if merged is not None:
             done, share = {r["id"]: r for r in merged}, problems
     return _summary(share, done, time.perf_counter() - start, interrupted, job)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt(came: list):
+    """SIGTERM (a batch system's stop, `kill`) handled as Ctrl-C is: a KeyboardInterrupt in
+    the main thread, so that the results written stay and the problems in flight are
+    dropped (fitted again by a re-run). `came` gets the signal's number once SIGTERM came
+    (the exit status is then EXIT_TERMINATED, 128 + 15, as a shell reports a process that
+    SIGTERM ends). The previous handler is put back after. Not outside the main thread (Python
+    sets signal handlers there only): there SIGTERM keeps its own handling."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if not came:  # the first one: a second while the first unwinds must not cut that short
+            came.append(signum)
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def check_outputs(job: Job, problems) -> None:
@@ -601,8 +643,9 @@ def _barrier(name: str) -> None:
     distributed.global_state.client.wait_at_barrier(name, FINISH_WAIT_SECONDS * 1000)
 
 
-def _summary(problems, done: dict, seconds: float, interrupted: bool, job: Job) -> int:
-    """Counts by outcome of `problems`' results, a line of it, and the job's exit code."""
+def _summary(problems, done: dict, seconds: float, interrupted: int, job: Job) -> int:
+    """Counts by outcome of `problems`' results, a line of it, and the job's exit code
+    (`interrupted`'s, if not 0: the run was stopped)."""
     counts = {name: 0 for name in OUTCOMES.values()}
     for p in problems:
         if p.id in done:
@@ -612,7 +655,7 @@ def _summary(problems, done: dict, seconds: float, interrupted: bool, job: Job) 
     parts = [f"{n} {name}" for name, n in counts.items()] + ([f"{missing} not done"] if missing else [])
     print(f"fit-many{who}: {len(problems)} problems: {', '.join(parts)}; {seconds:.1f} s; results in {job.out}")
     if interrupted:
-        return EXIT_INTERRUPTED
+        return interrupted
     if counts["bad input"]:
         return EXIT_BAD_LINES
     if counts["not converged"]:

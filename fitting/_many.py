@@ -27,17 +27,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import jaxphong as jp
 from jaxphong._jit import filter_jit
 from jaxphong._kept import kept_call
 
-from ._fit import (NOISE_FLOOR, FitError, FitResult, Problem, _init_parts, _named, _Parts, _problem,
-                   _step_parts, _warnings, check_noise, identifiability, make_solver)
+from ._fit import (NOISE_FLOOR, FitError, FitResult, Problem, _init_parts, _initial, _named, _natural, _Parts,
+                   _problem, _result, _run, _step_parts, _warnings, check_noise, check_starts, identifiability,
+                   make_solver)
 from ._params import MAX_SHININESS, ParameterError, resolve, to_unconstrained
 
-BATCH_AXIS = "batch"
 # Compaction moves the running rows of a batch of at least this many into one of half
 # the size or less. Each new batch size compiles its step once (seconds on a CPU) and a
 # step's cost stops shrinking with the rows at a few of them, so small batches keep
@@ -56,56 +55,78 @@ def _one_init(solver, static, arrays, u):
     return _init_parts(solver, problem, u)
 
 
-def _one_step(solver, static, arrays, u, state, active):
+def _one_step(solver, static, arrays, u, state):
     problem = eqx.combine(arrays, static)
-    new_u, done, result, succeeded, loss, kept, *new_state = _step_parts(solver, problem, u, tuple(state))
-    # A problem that has stopped keeps its u and state: its later rows are ignored, and a
-    # frozen row cannot drift into non-finite values that a solver's inner loops (which
-    # run, batched, until every row is done) would then chase.
-    new_u = jnp.where(active, new_u, u)
-    new_state = [jnp.where(active, n, o) for n, o in zip(new_state, state)]
-    return (new_u, done, result, succeeded, loss, kept, *new_state)
+    return _step_parts(solver, problem, u, tuple(state))
 
 
 def _one_initial(static, arrays):
     return eqx.combine(arrays, static).initial()
 
 
-def _batched(fun, mesh, shared, n_batched):
-    """`fun` vmapped over the leading axis of its last `n_batched` arguments (and of the
-    problem's arrays, the first of them, unless `shared`). With a mesh, the inputs come
-    split over its devices along that axis (`_put`) and the compiler partitions the
-    program the same way: rows never interact, so each device runs its own."""
-    del mesh
-    axes = (None if shared else 0,) + (0,) * (n_batched - 1)
-    return jax.vmap(fun, in_axes=axes)
+def _init_program(solver, static, shared, arrays, u):
+    body = jax.vmap(lambda a, u: _one_init(solver, static, a, u), in_axes=(None if shared else 0, 0))
+    return tuple(body(arrays, u))
 
 
-def _init_program(solver, static, mesh, shared, arrays, u):
-    return tuple(_batched(lambda a, u: _one_init(solver, static, a, u), mesh, shared, 2)(arrays, u))
+def _step_program(solver, static, shared, arrays, u, state, active):
+    step = jax.vmap(lambda a, u, s: _one_step(solver, static, a, u, s), in_axes=(None if shared else 0, 0, 0))
+    new_u, done, result, succeeded, loss, kept, *new_state = step(arrays, u, tuple(state))
+
+    # A problem that has stopped keeps its u and state: its later rows are ignored, and a
+    # frozen row cannot drift into non-finite values. The selection reads and writes the
+    # whole state (~0.8 MB a row at 128x128), a fifth of a step's cost on a CPU, so it
+    # runs only once some row has stopped.
+    def frozen():
+        keep = lambda n, o: jnp.where(active.reshape(active.shape + (1,) * (n.ndim - 1)), n, o)
+        return (keep(new_u, u), *[keep(n, o) for n, o in zip(new_state, state)])
+
+    new_u, *new_state = jax.lax.cond(jnp.all(active), lambda: (new_u, *new_state), frozen)
+    return (new_u, done, result, succeeded, loss, kept, *new_state)
 
 
-def _step_program(solver, static, mesh, shared, arrays, u, state, active):
-    return tuple(_batched(lambda a, u, s, act: _one_step(solver, static, a, u, s, act), mesh, shared, 4)(
-        arrays, u, state, active))
+def _initial_program(static, arrays):
+    return (jax.vmap(lambda a: _one_initial(static, a))(arrays),)
 
 
-def _initial_program(static, mesh, shared, arrays):
-    return (_batched(lambda a: _one_initial(static, a), mesh, shared, 1)(arrays),)
+_PER_DEVICE = {}
 
 
-_SHARDED = {}
-
-
-def _call(name, mesh, program, *args):
-    """`program(*args)` compiled: without a mesh kept on disk (`jaxphong._kept`: a new
-    process skips tracing); with one a plain compiled call (a kept program is exported
-    for one device)."""
-    if mesh is None:
+def _call(name, n_devices, program, *args):
+    """`program(*args)` compiled: on one device kept on disk (`jaxphong._kept`: a new
+    process skips tracing); split over several a plain compiled call (placed where its
+    inputs are: one compilation per device)."""
+    if n_devices == 1:
         return kept_call(name, program, *args)
-    if name not in _SHARDED:
-        _SHARDED[name] = filter_jit(program)
-    return _SHARDED[name](*args)
+    if name not in _PER_DEVICE:
+        _PER_DEVICE[name] = filter_jit(program)
+    return _PER_DEVICE[name](*args)
+
+
+def _split(tree, devices: list, shared: bool = False) -> list:
+    """A batch's arrays as one part per device: its rows cut into len(devices) equal runs
+    (or, `shared`, the whole tree on each), each placed on its device; on one device the
+    whole batch on the default device.
+
+    Rows never interact, so each device steps its own part with the same program, the
+    devices exchange nothing, and dispatch being asynchronous they run at once. (A
+    single program split by the compiler, jit over a NamedSharding or `jax.shard_map`,
+    was tried: on forced CPU devices its step never finished once the solves took the
+    blocked QR.)
+    """
+    if len(devices) == 1:
+        return [jax.device_put(tree)]
+    if shared:
+        return [jax.device_put(tree, d) for d in devices]
+    host = jax.device_get(tree)
+    rows = len(jax.tree.leaves(host)[0]) // len(devices)
+    return [jax.device_put(jax.tree.map(lambda x: x[k * rows:(k + 1) * rows], host), d)
+            for k, d in enumerate(devices)]
+
+
+def _gather(parts: list):
+    """The parts of `_split` (or outputs per device) as one host tree, rows in order."""
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *jax.device_get(parts))
 
 
 # ----------------------------------------------------------------------------- batches
@@ -134,21 +155,6 @@ def _batch_size(n: int, n_devices: int) -> int:
     return -(-rows // n_devices) * n_devices
 
 
-def _mesh(devices) -> Mesh | None:
-    """A 1-D mesh over `devices` (None: no sharding, for one device)."""
-    devices = list(devices)
-    return Mesh(np.array(devices), (BATCH_AXIS,)) if len(devices) > 1 else None
-
-
-def _put(tree, mesh, sharded=True):
-    """Place a batch's arrays: split along the batch axis over the mesh (or replicated,
-    `sharded` False), or on the default device without a mesh."""
-    if mesh is None:
-        return jax.device_put(tree)
-    spec = PartitionSpec(BATCH_AXIS) if sharded else PartitionSpec()
-    return jax.device_put(tree, NamedSharding(mesh, spec))
-
-
 def _stack(problems: Sequence[Problem], rows: Sequence[int]):
     """(the batch's arrays: each leaf (len(rows), ...) with row k from problems[rows[k]],
     the static part they share)."""
@@ -156,11 +162,6 @@ def _stack(problems: Sequence[Problem], rows: Sequence[int]):
     static = parts[0][1]
     arrays = jax.tree.map(lambda *xs: np.stack([np.asarray(xs[r]) for r in rows]), *[a for a, _ in parts])
     return arrays, static
-
-
-def _take(tree, index: np.ndarray, mesh):
-    """Rows `index` of every leaf, placed as a batch."""
-    return _put(jax.tree.map(lambda x: x[index], jax.device_get(tree)), mesh)
 
 
 # ----------------------------------------------------------------------------- progress
@@ -262,10 +263,22 @@ def _setup_failure(case: _Case, free, options: dict) -> FitResult:
                      setup_seconds=case.setup_seconds, free=_free_names(free, case.scenes[0]), **options)
 
 
+BATCH_MODES = ("auto", "vmap", "loop")
+
+
+def _batch_mode(batch: str, devices: list) -> str:
+    """"vmap" or "loop" for `batch` (see `fit_many`); FitError for another name."""
+    if batch not in BATCH_MODES:
+        raise FitError(f"batch: expected one of {list(BATCH_MODES)}, got {batch!r}")
+    if batch == "auto":
+        return "loop" if all(d.platform == "cpu" for d in devices) else "vmap"
+    return batch
+
+
 def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "lm", max_steps: int = 100,
              rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02, noise: float | None = None,
              simplify: bool = True, buckets: bool = True, progress: bool | None = None,
-             devices=None, compact: bool = True) -> list[FitResult]:
+             devices=None, compact: bool = True, batch: str = "auto") -> list[FitResult]:
     """Fit B independent problems together; what `fit` reports for each, in order.
 
     Args:
@@ -279,19 +292,28 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         solver, max_steps, rtol, atol, learning_rate, noise, simplify, buckets: as `fit`.
         progress: a line on stderr with problems done / total and an ETA; default on
             when stderr is a terminal.
-        devices: the devices to shard each batch over (default `jax.local_devices()`;
-            one device runs unsharded).
-        compact: move the problems still running into a batch of half the size (or
-            less) once they fit in it, from batches of COMPACT_MIN_ROWS rows or more (each
-            batch size compiles its own step once); False keeps the first batch to the
-            end, stopped problems frozen in it.
+        devices: with batch "vmap", the devices to split each batch over (default
+            `jax.local_devices()`; one device runs unsplit).
+        compact: with batch "vmap", move the problems still running into a batch of
+            half the size (or less) once they fit in it, from batches of
+            COMPACT_MIN_ROWS rows or more (each batch size compiles its own step once);
+            False keeps the first batch to the end, stopped problems frozen in it.
+        batch: how the problems run (see `BATCH_MODES`). "vmap": each shape bucket's
+            problems as one batch, every solver step one call for all of them (vmapped,
+            split over `devices`). "loop": one problem after another through `fit`'s own
+            single-problem programs on the default device (each result exactly `fit`'s).
+            "auto" (default): "loop" on a CPU, where a vmapped step was measured to cost
+            each row about 1.5-2x an unbatched step (the solver's branches, run as
+            selects under vmap, do both sides' work), so a batch only adds work; "vmap"
+            on other platforms, where one problem leaves most of an accelerator idle and
+            a batch fills it (an expectation, not measured here).
 
     Returns:
         One `FitResult` per problem, in order, each as `fit` gives for that problem alone
-        (values, status, message, steps, stderr, unidentified, warnings, to float
-        rounding: batched arithmetic may round differently). Timings are shares:
-        `seconds`, `compile_seconds` and `trace_seconds` are the problem's share of its
-        batch's (the batch's time over its problems). A problem whose setup fails (an
+        (values, status, message, steps, stderr, unidentified, warnings; with "vmap" to
+        float rounding: batched arithmetic may round differently). With "vmap" timings
+        are shares: `seconds`, `compile_seconds` and `trace_seconds` are the problem's
+        share of its batch's (the batch's time over its problems). A problem whose setup fails (an
         empty mask, a target of the wrong size, a scene without a named parameter) does
         not stop the rest: its result has status "failed" and the reason in `message`
         ("setup failed: ..."), no values, and `ok` False. Arguments shared by all
@@ -318,6 +340,7 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         raise FitError(f"max_steps: must be at least 1, got {max_steps}")
     cases = _cases(list(scenes), list(targets), masks, weights)
     devices = list(jax.local_devices() if devices is None else devices)
+    batch = _batch_mode(batch, devices)
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
     bar = _Progress(len(cases), progress)
     bar.update(0, " (preparing)", force=True)
@@ -333,9 +356,10 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     bar.update(done, force=True)
     try:
         for members in groups.values():
-            batch = [cases[i] for i in members]
-            _solve_cases(opt, batch, noise, max_steps, options, devices, compact,
-                         lambda n, before=done: bar.update(before + n))
+            group = [cases[i] for i in members]
+            solve = _solve_cases if batch == "vmap" else _loop_cases
+            solve(opt, group, noise, max_steps, options, devices, compact,
+                  lambda n, before=done: bar.update(before + n))
             done += len(members)
             bar.update(done, force=True)
     except KeyboardInterrupt:
@@ -430,41 +454,46 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     of the exception's args, the outcomes).
     """
     parts = _Parts()
-    mesh = _mesh(devices)
     n_dev = len(devices)
     n = len(u0) if shared else len(problems)
     rows = _batch_size(n, n_dev)
-    # Padding rows repeat row 0 and never run: their values are never read.
+    # Padding rows repeat row 0 and never count: their values are never read.
     owner = np.concatenate([np.arange(n), np.zeros(rows - n, int)])
     if shared:
         arrays, static = eqx.partition(problems[0], eqx.is_array)
-        arrays = _put(arrays, mesh, sharded=False)
     else:
         arrays, static = _stack(problems, owner)
-        arrays = _put(arrays, mesh)
+    arrays = _split(arrays, devices, shared)
     if u0 is None:
-        u0 = np.asarray(_call("fit-many-initial", mesh, _initial_program, static, mesh, False, arrays)[0])[:n]
-    u = _put(np.asarray(u0)[owner], mesh)
-    loss0, *state = _call("fit-many-init", mesh, _init_program, opt, static, mesh, shared, arrays, u)
+        u0 = _gather([_call("fit-many-initial", n_dev, _initial_program, static, a)[0] for a in arrays])[:n]
+    u = _split(np.asarray(u0)[owner], devices)
+    outs = [_call("fit-many-init", n_dev, _init_program, opt, static, shared, a, x) for a, x in zip(arrays, u)]
+    loss0 = _gather([o[0] for o in outs])
+    state = [tuple(o[1:]) for o in outs]
     n_res = [max(p.n_pixels * 3, 1) for p in problems]
-    host = _Rows(np.asarray(loss0)[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps)
+    host = _Rows(loss0[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps)
     active = np.zeros(rows, bool)
     active[:n] = True
+    real = active.copy()
     interrupted = None
     try:
         while active.any():
-            new_u, done, result, succeeded, loss, kept, *state = _call(
-                "fit-many-step", mesh, _step_program, opt, static, mesh, shared, arrays, u, tuple(state), active)
-            u = new_u
-            h = jax.device_get((new_u, done, result, succeeded, loss, kept))
+            # Padding rows (copies of row 0, never read) step along with row 0, so that
+            # the program freezes rows only once a real one has stopped.
+            stepping = _split(active | (~real & active[0]), devices)
+            # One call per device, each dispatched before any result is read.
+            outs = [_call("fit-many-step", n_dev, _step_program, opt, static, shared, a, x, st, act)
+                    for a, x, st, act in zip(arrays, u, state, stepping)]
+            u, state = [o[0] for o in outs], [tuple(o[6:]) for o in outs]
+            h = _gather([o[:6] for o in outs])
             for r in np.flatnonzero(active):
                 if host.advance(owner[r], *(x[r] for x in h)):
                     active[r] = False
             if on_stop is not None:
                 on_stop(n - int(active.sum()))
             if compact and rows >= COMPACT_MIN_ROWS and active.any() and _batch_size(int(active.sum()), n_dev) <= rows // 2:
-                arrays, u, state, owner, active = _compacted(arrays, u, state, owner, active, mesh, n_dev, shared)
-                rows = len(owner)
+                arrays, u, state, owner, active = _compacted(arrays, u, state, owner, active, devices, shared)
+                rows, real = len(owner), active.copy()
     except KeyboardInterrupt as e:
         interrupted = e
         for r in np.flatnonzero(active):
@@ -481,16 +510,16 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     return out
 
 
-def _compacted(arrays, u, state, owner, active, mesh, n_dev, shared):
+def _compacted(arrays, u, state, owner, active, devices, shared):
     """The running rows alone, in a batch of the smaller size they fit (padded with
-    stopped copies of the first)."""
+    stopped copies of the first), split over the devices again."""
     keep = np.flatnonzero(active)
-    rows = _batch_size(len(keep), n_dev)
+    rows = _batch_size(len(keep), len(devices))
     index = np.concatenate([keep, np.full(rows - len(keep), keep[0])])
+    take = lambda parts: _split(jax.tree.map(lambda x: x[index], _gather(parts)), devices)
     if not shared:
-        arrays = _take(arrays, index, mesh)
-    u = _take(u, index, mesh)
-    state = _take(list(state), index, mesh)
+        arrays = take(arrays)
+    u, state = take(u), [tuple(s) for s in take([list(s) for s in state])]
     new_active = np.zeros(rows, bool)
     new_active[:len(keep)] = True
     return arrays, u, state, owner[index], new_active
@@ -544,6 +573,22 @@ def _solve_cases(opt, batch: list[_Case], noise, max_steps, options, devices, co
     if interrupted is not None:
         raise KeyboardInterrupt()
 
+
+
+def _loop_cases(opt, group: list[_Case], noise, max_steps, options, devices, compact, on_stop) -> None:
+    """Solve one bucket's problems one after another as `fit` does (its programs, its
+    report) and set each case's result; on a KeyboardInterrupt the problem in flight
+    keeps its best values so far (status "interrupted") and the interrupt goes on."""
+    del devices, compact
+    for k, case in enumerate(group):
+        parts = _Parts()
+        u0 = _initial(case.problem)
+        run = _run(opt, case.problem, u0, max_steps, parts)
+        case.result = _result(opt, case.problem, case.fitted_scenes, run, parts,
+                              case.setup_seconds + parts.lap(), **options)
+        on_stop(k + 1)
+        if run.interrupted:
+            raise KeyboardInterrupt()
 
 
 # ----------------------------------------------------------------------------- multi-start
@@ -603,26 +648,6 @@ def spread_starts(problem: Problem, starts: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([first[None], np.concatenate(rows, axis=1)]).astype(dtype)
 
 
-@dataclasses.dataclass
-class MultiStartResult(FitResult):
-    """A `FitResult` of the best of several starts, with what the other starts found.
-
-    starts: how many starts ran.
-    starts_agreeing: how many reached the best one's values (each component within
-        AGREE relative, see `fit_multistart`), the best included.
-    start_rmse: each start's final RMSE (NaN where it diverged or failed), in start order
-        (start 0 is the scenes' own guess).
-    start_status: each start's status.
-    best_start: which start is the result.
-    """
-
-    starts: int = 1
-    starts_agreeing: int | None = None
-    start_rmse: list = dataclasses.field(default_factory=list)
-    start_status: list = dataclasses.field(default_factory=list)
-    best_start: int = 0
-
-
 def _agrees(a: list, b: list, rtol: float) -> bool:
     return all(np.all(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))
                       <= rtol * np.maximum(np.abs(np.asarray(y, np.float64)), 0.05)) for x, y in zip(a, b))
@@ -631,58 +656,76 @@ def _agrees(a: list, b: list, rtol: float) -> bool:
 def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, masks=None, weights=None,
                    solver: str = "lm", max_steps: int = 100, rtol: float = 1e-4, atol: float = 1e-6,
                    learning_rate: float = 0.02, noise: float | None = None, simplify: bool = True,
-                   buckets: bool = True, devices=None, compact: bool = True, agree: float = AGREE
-                   ) -> MultiStartResult:
-    """Fit one problem from `starts` spread initial guesses, run as one batch; the best.
+                   buckets: bool = True, devices=None, compact: bool = True, batch: str = "auto",
+                   agree: float = AGREE) -> FitResult:
+    """Fit one problem from `starts` spread initial guesses; the best (`fit(..., starts=K)`).
 
     Args:
         scenes, targets, free, masks, weights: one problem, as `fit` takes it.
         starts: how many starts (>= 1): the scenes' own guess and starts - 1 points of a
             Latin hypercube (seeded by `seed`) over each free value's plausible range
             (see `spread_starts`), in the solver's unconstrained parameterisation.
-        agree: relative tolerance under which two starts count as one minimum.
+        agree: relative tolerance under which two starts count as one minimum: every
+            component within agree * max(|best's|, 0.05) of the best start's.
+        batch: the starts as one batch ("vmap") or one after another ("loop"); "auto"
+            as `fit_many`.
         The rest as `fit` (and `fit_many` for devices, compact).
 
     Returns:
-        `MultiStartResult`: the start of lowest final loss among those that neither
+        A `FitResult`: the start of lowest final loss among those that neither
         diverged nor failed (if all did, start 0), reported as `fit` reports a fit
-        (identifiability and warnings at its values), with how many starts reached it.
-        When starts > 1 and only the best start itself reached its values, a warning
-        says so (and `ok` is False): the minimum's basin is small, and a lower one may
-        lie where no start went. `steps` is the best start's; `seconds`,
-        `compile_seconds`, `trace_seconds` are the whole batch's.
+        (identifiability and warnings at its values), with `starts`, `starts_agreeing`,
+        `best_start`, `start_rmse` and `start_status` set. When starts > 1 and only the
+        best start itself reached its values, a warning says so (and `ok` is False):
+        the minimum's basin is small, and a lower one may lie where no start went.
+        `steps` is the best start's; `seconds`, `compile_seconds`, `trace_seconds`
+        are the whole call's. A KeyboardInterrupt ends it with the starts run so far
+        (the rest "interrupted").
 
     Raises:
         FitError: on inputs `fit` refuses (the problem's setup), or starts < 1.
     """
     noise = check_noise(noise)
-    if int(starts) != starts or starts < 1:
-        raise FitError(f"starts: expected a whole number >= 1, got {starts!r}")
-    starts = int(starts)
+    starts = check_starts(starts)
     opt = make_solver(solver, rtol, atol, learning_rate)
     (case,) = _cases([scenes], [targets], None if masks is None else [masks],
                      None if weights is None else [weights])
+    devices = list(jax.local_devices() if devices is None else devices)
+    batch = _batch_mode(batch, devices)
     parts = _Parts()
     problem, fitted_scenes = _problem(case.scenes, case.targets, free, case.masks, case.weights, simplify, buckets)
     u0 = spread_starts(problem, starts, seed)
     setup_seconds = parts.lap()
-    devices = list(jax.local_devices() if devices is None else devices)
-    outcomes = _solve(opt, [problem], u0, shared=True, max_steps=max_steps, devices=devices, compact=compact)
-    usable = [i for i, o in enumerate(outcomes) if o.status not in ("diverged", "failed")
-              and np.isfinite(o.best_loss)]
-    best = min(usable, key=lambda i: outcomes[i].best_loss) if usable else 0
-    agreeing = sum(_agrees(outcomes[i].values, outcomes[best].values, agree) for i in usable) if usable else 0
-    total = dataclasses.replace(outcomes[best], seconds=sum(o.seconds for o in outcomes),
-                                compile_seconds=sum(o.compile_seconds for o in outcomes),
-                                trace_seconds=sum(o.trace_seconds for o in outcomes))
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
-    result = _report(problem, fitted_scenes, total, noise, setup_seconds + parts.lap(), options)
     n_res = max(problem.n_pixels * 3, 1)
-    result = MultiStartResult(**{f.name: getattr(result, f.name) for f in dataclasses.fields(FitResult)},
-                              starts=starts, starts_agreeing=agreeing, best_start=best,
-                              start_rmse=[float(np.sqrt(o.best_loss / n_res)) if i in usable else math.nan
-                                          for i, o in enumerate(outcomes)],
-                              start_status=[o.status for o in outcomes])
+    if batch == "loop":
+        runs = []
+        for row in u0:
+            runs.append(_run(opt, problem, jnp.asarray(row), max_steps, parts))
+            if runs[-1].interrupted:
+                break
+        found = [(r.status, r.best_loss, _natural(problem, r.best_u)) for r in runs]
+        found += [("interrupted", math.nan, None)] * (starts - len(runs))
+    else:
+        outcomes = _solve(opt, [problem], u0, shared=True, max_steps=max_steps, devices=devices, compact=compact)
+        found = [(o.status, o.best_loss, o.values) for o in outcomes]
+    usable = [i for i, (status, loss, values) in enumerate(found)
+              if status not in ("diverged", "failed") and np.isfinite(loss) and values is not None]
+    best = min(usable, key=lambda i: found[i][1]) if usable else 0
+    agreeing = sum(_agrees(found[i][2], found[best][2], agree) for i in usable) if usable else 0
+    if batch == "loop":
+        solve_seconds = sum(r.seconds for r in runs)
+        result = _result(opt, problem, fitted_scenes, runs[best], parts, setup_seconds, **options)
+    else:
+        total = dataclasses.replace(outcomes[best], seconds=sum(o.seconds for o in outcomes),
+                                    compile_seconds=sum(o.compile_seconds for o in outcomes),
+                                    trace_seconds=sum(o.trace_seconds for o in outcomes))
+        result = _report(problem, fitted_scenes, total, noise, setup_seconds + parts.lap(), options)
+        solve_seconds = total.seconds
+    result = dataclasses.replace(
+        result, seconds=solve_seconds, starts=starts, starts_agreeing=agreeing, best_start=best,
+        start_rmse=[float(np.sqrt(found[i][1] / n_res)) if i in usable else math.nan for i in range(starts)],
+        start_status=[status for status, _, _ in found])
     if starts > 1:
         result.message += f" (start {best} of {starts}, its values reached by {agreeing})"
         if agreeing <= 1 and usable:

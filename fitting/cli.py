@@ -49,6 +49,9 @@ def add_commands(sub, formatter=None) -> None:
     f.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
     f.add_argument("--noise", type=float, default=None,
                    help="the targets' noise standard deviation, linear units (default: half an 8-bit step)")
+    f.add_argument("--starts", type=int, default=1,
+                   help="fit from this many starting points (the scenes' guess and spread ones) and keep the best; "
+                        "RESULT.json records how many reached it")
     f.add_argument("--out", required=True, help="RESULT.json")
     f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
     f.set_defaults(func=cmd_fit)
@@ -74,8 +77,9 @@ def _add_fit_many(sub, formatter) -> None:
                            f"(nothing written); {EXIT_NOT_CONVERGED} some fit did not converge; {EXIT_FLAGGED} "
                            "some converged but flagged, the rest ok; 5 some manifest lines were bad input "
                            f"(reported, skipped; this before 3 and 4); {EXIT_INTERRUPTED} interrupted (results so "
-                           "far kept). Several processes (--coordinator, or JAX's environment): each fits its share "
-                           "into --out.process-I; process 0 merges them and its status is the whole manifest's."))
+                           "far kept); 143 stopped by SIGTERM (the same). Several processes (--coordinator, or "
+                           "JAX's environment): each fits its share into --out.process-I; process 0 merges them "
+                           "and its status is the whole manifest's."))
     m.add_argument("manifest", help="MANIFEST.jsonl: one problem a line")
     m.add_argument("--out", required=True, help="RESULTS.jsonl: one result a line, appended")
     m.add_argument("--free", help="free parameters of every line without its own \"free\" (as for fit)")
@@ -204,6 +208,8 @@ def cmd_fit(args) -> int:
         raise CliError(f"--noise: must be a positive finite number, got {args.noise}")
     if args.max_steps < 1:
         raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+    if args.starts < 1:
+        raise CliError(f"--starts: must be at least 1, got {args.starts}")
     masks = args.mask or []
     if masks and len(masks) not in (1, len(args.target)):
         raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
@@ -228,12 +234,15 @@ def cmd_fit(args) -> int:
             print(f"  step {step:4d}  loss {loss:.6e}  step size {step_size:.3e}", file=sys.stderr)
 
     try:
+        # Several starts run without a per-step callback (they are not one sequence of steps).
         result = fit(scenes, targets, args.free, solver=args.solver, max_steps=args.max_steps,
-                     masks=mask_images or None, noise=args.noise, callback=progress)
+                     masks=mask_images or None, noise=args.noise, callback=progress if args.starts == 1 else None,
+                     starts=args.starts)
     except FitError as e:
         raise CliError(str(e)) from None
     record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
                          mask_paths=masks, srgb=args.srgb, free_given=args.free)
+    record["starts"], record["starts_agreeing"] = result.starts, result.starts_agreeing
     atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0])

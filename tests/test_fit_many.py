@@ -46,7 +46,7 @@ def problems():
 @pytest.fixture(scope="module")
 def six():
     guesses, targets = problems()
-    return guesses, targets, fitting.fit_many(guesses, targets, FREE)
+    return guesses, targets, fitting.fit_many(guesses, targets, FREE, batch="vmap")
 
 
 def assert_same(a, b, tol=1e-5):
@@ -71,7 +71,20 @@ def test_fit_many_equals_a_loop_of_fit(six):
     assert many[4].scenes[0].mesh.faces.shape == guesses[4].mesh.faces.shape
 
 
-def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch):
+def test_loop_is_fit_itself(six):
+    guesses, targets, many = six
+    # One problem after another through fit's own programs: what fit gives, exactly.
+    looped = fitting.fit_many(guesses[:2], targets[:2], FREE, batch="loop")
+    for a, b in zip(looped, many):
+        assert_same(a, b)
+    alone = fitting.fit(guesses[0], targets[0], FREE)
+    assert looped[0].params == alone.params and looped[0].stderr == alone.stderr
+    with pytest.raises(fitting.FitError, match="batch"):
+        fitting.fit_many(guesses[:1], targets[:1], FREE, batch="pmap")
+
+
+@pytest.mark.parametrize("batch", ["vmap", "loop"])
+def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch, batch):
     guesses, targets, _ = six
     # Compact even this small batch: the far guess ends alone in a batch of one row.
     monkeypatch.setattr(fitting._many, "COMPACT_MIN_ROWS", 2)
@@ -79,7 +92,7 @@ def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch):
     far = guessed(guesses[1], kd=(0.05, 0.05, 0.05), ks=(0.9, 0.9, 0.9), shininess=120.0)
     scenes_, targets_ = guesses[:4] + [far], targets[:4] + [targets[1]]
     masks = [None, empty, None, None, None]
-    results = fitting.fit_many(scenes_, targets_, FREE, masks=masks, max_steps=8)
+    results = fitting.fit_many(scenes_, targets_, FREE, masks=masks, max_steps=8, batch=batch)
     failed = results[1]
     assert failed.status == "failed" and not failed.ok and failed.steps == 0
     assert "no pixel to fit" in failed.message and failed.message.startswith("setup failed")
@@ -112,18 +125,18 @@ def test_progress_line(six, capsys):
 
 
 def _sharded_main():
-    """Run in a process with 4 forced CPU devices: four fits sharded over them, and on one
-    device; their results as JSON."""
+    """Run in a process with 4 forced CPU devices: four fits split over them, and on one
+    device; their results as JSON. At 64x64 the solves take the blocked QR (`TallQR`)."""
     import jax
     assert len(jax.devices()) == 4, jax.devices()
-    base = jp.load_scene(jp.example_path("spot.json")).replace(shading="gouraud", width=32, height=32)
+    base = jp.load_scene(jp.example_path("spot.json")).replace(shading="gouraud", width=64, height=64)
     truths = [guessed(base, kd, ks, float(sh)) for _, kd, ks, sh in CASES[:4]]
     targets = [np.asarray(jp.jit(jp.render)(t)) for t in truths]
     guesses = [guessed(base)] * 4
     out = {}
     for name, devices in (("sharded", None), ("one", jax.devices()[:1])):
         out[name] = [{"status": r.status, "steps": r.steps, "params": r.params, "ok": r.ok}
-                     for r in fitting.fit_many(guesses, targets, FREE, devices=devices)]
+                     for r in fitting.fit_many(guesses, targets, "kd", devices=devices, batch="vmap")]
     print(json.dumps(out))
 
 
@@ -150,8 +163,8 @@ def test_multistart_recovers_what_one_far_start_misses(far_guess):
     # Gauss-Newton from every value 10x too large fails (the stability matrix's row).
     single = fitting.fit(problem.guess, problem.targets, problem.free, solver="gauss-newton", max_steps=30)
     assert not single.ok and problem.error(single) > 0.5
-    multi = fitting.fit_multistart(problem.guess, problem.targets, problem.free, starts=4, solver="gauss-newton",
-                                   max_steps=30, compact=False)
+    multi = fitting.fit(problem.guess, problem.targets, problem.free, starts=4, solver="gauss-newton",
+                        max_steps=30)
     assert isinstance(multi, fitting.FitResult) and multi.ok, (multi.message, multi.warnings)
     assert problem.error(multi) < suite.ACCURATE
     assert multi.starts == 4 and multi.best_start != 0
@@ -159,9 +172,15 @@ def test_multistart_recovers_what_one_far_start_misses(far_guess):
     assert 2 <= multi.starts_agreeing <= 3 and "of 4" in multi.message
     # With a tolerance no other start meets, the best is reached by one start: a warning.
     alone = fitting.fit_multistart(problem.guess, problem.targets, problem.free, starts=4, solver="gauss-newton",
-                                   max_steps=30, compact=False, agree=0.0)
+                                   max_steps=30, compact=False, agree=0.0, batch="vmap")
     assert alone.starts_agreeing == 1 and not alone.ok
     assert any("1 of 4 starts" in w for w in alone.warnings)
+    # The starts as one batch find what they find one after another.
+    assert (alone.best_start, alone.start_status) == (multi.best_start, multi.start_status)
+    np.testing.assert_allclose(alone.start_rmse, multi.start_rmse, rtol=1e-3)
+    assert fitting.fit(problem.guess, problem.targets, problem.free).starts_agreeing is None
+    with pytest.raises(fitting.FitError, match="starts"):
+        fitting.fit(problem.guess, problem.targets, problem.free, starts=0)
 
 
 def test_spread_starts_cover_each_range(far_guess):

@@ -209,8 +209,15 @@ def free_port():
 
 def test_two_processes_as_two_hosts_equal_one(data, reference, tmp_path):
     """JAX's multi-process runtime, two CPU processes on this machine as two hosts: each
-    fits its share into a file of its own, process 0 merges them after a barrier."""
+    fits its share into a file of its own, process 0 merges them after a barrier.
+
+    Four of the six problems (one with a mask), one chunk of two a process: each process
+    compiles its programs afresh whatever the cache holds (a multi-process run's cache keys
+    are not a single process's, process 1's not process 0's, and only process 0 writes),
+    so the time here is two imports and one compilation, not more problems."""
     d, lines, manifest = data
+    manifest = write_manifest(tmp_path / "four.jsonl", [{**line, **{k: str(d / line[k]) for k in ("scene", "target", "mask")
+                                                                    if k in line}} for line in lines[:4]])
     out = tmp_path / "results.jsonl"
     address = f"127.0.0.1:{free_port()}"
     procs = [subprocess.Popen(command("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2",
@@ -219,11 +226,11 @@ def test_two_processes_as_two_hosts_equal_one(data, reference, tmp_path):
     outputs = [p.communicate(timeout=300) for p in procs]
     for p, (stdout, stderr) in zip(procs, outputs):
         assert p.returncode == 0, (stdout, stderr)
-    assert "(process 1 of 2): 3 problems: 3 ok" in outputs[1][0], outputs[1]
-    assert "merged the results of 2 processes" in outputs[0][0] and "6 problems: 6 ok" in outputs[0][0], outputs[0]
+    assert "(process 1 of 2): 2 problems: 2 ok" in outputs[1][0], outputs[1]
+    assert "merged the results of 2 processes" in outputs[0][0] and "4 problems: 4 ok" in outputs[0][0], outputs[0]
     got = results(out)
-    assert [r["line"] for r in got] == [1, 2, 3, 4, 5, 6] and os.listdir(tmp_path) == ["results.jsonl"]
-    assert_same(got, reference)
+    assert [r["line"] for r in got] == [1, 2, 3, 4] and sorted(os.listdir(tmp_path)) == ["four.jsonl", "results.jsonl"]
+    assert_same(got, {f"m{i}": reference[f"m{i}"] for i in range(4)})
 
 
 def test_batches_go_to_fit_many_and_ctrl_c_keeps_what_is_written(data, reference, tmp_path, monkeypatch):
@@ -250,4 +257,32 @@ def test_batches_go_to_fit_many_and_ctrl_c_keeps_what_is_written(data, reference
     assert [r["id"] for r in results(out)] == ["m0", "m1"]
     code, stdout, stderr = run("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2")
     assert code == 0 and calls[2][:2] == (2, True), (stdout, stderr)
+    assert_same(results(out), reference)
+
+
+def test_sigterm_keeps_what_is_written(data, reference, tmp_path, monkeypatch):
+    """SIGTERM in the second chunk is handled as Ctrl-C: exit 143, the first chunk kept, the
+    handler there was before put back; the re-run fits the rest."""
+    import types
+
+    import fitting
+    d, lines, manifest = data
+    calls = []
+
+    def fit_many(scenes, targets, free, masks=None, **options):
+        calls.append(len(scenes))
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # handled at once, in this (the main) thread
+            raise AssertionError("SIGTERM did not stop the run")
+        return [fitting.fit(s, t, free, masks=None if masks is None else masks[i], **options)
+                for i, (s, t) in enumerate(zip(scenes, targets))]
+
+    monkeypatch.setitem(sys.modules, "fitting._many", types.SimpleNamespace(fit_many=fit_many))
+    before = signal.getsignal(signal.SIGTERM)
+    out = tmp_path / "results.jsonl"
+    code, stdout, stderr = run("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2")
+    assert code == 143 and "stopped (SIGTERM)" in stderr and "4 not done" in stdout, (stdout, stderr)
+    assert signal.getsignal(signal.SIGTERM) is before and [r["id"] for r in results(out)] == ["m0", "m1"]
+    code, stdout, stderr = run("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2")
+    assert code == 0 and "resuming: 2 of 6" in stdout, (stdout, stderr)
     assert_same(results(out), reference)
