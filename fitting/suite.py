@@ -86,7 +86,7 @@ class Problem:
         """RMSE of the fitted render against the target over covered pixels (all targets)."""
         sq, n = 0.0, 0
         for scene, target in zip(result.scenes, self.targets):
-            img = np.asarray(jp.jit(jp.render)(scene.replace(terms=jp.Terms())))
+            img = np.asarray(jp.render(scene.replace(terms=jp.Terms())))
             cov = (np.asarray(target)[..., 3] > 0) & (img[..., 3] > 0)
             d = (img[..., :3] - np.asarray(target)[..., :3])[cov]
             sq += float(np.sum(d ** 2))
@@ -161,7 +161,7 @@ def make(name: str, size: int = 128, dtype=None) -> Problem:
     mesh, shading, kind, free, views = SPECS[name]
     base = _scene(mesh, size, shading, _light(mesh, kind), dtype=dtype)
     truth = [base] if views == 1 else [base, _moved(base, 2.2)]
-    targets = [np.asarray(jp.jit(jp.render)(s)) for s in truth]
+    targets = [np.asarray(jp.render(s)) for s in truth]
     return Problem(name, free, truth, [guessed(s, free) for s in truth], targets)
 
 
@@ -261,7 +261,7 @@ def stress(name: str, size: int = 96, seed: int = 0) -> tuple[Problem, dict]:
                                                    jnp.asarray(smooth.normals, m.vertices.dtype)))
     if name == "attenuation-one-image":
         free = free + ",attenuation"
-    target = np.asarray(jp.jit(jp.render)(true_scene))
+    target = np.asarray(jp.render(true_scene))
     rng = np.random.default_rng(seed)
     if name.startswith("noise-"):
         sigma = float(name.split("-")[1])

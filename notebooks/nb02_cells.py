@@ -10,7 +10,7 @@ SPEED_VS_ACCURACY = [
     ("md", """# Speed against accuracy (reduced sweep)
 
 How fast, and how accurately, does each solver of `fitting.fit` recover a material? This
-notebook fits problems with a known truth (`fitting.suite`: targets rendered by jaxphong
+notebook fits a problem with a known truth (`fitting.suite`: targets rendered by jaxphong
 from known parameters, the fit started from a guess far from them) with three solvers at
 two resolutions, and draws the parameter error against the solve time, log-log, one point
 per fit, with the Pareto front: the runs no other run beats in both time and error.
@@ -40,16 +40,16 @@ jp.enable_cache()  # keep compiled programs on disk: running the notebook again 
 print("jax", jax.__version__, jax.default_backend(), "| jaxphong", getattr(jp, "__version__", ""))"""),
     ("md", """## The sweep
 
-Two problems of the suite: *spot* with gouraud shading under a point light with
-attenuation, and the *teapot* with flat shading under a spot light; both free k_d, k_s and
-the shininess. Three solvers (LM, the library's default; Dogleg; BFGS), 64x64 and
+One problem of the suite: *spot* with gouraud shading under a point light with
+attenuation, k_d, k_s and the shininess free (the full sweep has six, the *teapot* under
+a spot light among them). Three solvers (LM, the library's default; Dogleg; BFGS), 64x64 and
 128x128, float32, the default tolerances (rtol 1e-4, atol 1e-6).
 
 `suite.run` returns one record per fit. What is timed: `solve_s` is the solver loop
 alone, after compilation; `compile_s` is compiling the solver's step (a few seconds, paid
 once per problem shape and solver, and apart). The parameter error is the largest
 relative error over the free components, |estimate - truth| / max(|truth|, 0.05)."""),
-    ("code", """PROBLEMS = ("spot-gouraud-point", "teapot-flat-spot")
+    ("code", """PROBLEMS = ("spot-gouraud-point",)
 SOLVERS = ("lm", "dogleg", "bfgs")
 SIZES = (64, 128)
 
@@ -101,7 +101,7 @@ for solver in SOLVERS:
           f"{np.median([r['param_error'] for r in rs]):13.1e} {sum(r['ok'] for r in rs):2d}/{len(rs)}")"""),
     ("md", """## What must hold
 
-The default solver recovers every parameter to 1e-3 on every problem at both
+The default solver recovers every parameter to 1e-3 at both
 resolutions and says so; no fit claims success (`ok`) with a wrong answer; and the front
 is not empty, starts at the fastest run and only improves in error."""),
     ("code", """lm = [r for r in rows if r["solver"] == "lm"]

@@ -42,7 +42,7 @@ def test_a_padded_mesh_renders_the_same_image_and_gradient():
 def test_padding_a_fit_changes_no_value():
     # Gouraud: both paddings, of the pixels and of the vertices they use.
     truth = make("spot", "point", "gouraud", size=(64, 48))
-    target = np.asarray(jp.jit(jp.render)(truth))
+    target = np.asarray(jp.render(truth))
     # Noise, so that the standard errors are set by it, not by float rounding.
     noisy = target.copy()
     noisy[..., :3] = np.clip(target[..., :3] + np.random.default_rng(1).normal(0, 0.01, target[..., :3].shape), 0, 1)
@@ -78,7 +78,7 @@ def test_five_meshes_in_one_bucket_compile_the_fit_once():
     # of triangles, vertices and covered pixels fall in one bucket each.
     scenes = [_sphere_scene(c, r) for c, r in [((27, 29), 0.75), ((25, 33), 0.76), ((29, 31), 0.77),
                                                 ((27, 35), 0.78), ((25, 39), 0.79)]]
-    render = jp.jit(jp.render)
+    render = jp.render  # eager: bucketed, one compiled visibility and shading for all five
     targets = [np.asarray(render(s)) for s in scenes]
     sizes = {(jp.bucket_size(s.mesh.faces.shape[0]), jp.bucket_size(s.mesh.vertices.shape[0]),
               jp.bucket_size(int((t[..., 3] > 0).sum()))) for s, t in zip(scenes, targets)}

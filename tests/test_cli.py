@@ -1,5 +1,8 @@
-"""The command line, end to end, in a subprocess as a user runs it."""
+"""The command line, end to end: in a subprocess as a user runs it, and in this process
+(the same `main`) where a new process would only add JAX's start-up."""
 
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -10,16 +13,37 @@ import numpy as np
 import pytest
 
 import jaxphong as jp
+from fitting.cli import main
+
+
+def run_process(*args):
+    """The command as a user runs it: a new process."""
+    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
+                          text=True, timeout=300)
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+    """The command run in this process (`fitting.cli.main`, in `cwd`): a new process would
+    pay JAX's import and loading the compiled programs again. The same exit code, stdout
+    and stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as e:  # argparse's usage errors
+                code = e.code
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def test_render_builtin_example_to_png(tmp_path):
     out = tmp_path / "spot.png"
-    r = run("render", "--out", str(out))
+    r = run_process("render", "--out", str(out))
     assert r.returncode == 0, r.stderr
     image = iio.imread(out)
     assert image.shape == (256, 256, 4) and image.dtype == np.uint8

@@ -1,5 +1,7 @@
 """`jaxphong fit` and `jaxphong demo` end to end, as a user runs them."""
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -8,13 +10,27 @@ import numpy as np
 import pytest
 
 import jaxphong as jp
+from fitting.cli import main
 
 SPOT = jp.example_path("meshes/spot.obj")
 
 
-def run(*args, cwd=None, timeout=300):
+def run_process(*args, timeout=300):
+    """The command as a user runs it: a new process."""
     return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=timeout)
+                          text=True, timeout=timeout)
+
+
+def run(*args):
+    """The command run in this process (`fitting.cli.main`): a new process would pay JAX's
+    import and loading the compiled programs again. The same exit code, stdout and stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as e:  # argparse's usage errors
+            code = e.code
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def write_scene(path, **material):
@@ -39,7 +55,7 @@ def files(tmp_path_factory):
 
 def test_fit_png_writes_result_and_mtl(files):
     d, truth, guess = files
-    r = run("fit", "--scene", guess, "--target", str(d / "target.png"), "--free", "kd,ks,shininess",
+    r = run_process("fit", "--scene", guess, "--target", str(d / "target.png"), "--free", "kd,ks,shininess",
             "--out", str(d / "result.json"), "--mtl", str(d / "out.mtl"))
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("ok: converged;") and "material.shininess" in r.stdout, r.stdout
@@ -104,7 +120,7 @@ def test_fit_missing_target_wrong_size_and_empty_mask(files):
 
 
 def test_demo_runs_and_recovers(tmp_path):
-    r = run("demo", "--out", str(tmp_path / "demo"), timeout=600)
+    r = run_process("demo", "--out", str(tmp_path / "demo"), timeout=600)
     assert r.returncode == 0, r.stderr
     assert "converged" in r.stdout and "lights[0].quadratic_attenuation" in r.stdout
     result = json.loads((tmp_path / "demo" / "result.json").read_text())
@@ -175,9 +191,9 @@ def test_outputs_never_replace_inputs(files, tmp_path):
 
 
 def test_command_without_arguments_shows_help_and_version():
-    r = run()
+    r = run_process()
     assert r.returncode == 0 and "usage: jaxphong" in r.stdout and "render" in r.stdout and "fit" in r.stdout
-    r = run("--version")
+    r = run_process("--version")
     assert r.returncode == 0 and r.stdout.startswith("jaxphong ") and "jax " in r.stdout
-    r = run("fit", "--help")
+    r = run_process("fit", "--help")
     assert "(default: lm)" in r.stdout and "exit status: 0 a result to trust" in " ".join(r.stdout.split())

@@ -40,7 +40,7 @@ def guessed(scene, kd=(0.3, 0.6, 0.5), ks=(0.2, 0.2, 0.2), shininess=12.0):
 def problems():
     """(guess scenes, targets) of CASES."""
     truths = [truth(*c) for c in CASES]
-    return [guessed(t) for t in truths], [np.asarray(jp.jit(jp.render)(t)) for t in truths]
+    return [guessed(t) for t in truths], [np.asarray(jp.render(t)) for t in truths]
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +131,7 @@ def _sharded_main():
     assert len(jax.devices()) == 4, jax.devices()
     base = jp.load_scene(jp.example_path("spot.json")).replace(shading="gouraud", width=64, height=64)
     truths = [guessed(base, kd, ks, float(sh)) for _, kd, ks, sh in CASES[:4]]
-    targets = [np.asarray(jp.jit(jp.render)(t)) for t in truths]
+    targets = [np.asarray(jp.render(t)) for t in truths]
     guesses = [guessed(base)] * 4
     out = {}
     for name, devices in (("sharded", None), ("one", jax.devices()[:1])):
