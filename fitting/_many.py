@@ -669,7 +669,8 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
             component within agree * max(|best's|, 0.05) of the best start's.
         batch: the starts as one batch ("vmap") or one after another ("loop"); "auto"
             as `fit_many`.
-        The rest as `fit` (and `fit_many` for devices, compact).
+        solver, max_steps, rtol, atol, learning_rate, noise, simplify, buckets: as `fit`.
+        devices, compact: as `fit_many`.
 
     Returns:
         A `FitResult`: the start of lowest final loss among those that neither
