@@ -97,10 +97,10 @@ def _add_fit_many(sub, formatter) -> None:
     m.set_defaults(func=cmd_fit_many)
 
 
-def cmd_fit_many(args) -> int:
+def _check_solver_options(args) -> None:
+    """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError)."""
     from jaxphong._errors import CliError
 
-    from . import _job
     from ._fit import SOLVERS
 
     if args.solver not in SOLVERS:
@@ -109,6 +109,14 @@ def cmd_fit_many(args) -> int:
         raise CliError(f"--noise: must be a positive finite number, got {args.noise}")
     if args.max_steps < 1:
         raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+
+
+def cmd_fit_many(args) -> int:
+    from jaxphong._errors import CliError
+
+    from . import _job
+
+    _check_solver_options(args)
     if args.chunk < 1:
         raise CliError(f"--chunk: must be at least 1, got {args.chunk}")
     process, processes = _distributed(args)
@@ -194,7 +202,6 @@ def cmd_fit(args) -> int:
     from jaxphong.cli import check_not_an_input, check_out_dir, mesh_files, same_file
 
     from . import FitError, fit
-    from ._fit import SOLVERS
     from jaxphong._io import atomic_write_text
 
     from ._io import write_mtl
@@ -202,12 +209,7 @@ def cmd_fit(args) -> int:
     if len(args.scene) != len(args.target):
         raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
                        "(give one --scene per --target)")
-    if args.solver not in SOLVERS:
-        raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
-    if args.noise is not None and not (math.isfinite(args.noise) and args.noise > 0):
-        raise CliError(f"--noise: must be a positive finite number, got {args.noise}")
-    if args.max_steps < 1:
-        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+    _check_solver_options(args)
     if args.starts < 1:
         raise CliError(f"--starts: must be at least 1, got {args.starts}")
     masks = args.mask or []

@@ -638,13 +638,7 @@ def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geom
     if mesh is None:
         full = mesh_path if os.path.isabs(mesh_path) else os.path.join(base_dir, mesh_path)
         try:
-            if "material" in top:
-                mesh = load_obj(full)
-            else:
-                groups = load_obj_groups(full)
-                mesh = groups.mesh
-                if not groups.names:
-                    groups = None
+            mesh, groups = _obj_mesh(full, one_material="material" in top)
         except MeshError as e:
             r.fail("mesh.path", str(e))
     elif mesh.face_material is not None:
@@ -735,12 +729,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
             r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
         groups = None
         try:
-            if "material" in spec:
-                mesh = load_obj(full)
-            else:
-                groups = load_obj_groups(full)
-                mesh = groups.mesh
-                groups = groups if groups.names else None
+            mesh, groups = _obj_mesh(full, one_material="material" in spec)
         except MeshError as e:
             r.fail(f"{key}.path", str(e))
         if groups is None:
@@ -769,6 +758,16 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
     return _Geometry(np.concatenate(vertices), np.concatenate(faces), np.concatenate(normals),
                      np.concatenate(face_material), tuple(stack.names), stack.fronts, stack.backs,
                      tuple(stack.illum), tuple(objects))
+
+
+def _obj_mesh(path: str, one_material: bool):
+    """(the OBJ's mesh, its `ObjGroups` or None): one material for all faces when the scene
+    gives it (the file's usemtl groups are not read), else the file's groups (None when it
+    has none). Raises MeshError."""
+    if one_material:
+        return load_obj(path), None
+    groups = load_obj_groups(path)
+    return groups.mesh, groups if groups.names else None
 
 
 def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materials",

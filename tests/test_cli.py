@@ -16,10 +16,10 @@ import jaxphong as jp
 from fitting.cli import main
 
 
-def run_process(*args):
+def run_process(*args, timeout=300):
     """The command as a user runs it: a new process."""
     return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=timeout)
 
 
 def run(*args, cwd=None):

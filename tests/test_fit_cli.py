@@ -1,36 +1,14 @@
 """`jaxphong fit` and `jaxphong demo` end to end, as a user runs them."""
 
-import contextlib
-import io
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import jaxphong as jp
-from fitting.cli import main
+from test_cli import run, run_process  # in this process, and in a new one
 
 SPOT = jp.example_path("meshes/spot.obj")
-
-
-def run_process(*args, timeout=300):
-    """The command as a user runs it: a new process."""
-    return subprocess.run([sys.executable, "-m", "fitting.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def run(*args):
-    """The command run in this process (`fitting.cli.main`): a new process would pay JAX's
-    import and loading the compiled programs again. The same exit code, stdout and stderr."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(list(args))
-        except SystemExit as e:  # argparse's usage errors
-            code = e.code
-    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def write_scene(path, **material):
