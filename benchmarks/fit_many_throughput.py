@@ -1,8 +1,8 @@
 """Throughput of `fitting.fit_many` against a loop of `fitting.fit`: fits per second
 against batch size and (forced CPU) device count.
 
-    python -m benchmarks.fit_many_throughput [--size 128] [--batches 1,4,8,16,32]
-        [--devices 1,2,4] [--repeats 3] [--out DIR]
+    python -m benchmarks.fit_many_throughput [--size 128] [--batches 1,2,4,8,16,32]
+        [--vmap-batches 1,2,4,8] [--devices 1,2,4] [--repeats 3] [--out DIR]
 
 Problems: kd, ks and shininess of the spot example (spot.json, gouraud shading) at
 SIZE x SIZE, each target rendered from its own material (seeded: kd in [0.2, 0.8], ks
@@ -16,11 +16,13 @@ problem's values against the loop's (the largest absolute difference over every 
 and whether status, steps, unidentified and ok agree). fit_many runs both ways:
 batch="vmap" (each step one call for the whole batch) and batch="loop" (one problem
 after another through fit's own programs); its default "auto" is the faster on the
-backend.
+backend. batch="vmap" runs only at the sizes of --vmap-batches: each batch size compiles
+its own step (and the compacted sizes below it), and on a 2-core CPU the batch-32 programs
+take longer to compile than the rest of the run.
 
 Devices: each count of `--devices` runs in its own process with
 XLA_FLAGS=--xla_force_host_platform_device_count=N (the flag must precede importing
-JAX) and times fit_many on the largest batch there. Forced CPU devices share the
+JAX) and times fit_many (batch="vmap") on the largest of --vmap-batches there. Forced CPU devices share the
 machine's cores: this checks that sharding costs little and changes nothing, not
 that devices add speed (on a machine of N accelerators each gets its rows).
 
@@ -124,7 +126,8 @@ def chart(rows: list[dict], device_rows: list[dict], path: str) -> bool:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
     b = [r["batch"] for r in rows]
-    ax.plot(b, [r["many_fits_per_s"] for r in rows], "o-", label="fit_many batch='vmap', 1 device")
+    v = [r for r in rows if r["many_fits_per_s"] is not None]
+    ax.plot([r["batch"] for r in v], [r["many_fits_per_s"] for r in v], "o-", label="fit_many batch='vmap', 1 device")
     ax.plot(b, [r["many_loop_fits_per_s"] for r in rows], "x-", label="fit_many batch='loop'")
     ax.plot(b, [r["loop_fits_per_s"] for r in rows], "s--", label="loop of fit")
     for d in device_rows:
@@ -142,13 +145,15 @@ def chart(rows: list[dict], device_rows: list[dict], path: str) -> bool:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=128)
-    ap.add_argument("--batches", default="1,4,8,16,32")
+    ap.add_argument("--batches", default="1,2,4,8,16,32")
+    ap.add_argument("--vmap-batches", default="1,2,4,8", help="the batch sizes batch='vmap' runs at")
     ap.add_argument("--devices", default="1,2,4")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None, help="folder for the CSV and the chart")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
+    vmap_batches = [int(b) for b in args.vmap_batches.split(",")]
     if args.worker:
         print(json.dumps(worker(args.size, batches[-1], args.repeats)))
         return 0
@@ -158,41 +163,48 @@ def main(argv=None) -> int:
     log(machine_line(machine()))
     n = max(batches)
     guess, targets, _ = problems(n, args.size)
-    rows = []
+    rows, vmapped = [], None
     for b in batches:
         scenes = [guess] * b
-        many_first, many_t, many = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="vmap"),
-                                         args.repeats)
-        loop_mode_first, loop_mode_t, _ = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="loop"),
-                                          args.repeats)
+        many_first, many_t, many = None, None, None
+        if b in vmap_batches:
+            many_first, many_t, many = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="vmap"),
+                                             args.repeats)
+            vmapped = many
+        loop_mode_first, loop_mode_t, looped = timed(
+            lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="loop"), args.repeats)
         loop_first, loop_t, loop = timed(lambda: [fitting.fit(guess, t, FREE) for t in targets[:b]], args.repeats)
-        m, fz, lp = (statistics.median(t) for t in (many_t, loop_mode_t, loop_t))
+        m = statistics.median(many_t) if many_t else None
+        fz, lp = statistics.median(loop_mode_t), statistics.median(loop_t)
         rows.append({"batch": b, "many_s": m, "many_loop_s": fz, "loop_s": lp, "many_first_s": many_first,
-                     "many_fits_per_s": b / m, "many_loop_fits_per_s": b / fz, "loop_fits_per_s": b / lp,
-                     "speedup": lp / m, "steps_mean": statistics.mean(r.steps for r in loop),
-                     **compare(many, loop)})
-        log(f"  batch {b}: fit_many vmap {m:.3f} s, fit_many loop {fz:.3f} s, loop of fit {lp:.3f} s, x{lp / m:.2f}")
+                     "many_fits_per_s": b / m if m else None, "many_loop_fits_per_s": b / fz,
+                     "loop_fits_per_s": b / lp, "speedup": lp / m if m else None,
+                     "loop_speedup": lp / fz, "steps_mean": statistics.mean(r.steps for r in loop),
+                     **compare(many if many else looped, loop)})
+        log(f"  batch {b}: fit_many vmap {fmt(m, '.3f')} s, fit_many loop {fz:.3f} s, loop of fit {lp:.3f} s")
     log(f"\nfit_many against a loop of fit: spot example {args.size}x{args.size} gouraud, {FREE}, "
         f"warm, median of {args.repeats}")
     log(table([[r["batch"], fmt(r["many_fits_per_s"], ".2f"), fmt(r["many_loop_fits_per_s"], ".2f"),
-                fmt(r["loop_fits_per_s"], ".2f"), fmt(r["speedup"], ".2f"), fmt(r["steps_mean"], ".1f"),
+                fmt(r["loop_fits_per_s"], ".2f"), fmt(r["speedup"], ".2f"), fmt(r["loop_speedup"], ".2f"),
+                fmt(r["steps_mean"], ".1f"),
                 f"{r['max_value_diff']:.1e}", f"{r['agree']}/{r['n']}", fmt(r["many_first_s"], ".1f")] for r in rows],
-              ["batch", "vmap fits/s", "fit_many loop fits/s", "loop of fit fits/s", "vmap speedup", "steps", "max |diff|",
+              ["batch", "vmap fits/s", "fit_many loop fits/s", "loop of fit fits/s", "vmap speedup",
+               "fit_many loop speedup", "steps", "max |diff|",
                "same status/steps", "first call s"]))
     device_rows = []
     for d in [int(x) for x in args.devices.split(",")]:
-        rec = in_process(d, args.size, n, args.repeats)
-        worst = max(abs(a - b) for pa, pb in zip(rec["params"], [r.params for r in many]) for k in pb
+        rec = in_process(d, args.size, max(vmap_batches), args.repeats)
+        worst = max(abs(a - b) for pa, pb in zip(rec["params"], [r.params for r in vmapped]) for k in pb
                     for a, b in zip(pa[k], pb[k]))
         rec["max_value_diff_vs_1"] = worst
         device_rows.append(rec)
-    log(f"\nfit_many of {n} problems, forced CPU devices (each in its own process; the devices share "
+    log(f"\nfit_many (vmap) of {max(vmap_batches)} problems, forced CPU devices (each in its own process; the devices share "
         f"{os.cpu_count()} cores)")
     log(table([[r["devices"], fmt(r["fits_per_s"], ".2f"), fmt(r["median_s"], ".3f"), fmt(r["first_s"], ".1f"),
                 f"{r['max_value_diff_vs_1']:.1e}"] for r in device_rows],
               ["devices", "fits/s", "median s", "first call s", "max |diff| vs this process"]))
     best = next((r for r in rows if r["batch"] == 32), None)
-    if best is not None:
+    if best is not None and best["speedup"] is not None:
         ok = best["speedup"] >= 5 and best["max_value_diff"] <= 1e-5
         log(f"\nbar: 32 problems, >= 5x the loop's throughput, every value within 1e-5: "
             f"x{best['speedup']:.2f}, max |diff| {best['max_value_diff']:.1e}: {'met' if ok else 'missed'}")

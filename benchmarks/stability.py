@@ -8,6 +8,8 @@ outcome: ok / flagged but accurate / flagged / silent failure). Then reruns the 
 reformulation fixed with the old formulation, for the before/after chart
 stability_fixes.png.
 
+Columns: every solver from the case's one guess, then `fitting.suite.MULTISTART`: a
+solver from 4 spread starts (`fit(..., starts=4)`), the guess among them.
 Cases: `fitting.suite.STRESS`. Outcome: `fitting.suite.outcome` (accurate = largest
 relative parameter error below 2%).
 """
@@ -54,7 +56,7 @@ def before_after(size, solvers):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="lm and dogleg on a few cases")
+    p.add_argument("--quick", action="store_true", help="lm, dogleg and gauss-newton x4 starts on a few cases")
     p.add_argument("--out", default="results")
     p.add_argument("--size", type=int, default=96)
     args = p.parse_args(argv)
@@ -62,7 +64,8 @@ def main(argv=None):
     solvers = ("lm", "dogleg") if args.quick else fitting.SOLVERS
     cases = ("baseline", "guess-x10", "noise-0.05", "phong-target-gouraud-model") if args.quick else suite.STRESS_NAMES
     start = time.perf_counter()
-    rows = suite.stability_matrix(solvers, cases, args.size, progress=show)
+    multistart = (("gauss-newton", 4),) if args.quick else suite.MULTISTART
+    rows = suite.stability_matrix(solvers, cases, args.size, progress=show, multistart=multistart)
     write_csv(os.path.join(args.out, "stability.csv"), rows)
     ax = suite.plot_stability(rows, title=f"{args.size}x{args.size}, max 200 steps: error, steps, solve time")
     ax.figure.savefig(os.path.join(args.out, "stability.png"), dpi=130, bbox_inches="tight")
@@ -74,7 +77,7 @@ def main(argv=None):
     counts = {o: sum(r["outcome"] == o for r in rows) for o in suite.OUTCOMES}
     print(f"\n{len(rows)} runs in {time.perf_counter() - start:.0f} s: "
           + ", ".join(f"{n} {o}" for o, n in counts.items()))
-    for solver in solvers:
+    for solver in dict.fromkeys(r["solver"] for r in rows):
         mine = [r for r in rows if r["solver"] == solver]
         print(f"  {solver:13s} ok {sum(r['outcome'] == 'ok' for r in mine):2d}/{len(mine)}  "
               f"silent failures: {[r['case'] for r in mine if r['outcome'] == 'silent failure']}")

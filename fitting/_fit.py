@@ -401,6 +401,9 @@ class FitResult:
         order (start 0 is the scenes' own guess); empty for one start.
     start_status: each start's status; empty for one start.
     best_start: which start the result is (0 for one start).
+    setup_error: with `fitting.fit_many`, why a problem could not be set up (its inputs:
+        an empty mask, a target of the wrong size...; status "failed", no step taken);
+        None for every result of a solve.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -432,6 +435,7 @@ class FitResult:
     start_rmse: list = dataclasses.field(default_factory=list)
     start_status: list = dataclasses.field(default_factory=list)
     best_start: int = 0
+    setup_error: str | None = None
 
     @property
     def converged(self) -> bool:
@@ -663,8 +667,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         starts: how many starting points (>= 1). Above 1, the scenes' own guess and
             starts - 1 points spread over each free value's plausible range (a Latin
             hypercube seeded by `seed`) are each fitted, and the best is returned with
-            `starts` and `starts_agreeing` set (`fitting.fit_multistart`); not with
-            free="auto", coarse_to_fine or a callback.
+            `starts` and `starts_agreeing` set (`fitting.fit_multistart`). With
+            free="auto", every model the selection tries is fitted from `starts`
+            points. Not with coarse_to_fine or a callback.
         seed: the spread starts' seed (only with starts > 1).
 
     Returns:
@@ -676,14 +681,14 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     """
     noise = check_noise(noise)
     starts = check_starts(starts)
-    if starts > 1 and ((isinstance(free, str) and free.strip() == "auto") or coarse_to_fine or callback):
-        raise FitError("starts > 1 runs the starts as one batch: not with free='auto', coarse_to_fine "
-                       "or a callback")
+    if starts > 1 and (coarse_to_fine or callback):
+        raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
     if isinstance(free, str) and free.strip() == "auto":
         from ._select import select_model
+        more = {"starts": starts, "seed": seed} if starts > 1 else {}
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
                             weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
-                            callback=callback)
+                            callback=callback, **more)
     if isinstance(scenes, jp.Scene):
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]
@@ -797,19 +802,30 @@ def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", set
         flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
         report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, run.best_loss,
                                      n_res, noise)
-    rmse = float(np.sqrt(run.best_loss / n_res))
-    warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
+    return _assemble(problem, scenes, values, report, parts, status=run.status, message=run.message,
+                     steps=run.steps, seconds=run.seconds, best_loss=run.best_loss, loss0=run.loss0,
+                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps)
+
+
+def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts: "_Parts", *, best_loss: float,
+              loss0: float, compile_before: float = 0.0, trace_before: float = 0.0, **fields) -> FitResult:
+    """The `FitResult` of a solved problem at its best `values` (scene units), with its
+    identifiability `report`: RMSEs, warnings, the fitted scenes, the named values.
+    `parts` is the call's clock (its compile and trace totals, plus `compile_before` and
+    `trace_before`, are the result's); `fields`: status, message, steps, seconds,
+    setup_seconds, solver, noise, max_steps."""
+    n_res = max(problem.n_pixels * 3, 1)
+    rmse = float(np.sqrt(best_loss / n_res))
+    warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
     report_seconds = parts.lap()
     return FitResult(
-        status=run.status, message=run.message, steps=run.steps, seconds=run.seconds,
-        compile_seconds=parts.compile, trace_seconds=parts.trace,
-        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(run.loss0 / n_res)),
+        compile_seconds=compile_before + parts.compile, trace_seconds=trace_before + parts.trace,
+        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
-        warnings=warnings, scenes=fitted, setup_seconds=setup_seconds, report_seconds=report_seconds,
-        free=[p.name for p in problem.params], solver=solver, noise=noise, max_steps=max_steps,
-    )
+        warnings=warnings, scenes=fitted, report_seconds=report_seconds,
+        free=[p.name for p in problem.params], **fields)
 
 
 COARSE_MIN_SIZE = 48

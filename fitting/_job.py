@@ -359,21 +359,10 @@ def _fit_loop(scenes, targets, free, masks=None, **options) -> list:
     return results
 
 
-# `fit_many`'s message for a problem it could not set up (its inputs: a bad input line).
-SETUP_FAILED = "setup failed: "
-
-
 def _setup_error(result) -> str | None:
     """Why `fit_many` could not set a problem up (its inputs are bad), or None for a result
-    of the solver. FitResult has no field of its own for this: a setup failure is the one
-    result `fit_many` gives status "failed" without taking a step, its message starting
-    SETUP_FAILED (`_many._setup_failure`); a solver's "failed" has steps, and another
-    message. Both are checked, so that a change of wording there makes such a problem a
-    "not converged" result line here, never a crash. A structured marker on FitResult (say
-    `setup_error`) would be the better test, once `fitting._many` gives one."""
-    if getattr(result, "status", None) == "failed" and result.steps == 0 and result.message.startswith(SETUP_FAILED):
-        return result.message[len(SETUP_FAILED):]
-    return None
+    of the solver (or anything else)."""
+    return getattr(result, "setup_error", None)
 
 
 def _solve(problems, inputs) -> list:

@@ -32,8 +32,8 @@ import jaxphong as jp
 from jaxphong._jit import filter_jit
 from jaxphong._kept import kept_call
 
-from ._fit import (NOISE_FLOOR, FitError, FitResult, Problem, _init_parts, _initial, _named, _natural, _Parts,
-                   _problem, _result, _run, _step_parts, _warnings, check_noise, check_starts, identifiability,
+from ._fit import (FitError, FitResult, Problem, _assemble, _init_parts, _initial, _natural, _Parts,
+                   _problem, _result, _run, _step_parts, check_noise, check_starts, identifiability,
                    make_solver)
 from ._params import MAX_SHININESS, ParameterError, resolve, to_unconstrained
 
@@ -257,7 +257,8 @@ def _free_names(free, scene) -> list[str]:
 
 def _setup_failure(case: _Case, free, options: dict) -> FitResult:
     """The result of a problem whose setup failed: status "failed", the reason, no values."""
-    return FitResult(status="failed", message=f"setup failed: {case.error}", steps=0, seconds=0.0,
+    return FitResult(status="failed", message=f"setup failed: {case.error}", setup_error=str(case.error),
+                     steps=0, seconds=0.0,
                      compile_seconds=0.0, rmse=math.nan, n_residuals=0, initial_rmse=math.nan, params={},
                      stderr={}, singular_values=[], unidentified=[], warnings=[], scenes=list(case.scenes),
                      setup_seconds=case.setup_seconds, free=_free_names(free, case.scenes[0]), **options)
@@ -542,20 +543,12 @@ def _report(problem: Problem, fitted_scenes: list, outcome: _Outcome, noise, set
             options: dict) -> FitResult:
     """The `FitResult` `fit` builds after its loop, for one solved problem."""
     parts = _Parts()
-    values = outcome.values
     n_res = max(problem.n_pixels * 3, 1)
-    report = identifiability(problem, values, outcome.best_loss, n_res, noise)
-    rmse = float(np.sqrt(outcome.best_loss / n_res))
-    warnings = _warnings(problem, values, rmse, max(noise or 0.0, NOISE_FLOOR))
-    fitted = [problem.scene_with(s, values) for s in fitted_scenes]
-    report_seconds = parts.lap()
-    return FitResult(
-        status=outcome.status, message=outcome.message, steps=outcome.steps, seconds=outcome.seconds,
-        compile_seconds=outcome.compile_seconds + parts.compile, trace_seconds=outcome.trace_seconds + parts.trace,
-        rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(outcome.loss0 / n_res)),
-        params=_named(problem, values), stderr=report["stderr"], singular_values=report["singular_values"],
-        unidentified=report["unidentified"], warnings=warnings, scenes=fitted, setup_seconds=setup_seconds,
-        report_seconds=report_seconds, free=[p.name for p in problem.params], **options)
+    report = identifiability(problem, outcome.values, outcome.best_loss, n_res, noise)
+    return _assemble(problem, fitted_scenes, outcome.values, report, parts, best_loss=outcome.best_loss,
+                     loss0=outcome.loss0, compile_before=outcome.compile_seconds,
+                     trace_before=outcome.trace_seconds, status=outcome.status, message=outcome.message,
+                     steps=outcome.steps, seconds=outcome.seconds, setup_seconds=setup_seconds, **options)
 
 
 def _solve_cases(opt, batch: list[_Case], noise, max_steps, options, devices, compact, on_stop) -> None:

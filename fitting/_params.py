@@ -13,6 +13,7 @@ import numpy as np
 
 import jaxphong as jp
 from jaxphong._arrays import is_traced
+from jaxphong._lights import MAX_SHININESS
 
 
 class ParameterError(ValueError):
@@ -24,7 +25,6 @@ class ParameterError(ValueError):
 # the images do not show cannot drive it to absurd values); positions and directions
 # are free.
 TRANSFORMS = ("softplus", "logit128", "identity")
-MAX_SHININESS = 128.0
 SOFTPLUS_START = 0.02
 
 _MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",

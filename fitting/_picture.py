@@ -120,7 +120,7 @@ def _plot(draw, box, curves, font, small):
         ly += h + 10
 
 
-def demo_picture(rows, curves) -> "PIL.Image.Image":
+def demo_picture(rows, curves) -> "PIL.Image.Image":  # noqa: F821 (Pillow, imported inside)
     """The demo's picture.
 
     Args:

@@ -53,7 +53,7 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         scenes, targets: as for `fitting.fit`; the scenes' values are the initial guesses
             of every term, and the fixed values of each term not selected.
         noise: the images' noise level (default NOISE_FLOOR).
-        fit_kwargs: passed on to `fitting.fit` (solver, max_steps, masks, ...).
+        fit_kwargs: passed on to `fitting.fit` (solver, max_steps, masks, starts, ...).
 
     Returns:
         The `FitResult` of the selected model, its `selection` listing every model tried:
@@ -91,11 +91,20 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         return stop.result
 
 
+def _entry(free, terms, result, bic_value, selected) -> dict:
+    """One model tried, as `result.selection` lists it (with how many starts reached the
+    best values, when each model was fitted from several)."""
+    entry = {"free": free, "terms": terms, "bic": bic_value, "rmse": result.rmse, "status": result.status,
+             "selected": selected}
+    if result.starts > 1:
+        entry["starts_agreeing"] = result.starts_agreeing
+    return entry
+
+
 def _select(run, originals, available, level):
     kept: list[str] = []
     free, best, best_bic = run(kept, originals)
-    log = [{"free": free, "terms": ["diffuse"], "bic": best_bic, "rmse": best.rmse, "status": best.status,
-            "selected": True}]
+    log = [_entry(free, ["diffuse"], best, best_bic, True)]
     while True:
         remaining = [t for t in available if t not in kept]
         trials = []
@@ -104,8 +113,7 @@ def _select(run, originals, available, level):
             start = _restore(best.scenes, originals, term)
             trials.append((term, *run(kept + [term], start)))
         for term, f, r, b in trials:
-            log.append({"free": f, "terms": ["diffuse"] + kept + [term], "bic": b, "rmse": r.rmse,
-                        "status": r.status, "selected": False})
+            log.append(_entry(f, ["diffuse"] + kept + [term], r, b, False))
         good = [t for t in trials if t[2].status == "converged" or t[2].rmse < best.rmse]
         if not good:
             break
@@ -121,8 +129,7 @@ def _select(run, originals, available, level):
         # (a specular colour standing in for ambient light); refit the chosen model from
         # the user's guesses too and keep the better of the two.
         _, again, again_bic = run(kept, originals)
-        log.append({"free": free, "terms": ["diffuse"] + kept, "bic": again_bic, "rmse": again.rmse,
-                    "status": again.status, "selected": again.rmse < best.rmse, "restart": True})
+        log.append(dict(_entry(free, ["diffuse"] + kept, again, again_bic, again.rmse < best.rmse), restart=True))
         if again.rmse < best.rmse:
             best, best_bic = again, again_bic
     log.append({"kept": ["diffuse"] + kept, "dropped": dropped,

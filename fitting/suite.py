@@ -305,16 +305,27 @@ def outcome(record: dict) -> str:
     return "flagged, accurate" if record["param_error"] < ACCURATE else "flagged"
 
 
+# The matrix's multi-start columns: (solver, starts). Gauss-Newton fails from a guess 10x
+# off alone; do spread starts (`fit(..., starts=K)`) rescue it, and do they cost LM anything?
+MULTISTART = (("lm", 4), ("gauss-newton", 4))
+
+
+def column(solver: str, starts: int = 1) -> str:
+    """The matrix column of `solver` fitted from `starts` points: "lm", "gauss-newton x4"."""
+    return solver if starts == 1 else f"{solver} x{starts}"
+
+
 def stability_matrix(solvers=fitting.SOLVERS, cases=STRESS_NAMES, size: int = 96, max_steps: int = 200,
-                     progress=None) -> list[dict]:
-    """Run every solver on every stress case; one `run` record per pair, with its
-    "case" and "outcome"."""
+                     progress=None, multistart=()) -> list[dict]:
+    """Run every solver on every stress case, then each (solver, starts) of `multistart`
+    (e.g. `MULTISTART`) with `fit(..., starts=K)`; one `run` record per pair, with its
+    "case", "outcome", "starts" and its column's name as "solver"."""
     rows = []
     for case in cases:
         problem, kw = stress(case, size)
-        for solver in solvers:
-            rec = run(problem, solver, max_steps=max_steps, **kw)
-            rec.update(case=case, outcome=outcome(rec))
+        for solver, starts in [(s, 1) for s in solvers] + list(multistart):
+            rec = run(problem, solver, max_steps=max_steps, **kw, **({"starts": starts} if starts > 1 else {}))
+            rec.update(case=case, outcome=outcome(rec), solver=column(solver, starts), starts=starts)
             rows.append(rec)
             if progress:
                 progress(rec)

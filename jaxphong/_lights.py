@@ -9,6 +9,9 @@ from jaxtyping import Array, Float
 from ._arrays import as_float, broadcast, finite, rgba as _rgba
 from ._math import normalize
 
+# OpenGL's limit for GL_SHININESS and GL_SPOT_EXPONENT (glMaterial, glLight): [0, 128].
+MAX_SHININESS = 128.0
+
 
 class Light(eqx.Module):
     """One or more OpenGL lights (glLight), stacked along a leading axis of length L.

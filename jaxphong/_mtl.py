@@ -22,10 +22,10 @@ import os
 
 import numpy as np
 
+from ._lights import MAX_SHININESS
 from ._mesh import MeshError
 from ._scene import MATERIAL_DEFAULTS
 
-MAX_SHININESS = 128.0
 GL_DEFAULTS = MATERIAL_DEFAULTS  # glMaterial's, as scene files default to
 _COLOURS = {"Ka": "ambient", "Kd": "diffuse", "Ks": "specular", "Ke": "emission"}
 _SILENT = {"Ni", "Tf", "sharpness"}  # no OpenGL fixed-function counterpart

@@ -294,7 +294,6 @@ def _triangle_table(cs, faces, width: int, height: int, near):
     (Skipping the clip with a `lax.cond` where no vertex is behind the near plane saved
     nothing measurable, bunny at 512: 50.0 vs 49.8 ms, and cost 0.6 s of compilation.)
     """
-    n_faces = faces.shape[0]
     corner = [cs[faces[:, i]] for i in range(3)]
 
     def window(v, n_poly):

@@ -21,7 +21,7 @@ from jaxtyping import Array, Float
 from ._arrays import as_float, float_dtype
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
-from ._lights import Light, LightModel, Material
+from ._lights import MAX_SHININESS, Light, LightModel, Material
 from ._mesh import Mesh, MeshError, load_obj, load_obj_groups, model_matrix, transform_mesh
 from ._raster import MAX_IMAGE_SIDE
 from ._shading import SHADINGS
@@ -384,7 +384,7 @@ class _Reader:
     def material(self, value, key: str) -> dict:
         m = {**MATERIAL_DEFAULTS, **self.table(value, key, "material")}
         out = {k: self.colour(m[k], f"{key}.{k}") for k in ("ambient", "diffuse", "specular", "emission")}
-        out["shininess"] = self.number(m["shininess"], f"{key}.shininess", 0, 128)
+        out["shininess"] = self.number(m["shininess"], f"{key}.shininess", 0, MAX_SHININESS)
         return out
 
     def sides(self, value, key: str, base: dict | None = None) -> tuple[dict, dict | None]:
@@ -466,7 +466,7 @@ class _Reader:
                 self.fail(f"{key}.position", f"the light's point xyz / w = [{', '.join(f'{c:.6g}' for c in point)}] "
                                              f"is out of range {_interval(-COORDINATE_LIMIT, COORDINATE_LIMIT)} "
                                              "(a light at infinity has w = 0)")
-        out["spot_exponent"] = self.number(l["spot_exponent"], f"{key}.spot_exponent", 0, 128)
+        out["spot_exponent"] = self.number(l["spot_exponent"], f"{key}.spot_exponent", 0, MAX_SHININESS)
         cutoff = self.number(l["spot_cutoff"], f"{key}.spot_cutoff")
         if not (0 <= cutoff <= 90 or cutoff == 180):
             self.fail(f"{key}.spot_cutoff", f"{_fmt(l['spot_cutoff'])} is not in [0, 90] and not 180")

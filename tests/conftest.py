@@ -6,6 +6,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+import compiled  # noqa: E402
 import mesa_gl  # noqa: E402
 
 # The suite keeps what it compiles in a cache directory of its own (not the user's), shared
@@ -13,13 +14,26 @@ import mesa_gl  # noqa: E402
 # which inherit JAXPHONG_CACHE_DIR): a program compiled once in the run is loaded, not
 # compiled again, wherever else it is needed. It lives in pytest's cache folder, so a
 # fresh clone starts empty and a developer's next run starts warm.
-# Most of the suite's time is XLA compiling (hundreds of programs, nearly all run once on a
-# small image). XLA's backend optimisation level 0 compiles them in about two thirds of the
-# CPU time; it changes no float semantics (no fast math either way), only the rounding of
-# some sums (renders differ by ~1e-6, far inside every tolerance here). An XLA_FLAGS set
-# by the caller is left alone: `XLA_FLAGS= python -m pytest` runs at full optimisation,
-# as users' programs do, and CI runs the OpenGL comparisons that way too (`.ci/run`).
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# Most of the suite's time is XLA compiling (a thousand programs, nearly all run once on a
+# small image), so it compiles them for compile speed: XLA's backend optimisation level 0
+# and the CPU backend's older loop emitters in place of its fusion emitters
+# (`compiled.FAST_COMPILE`; together 38% off the suite's wall time, 548 s -> 341 s; a render
+# compiles about 2x faster). Neither changes float semantics (no fast math either
+# way); they change the rounding of some sums, and the older emitters round a program
+# differently from the same arithmetic split over two programs (by ~1 ulp), so the tests
+# that assert bit-identical images across programs assert it only under XLA's defaults
+# and float32 rounding otherwise (`compiled.assert_same_pixels`). An XLA_FLAGS set by the
+# caller is left alone: `XLA_FLAGS= python -m pytest` compiles as users' programs are,
+# and CI runs the OpenGL comparisons and the exact-equality tests that way too (`.ci/run`).
+# A jaxlib that no longer knows a flag aborts on it at start-up, so the flags are tried
+# once in a child process first (about 1.5 s; pytest-xdist's workers inherit the result).
+if "XLA_FLAGS" not in os.environ:
+    import subprocess
+
+    _flags = compiled.FAST_COMPILE_FLAGS
+    _probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
+                            env=dict(os.environ, XLA_FLAGS=_flags, JAX_PLATFORMS="cpu"), capture_output=True)
+    os.environ["XLA_FLAGS"] = _flags if _probe.returncode == 0 else "--xla_backend_optimization_level=0"
 os.environ.setdefault("JAXPHONG_CACHE_DIR", os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), ".pytest_cache", "jaxphong-compilation"))
 import jaxphong  # noqa: E402

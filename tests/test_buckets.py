@@ -4,6 +4,7 @@ import jax
 import numpy as np
 import trimesh
 
+import compiled
 import fitting
 import jaxphong as jp
 
@@ -29,7 +30,7 @@ def test_a_padded_mesh_renders_the_same_image_and_gradient():
     assert padded.mesh.faces.shape[0] == jp.bucket_size(scene.mesh.faces.shape[0]) > scene.mesh.faces.shape[0]
     assert padded.mesh.vertices.shape[0] == jp.bucket_size(scene.mesh.vertices.shape[0])
     render = jp.jit(jp.render)
-    np.testing.assert_array_equal(np.asarray(render(padded)), np.asarray(render(scene)))
+    compiled.assert_same_pixels(render(padded), render(scene))  # exactly, as users' programs compile
 
     def loss(material, s):
         return jax.numpy.sum(jp.render(s.replace(material=material)) ** 2)

@@ -96,6 +96,7 @@ def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch, batch):
     failed = results[1]
     assert failed.status == "failed" and not failed.ok and failed.steps == 0
     assert "no pixel to fit" in failed.message and failed.message.startswith("setup failed")
+    assert "no pixel to fit" in failed.setup_error and all(results[i].setup_error is None for i in (0, 2, 3, 4))
     assert failed.params == {} and failed.free == ["material.diffuse", "material.specular", "material.shininess"]
     for i in (0, 2, 3, 4):
         assert_same(results[i], fitting.fit(scenes_[i], targets_[i], FREE, max_steps=8))

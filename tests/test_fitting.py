@@ -221,6 +221,21 @@ def test_auto_frees_specular_for_a_shiny_target_and_not_for_a_matte_one():
     np.testing.assert_allclose(r.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-3)
 
 
+def test_auto_fits_every_model_it_tries_from_several_starts():
+    truth = scenes.make("spot", "directional", "gouraud", size=(64, 48))
+    m = truth.material
+    guess = truth.replace(material=eqx.tree_at(lambda m: (m.diffuse, m.specular), m,
+                                               (m.diffuse.at[:3].set(0.3), m.specular.at[:3].set(0.0))))
+    r = fitting.fit(guess, np.asarray(jp.render(truth)), "auto", starts=3, seed=1)
+    assert "specular" in r.selection[-1]["kept"] and r.starts == 3 and r.ok, (r.message, r.warnings)
+    assert 1 <= r.starts_agreeing <= 3 and len(r.start_status) == 3
+    tried = [e for e in r.selection if "free" in e]
+    assert len(tried) >= 3 and all(1 <= e["starts_agreeing"] <= 3 for e in tried)
+    np.testing.assert_allclose(r.params["material.specular"], np.asarray(truth.material.specular[:3]), rtol=1e-3)
+    with pytest.raises(fitting.FitError, match="coarse_to_fine"):
+        fitting.fit(guess, np.asarray(jp.render(truth)), "auto", starts=3, coarse_to_fine=True)
+
+
 def test_coarse_to_fine_reaches_the_same_answer():
     truth = scenes.make("spot", "point", "phong", size=(128, 96))
     target = np.asarray(jp.render(truth))

@@ -178,10 +178,13 @@ def test_cached_fragments_gradient_equals_full_render():
         fragments, scene.mesh, scene.camera, set_params(scene, p).lights, set_params(scene, p).material,
         set_params(scene, p).light_model, shading=scene.shading, specular_model=scene.specular_model,
         background=scene.background))))(get_params(scene))
-    # `render` sums over its packed covered pixels, in another order: float32 rounding
-    # (3.7e-5 relative seen).
+    # `render` sums over its packed covered pixels, in another order: float32 rounding,
+    # which scales with the sum of the terms' magnitudes, not with a component that
+    # cancels (3.7e-5 relative seen; 3.8e-5 on a component of 0.18 beside 3.05 with the
+    # suite's fast-compile emitters): within 2e-5 of each parameter's largest component.
     for k in PARAMS:
-        np.testing.assert_allclose(np.asarray(full[k]), np.asarray(cached[k]), rtol=1e-4, atol=1e-5)
+        a, b = np.asarray(full[k]), np.asarray(cached[k])
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=2e-5 * float(np.abs(b).max()))
 
 
 # ----------------------------------------------------------------------------- kinks
@@ -225,7 +228,6 @@ def test_kink_pow_at_zero_base_and_zero_exponent(shininess):
     m = jp.Material(ambient=(0, 0, 0, 1), diffuse=(0, 0, 0, 1), specular=(1, 1, 1, 1), shininess=shininess)
     light = jp.Light(position=(0.0, 0.0, 1.0, 0.0))
     f = jax.jit(lambda s, n: lit([0, 0, 0], n, eqx.tree_at(lambda m: m.shininess, m, s), light)[0])
-    n = jnp.array([0.0, 1.0, 0.0])  # n.L = 0 too
     val = f(jnp.asarray(shininess), jnp.array([0.0, 0.0, 1.0]))
     assert np.isfinite(float(val))
     gs = jax.grad(f, argnums=(0, 1))(jnp.asarray(shininess), jnp.array([0.6, 0.0, 0.8]))

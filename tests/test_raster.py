@@ -116,7 +116,7 @@ def _ray_cast(vertices, faces, camera, width, height):
         q = np.cross(tvec, e1)
         v = (q @ d.T) * inv if q.ndim == 1 else np.sum(q * d, -1) * inv
         t = (q @ e2) * inv
-        z = -t  # d has z = -1, so the eye-space depth is t
+        # d has z = -1, so t is the eye-space depth.
         good = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= float(camera.near)) & (t <= float(camera.far)) & (t < best)
         best = np.where(good, t, best)
         hit = np.where(good, i, hit)

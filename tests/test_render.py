@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import compiled
 import jaxphong as jp
 import scenes
 
@@ -20,12 +21,13 @@ def test_jit_and_eager_agree(scene):
     assert jp.pad_scene(scene).mesh.faces.shape[0] > scene.mesh.faces.shape[0]  # eager pads it
     eager = np.asarray(jp.render(scene))
     # Eagerly, `render` runs as two programs compiled with `jp.jit`'s options: the same
-    # image as the one program of `jp.jit(render)`, exactly. (Plain `jax.jit` compiles
+    # image as the one program of `jp.jit(render)`, exactly (`compiled`: to float32
+    # rounding when the suite compiles for compile speed). (Plain `jax.jit` compiles
     # with other XLA options: see test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit.)
     jitted = np.asarray(jp.jit(jp.render)(scene))
     np.testing.assert_array_equal(np.asarray(jp.rasterize_scene(scene).triangle),
                                   np.asarray(jax.jit(jp.rasterize_scene)(scene).triangle))
-    np.testing.assert_array_equal(eager, jitted)
+    compiled.assert_same_pixels(eager, jitted)
     assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
 
 
