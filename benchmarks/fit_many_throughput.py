@@ -131,10 +131,11 @@ def chart(rows: list[dict], device_rows: list[dict], path: str) -> bool:
     ax.plot(b, [r["many_loop_fits_per_s"] for r in rows], "x-", label="fit_many batch='loop'")
     ax.plot(b, [r["loop_fits_per_s"] for r in rows], "s--", label="loop of fit")
     for d in device_rows:
-        ax.plot([d["batch"]], [d["fits_per_s"]], "^", label=f"fit_many, {d['devices']} forced CPU devices")
+        ax.plot([d["batch"]], [d["fits_per_s"]], "^", label=f"fit_many batch='vmap', {d['devices']} forced CPU devices")
     ax.set_xscale("log", base=2)
     ax.set_xlabel("problems in the call (batch size)")
     ax.set_ylabel("fits per second (warm)")
+    ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
