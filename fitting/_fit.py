@@ -272,9 +272,14 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
         (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
          at.material_index))
     if scene.shading == "gouraud":
-        # Light only the vertices the fitted pixels use, numbered afresh.
-        used, corners = np.unique(corners, return_inverse=True)
-        corners = corners.reshape(n, 1, 3).astype(np.int32)
+        # Light only the vertices the fitted pixels use, numbered afresh in their order
+        # (np.unique's result, by marking instead of sorting: linear in the pixels).
+        seen = np.zeros(points.shape[0], bool)
+        seen[corners.reshape(-1)] = True
+        used = np.flatnonzero(seen)
+        number = np.zeros(points.shape[0], np.int32)
+        number[used] = np.arange(used.size, dtype=np.int32)
+        corners = number[corners.reshape(-1)].reshape(n, 1, 3)
         keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
         points, normals = points[keep], normals[keep]
         index = None if index is None else index[keep]
