@@ -17,7 +17,6 @@ returns the best.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import sys
 import time
@@ -95,8 +94,8 @@ _PER_DEVICE = {}
 
 def _call(name, n_devices, program, *args):
     """`program(*args)` compiled: on one device kept on disk (`jaxphong._kept`: a new
-    process skips tracing); over several a plain compiled call, partitioned by the
-    sharding of its inputs (`_split`)."""
+    process skips tracing); split over several a plain compiled call (placed where its
+    inputs are: one compilation per device)."""
     if n_devices == 1:
         return kept_call(name, program, *args)
     if name not in _PER_DEVICE:
@@ -104,33 +103,33 @@ def _call(name, n_devices, program, *args):
     return _PER_DEVICE[name](*args)
 
 
-@functools.cache
-def _mesh(devices: tuple) -> jax.sharding.Mesh:
-    """A 1-D mesh over `devices`, its axis "problems" partitioned by the compiler."""
-    try:
-        return jax.sharding.Mesh(np.asarray(devices), ("problems",), axis_types=(jax.sharding.AxisType.Auto,))
-    except (AttributeError, TypeError):  # a JAX without axis types: meshes are automatic
-        return jax.sharding.Mesh(np.asarray(devices), ("problems",))
-
-
 def _split(tree, devices: list, shared: bool = False) -> list:
-    """A batch's arrays placed for the step: on one device, on it; over several, sharded
-    over a 1-D mesh of them by rows (`NamedSharding(mesh, P("problems"))`; with `shared`,
-    replicated on each). Returned as a list of one part, as `_gather` takes it.
+    """A batch's arrays as one part per device: its rows cut into len(devices) equal runs
+    (or, `shared`, the whole tree on each), each placed on its device; on one device the
+    whole batch on the default device.
 
-    Rows never interact, so the compiler splits each program over the devices without
-    exchanging rows, and every device steps its own rows (the row count is a multiple of
-    the device count, `_batch_size`).
+    Rows never interact, so each device steps its own part with the same program, the
+    devices exchange nothing, and dispatch being asynchronous they run at once. (One
+    program partitioned by the compiler, jit over a `NamedSharding` of a 1-D mesh, gives
+    the same values but deadlocks on CPU devices that outnumber the cores: each device's
+    partition runs on a thread of XLA's intra-op pool, and jaxlib's batched LAPACK
+    kernels (the QR of `TallQR`'s blocks) hand their work to that same pool and block
+    until it is done, so with every thread held by a waiting partition nothing runs. Seen
+    with 2 forced devices on 2 cores, 128x128, 4 problems a device; gdb shows the threads
+    in `jax::ParallelBatchMap` waiting on a `BlockingCounter`.)
     """
     if len(devices) == 1:
         return [jax.device_put(tree)]
-    spec = jax.sharding.PartitionSpec() if shared else jax.sharding.PartitionSpec("problems")
-    return [jax.device_put(tree, jax.sharding.NamedSharding(_mesh(tuple(devices)), spec))]
+    if shared:
+        return [jax.device_put(tree, d) for d in devices]
+    host = jax.device_get(tree)
+    rows = len(jax.tree.leaves(host)[0]) // len(devices)
+    return [jax.device_put(jax.tree.map(lambda x: x[k * rows:(k + 1) * rows], host), d)
+            for k, d in enumerate(devices)]
 
 
 def _gather(parts: list):
-    """The parts of `_split` (or the outputs of a program on them) as one host tree,
-    rows in order."""
+    """The parts of `_split` (or outputs per device) as one host tree, rows in order."""
     return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *jax.device_get(parts))
 
 
@@ -487,7 +486,7 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
             # Padding rows (copies of row 0, never read) step along with row 0, so that
             # the program freezes rows only once a real one has stopped.
             stepping = _split(active | (~real & active[0]), devices)
-            # One program for the whole batch, partitioned over the devices by its inputs.
+            # One call per device, each dispatched before any result is read.
             outs = [_call("fit-many-step", n_dev, _step_program, opt, static, shared, a, x, st, act)
                     for a, x, st, act in zip(arrays, u, state, stepping)]
             u, state = [o[0] for o in outs], [tuple(o[6:]) for o in outs]

@@ -126,7 +126,7 @@ def test_progress_line(six, capsys):
 
 
 def _sharded_main():
-    """Run in a process with 4 forced CPU devices: four fits sharded over them, and on one
+    """Run in a process with 4 forced CPU devices: four fits split over them, and on one
     device; their results as JSON. At 64x64 the solves take the blocked QR (`TallQR`)."""
     import jax
     assert len(jax.devices()) == 4, jax.devices()
@@ -138,10 +138,9 @@ def _sharded_main():
     for name, devices in (("sharded", None), ("one", jax.devices()[:1])):
         out[name] = [{"status": r.status, "steps": r.steps, "params": r.params, "ok": r.ok}
                      for r in fitting.fit_many(guesses, targets, "kd", devices=devices, batch="vmap")]
-    # The batch is one array over a 1-D mesh of the four devices, partitioned by rows.
-    (placed,) = fitting._many._split(np.zeros((8, 3), np.float32), jax.devices())
-    out["sharding"] = [type(placed.sharding).__name__, len(placed.sharding.device_set),
-                       [s.data.shape[0] for s in placed.addressable_shards]]
+    # The batch is cut into one run of rows a device, each placed on its own device.
+    parts = fitting._many._split(np.zeros((8, 3), np.float32), jax.devices())
+    out["placement"] = [[d.id for d in p.devices()] for p in parts] + [[p.shape[0] for p in parts]]
     print(json.dumps(out))
 
 
@@ -152,7 +151,7 @@ def test_sharded_over_four_devices_equals_one():
                          env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     runs = json.loads(out.stdout.strip().splitlines()[-1])
-    assert runs["sharding"] == ["NamedSharding", 4, [2, 2, 2, 2]]
+    assert runs["placement"] == [[0], [1], [2], [3], [2, 2, 2, 2]]
     for s, r in zip(runs["sharded"], runs["one"]):
         assert (s["status"], s["steps"], s["ok"]) == (r["status"], r["steps"], r["ok"])
         for name in r["params"]:
