@@ -111,3 +111,17 @@ def test_mesh_path_is_relative_to_the_scene_file(tmp_path):
     (sub / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     s = jp.load_scene(write(sub, {"mesh": {"path": "tri.obj"}}))
     assert s.mesh.faces.shape == (1, 3)
+
+
+def test_scene_file_defaults_are_the_classes_defaults():
+    # OpenGL's glMaterial / glLight / glLightModel defaults are written twice: as the
+    # Python classes' arguments and as the scene reader's tables. They must agree.
+    import inspect
+
+    from jaxphong import _scene
+    for cls, table in ((jp.Material, _scene.MATERIAL_DEFAULTS), (jp.Light, _scene.LIGHT_DEFAULTS),
+                       (jp.LightModel, _scene.LIGHT_MODEL_DEFAULTS)):
+        arguments = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+        assert arguments.keys() == table.keys(), cls
+        for k, v in arguments.items():
+            np.testing.assert_array_equal(np.asarray(v, float), np.asarray(table[k], float), err_msg=f"{cls.__name__}.{k}")
