@@ -107,10 +107,10 @@ def test_render_shades_packed_covered_pixels_exactly_as_the_whole_image(shading,
     fraction = float(np.mean(np.asarray(jp.rasterize_scene(scene).coverage)))
     assert (fraction <= 0.25) == (fovy != 30.0), fraction
     # The same arithmetic, fused differently: float32 rounding (1.4e-6 seen).
-    np.testing.assert_allclose(np.asarray(jax.jit(jp.render)(scene)), np.asarray(jax.jit(_whole)(scene)),
-                               atol=1e-5)
+    jitted = np.asarray(jp.jit(jp.render)(scene))
+    np.testing.assert_allclose(jitted, np.asarray(jp.jit(_whole)(scene)), atol=1e-5)
     # Eagerly, the buffer is the bucket of the covered count (not a quarter or the whole).
-    np.testing.assert_allclose(np.asarray(jp.render(scene)), np.asarray(jp.jit(jp.render)(scene)), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(jp.render(scene)), jitted, atol=1e-5)
 
 
 def test_render_gradient_through_the_packed_pixels_equals_the_whole_image():
