@@ -351,6 +351,11 @@ class Problem(eqx.Module):
         """Fitted pixels over all targets (without the padding)."""
         return sum(int(t.count) for t in self.targets)
 
+    @property
+    def n_residuals(self) -> int:
+        """Residual channels (RGB of each fitted pixel), at least 1: the RMSE's denominator."""
+        return max(self.n_pixels * 3, 1)
+
 
 @jax.jit
 def _residuals(problem: Problem, u: jax.Array) -> jax.Array:
@@ -750,7 +755,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
     # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
     # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
-    n_res = max(problem.n_pixels * 3, 1)
+    n_res = problem.n_residuals
     rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
     last_u = None  # the u the current state was returned with
@@ -794,7 +799,7 @@ def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", set
     """The `FitResult` of a finished `_run`: the report at its best values (`parts`: the
     call's clock, its compile and trace totals read here)."""
     values = _natural(problem, run.best_u)
-    n_res = max(problem.n_pixels * 3, 1)
+    n_res = problem.n_residuals
     # A least-squares solver's last state holds the Jacobian at the point it returned,
     # which is the best point unless the loop ended elsewhere (interrupted, diverged):
     # there the report needs no Jacobian of its own.
@@ -819,7 +824,7 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     `parts` is the call's clock (its compile and trace totals, plus `compile_before` and
     `trace_before`, are the result's); `fields`: status, message, steps, seconds,
     setup_seconds, solver, noise, max_steps."""
-    n_res = max(problem.n_pixels * 3, 1)
+    n_res = problem.n_residuals
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
@@ -909,7 +914,7 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
 def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:
     """The RMSE of the residual `fit` would minimise, at the scenes' current values."""
     problem, _ = _problem(scenes, targets, free, masks, weights)
-    return float(np.sqrt(float(_loss(problem, _initial(problem))) / max(problem.n_pixels * 3, 1)))
+    return float(np.sqrt(float(_loss(problem, _initial(problem))) / problem.n_residuals))
 
 
 def _warnings(problem, values, rmse: float, noise: float) -> list[str]:

@@ -475,7 +475,7 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     outs = [_call("fit-many-init", n_dev, _init_program, opt, static, shared, a, x) for a, x in zip(arrays, u)]
     loss0 = _gather([o[0] for o in outs])
     state = [tuple(o[1:]) for o in outs]
-    n_res = [max(p.n_pixels * 3, 1) for p in problems]
+    n_res = [p.n_residuals for p in problems]
     host = _Rows(loss0[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps)
     active = np.zeros(rows, bool)
     active[:n] = True
@@ -547,7 +547,7 @@ def _report(problem: Problem, fitted_scenes: list, outcome: _Outcome, noise, set
             options: dict) -> FitResult:
     """The `FitResult` `fit` builds after its loop, for one solved problem."""
     parts = _Parts()
-    n_res = max(problem.n_pixels * 3, 1)
+    n_res = problem.n_residuals
     report = identifiability(problem, outcome.values, outcome.best_loss, n_res, noise)
     return _assemble(problem, fitted_scenes, outcome.values, report, parts, best_loss=outcome.best_loss,
                      loss0=outcome.loss0, compile_before=outcome.compile_seconds,
@@ -695,7 +695,7 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     u0 = spread_starts(problem, starts, seed)
     setup_seconds = parts.lap()
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
-    n_res = max(problem.n_pixels * 3, 1)
+    n_res = problem.n_residuals
     if batch == "loop":
         runs = []
         for row in u0:

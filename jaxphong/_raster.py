@@ -36,9 +36,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._arrays import is_traced
 from ._camera import Camera
-from ._jit import filter_jit
+from ._jit import compiled_when_eager
 from ._mesh import Mesh
 
 # Triangles whose vertices all lie within this many pixels of the origin get the exact
@@ -362,14 +361,12 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     Visibility is not differentiable (it is piecewise constant); barycentrics are, with
     respect to vertices and camera, at fixed visibility.
     """
-    if not is_traced((mesh, camera)):
-        # Called eagerly: one compiled program (per mesh size, image size and tiling) rather
-        # than each of its few hundred operations compiled and dispatched on its own.
-        return _rasterize_compiled(mesh, camera, int(width), int(height), tile=tile, small_tile=small_tile,
-                                   chunk=chunk)
-    return _rasterize(mesh, camera, width, height, tile=tile, small_tile=small_tile, chunk=chunk)
+    # Called eagerly, one compiled program (per mesh size, image size and tiling) rather
+    # than each of its few hundred operations compiled and dispatched on its own.
+    return _rasterize(mesh, camera, int(width), int(height), tile=tile, small_tile=small_tile, chunk=chunk)
 
 
+@compiled_when_eager
 def _rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
                small_tile: int = 4, chunk: int | None = None) -> Fragments:
     vis = visibility(mesh, camera, width, height, tile=tile, small_tile=small_tile, chunk=chunk)
@@ -386,9 +383,6 @@ def _rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
         front_facing=image(vis.front_facing),
         coverage=image(vis.coverage),
     )
-
-
-_rasterize_compiled = filter_jit(_rasterize)
 
 
 def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,

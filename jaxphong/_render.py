@@ -10,7 +10,7 @@ from jaxtyping import Array, Float
 
 from ._arrays import is_traced
 from ._buckets import bucket_size, pad_scene
-from ._jit import filter_jit
+from ._jit import compiled_when_eager
 from ._kept import kept_call
 from ._raster import Fragments, Visibility, barycentrics, packed_indices, rasterize, visibility
 from ._scene import Scene
@@ -26,9 +26,7 @@ def scene_surface(scene: Scene, fragments: Fragments | None = None) -> Surface:
     """The scene's `Surface` (rasterising first unless `fragments` is given)."""
     if fragments is None:
         fragments = rasterize_scene(scene)
-    if is_traced((scene.mesh, scene.camera, fragments)):
-        return surface(fragments, scene.mesh, scene.camera, scene.shading)
-    return _surface_compiled(fragments, scene.mesh, scene.camera, scene.shading)
+    return _surface(fragments, scene.mesh, scene.camera, scene.shading)
 
 
 def _shading_inputs(scene: Scene) -> dict:
@@ -42,22 +40,19 @@ def _shading_inputs(scene: Scene) -> dict:
 def shade_scene(scene: Scene, surf: Surface, *, clamp: bool = True,
                 spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
     """Shade a precomputed `Surface` with the scene's lights, materials and light model."""
-    shade = shade_surface if is_traced((scene, surf)) else _shade_compiled
-    return shade(surf, clamp=clamp, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
+    return _shade(surf, clamp=clamp, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
 
 
 def shade_scene_both(scene: Scene, surf: Surface, *, spot_edge_deg: float = 0.0):
     """(clamped, unclamped) images of `shade_scene`, from one lighting evaluation."""
-    shade = shade_surface_both if is_traced((scene, surf)) else _shade_both_compiled
-    return shade(surf, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
+    return _shade_both(surf, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
 
 
 # Called eagerly (outside jit, grad, vmap), each runs as one compiled program per input
-# shapes and settings, rather than each of its operations compiled and dispatched alone
-# (a first eager shade of a scene compiled ~100 small programs).
-_surface_compiled = filter_jit(surface)
-_shade_compiled = filter_jit(shade_surface)
-_shade_both_compiled = filter_jit(shade_surface_both)
+# shapes and settings, rather than each of its operations compiled and dispatched alone.
+_surface = compiled_when_eager(surface)
+_shade = compiled_when_eager(shade_surface)
+_shade_both = compiled_when_eager(shade_surface_both)
 
 
 # Shading runs on the covered pixels only, packed into a buffer of a quarter of the image

@@ -17,7 +17,7 @@ import mesa_gl  # noqa: E402
 # Most of the suite's time is XLA compiling (a thousand programs, nearly all run once on a
 # small image), so it compiles them for compile speed: XLA's backend optimisation level 0
 # and the CPU backend's older loop emitters in place of its fusion emitters
-# (`compiled.FAST_COMPILE`; together 38% off the suite's wall time, 548 s -> 341 s; a render
+# (`compiled.FAST_COMPILE_FLAGS`; together 38% off the suite's wall time, 548 s -> 341 s; a render
 # compiles about 2x faster). Neither changes float semantics (no fast math either
 # way); they change the rounding of some sums, and the older emitters round a program
 # differently from the same arithmetic split over two programs (by ~1 ulp), so the tests

@@ -6,8 +6,6 @@ JAX's import and compilation again. Only the kill and the two processes as two h
 as subprocesses.
 """
 
-import contextlib
-import io
 import json
 import os
 import shutil
@@ -19,10 +17,10 @@ import time
 
 import numpy as np
 import pytest
+from test_cli import run as run_in_process
 from test_fit_cli import write_scene
 
 import jaxphong as jp
-from fitting.cli import main
 from jaxphong._io import write_image
 
 FREE = "kd,ks,shininess"
@@ -32,14 +30,9 @@ MATERIALS = [([0.7, 0.35, 0.2], 0.5, 30), ([0.2, 0.6, 0.3], 0.3, 20), ([0.5, 0.5
 
 
 def run(*argv):
-    """(exit code, stdout, stderr) of the command, run in this process."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(list(argv))
-        except SystemExit as e:  # argparse's usage errors
-            code = e.code
-    return code, out.getvalue(), err.getvalue()
+    """(exit code, stdout, stderr) of the command, run in this process (`test_cli.run`)."""
+    done = run_in_process(*argv)
+    return done.returncode, done.stdout, done.stderr
 
 
 def command(*argv):
