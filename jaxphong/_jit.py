@@ -11,10 +11,17 @@ dot products out (`_math.dot3`) so it does not depend on this; the reductions th
 The option is passed per compiled function (jax.jit's `compiler_options`), so nothing
 else in the process changes; `XLA_FLAGS` is left alone. Where the installed jaxlib does
 not know the option (older than the library fusions), `jit` compiles without it.
+
+`compiled_with(**options)` adds XLA options for the programs these wrappers compile
+inside a block (per program they override `XLA_FLAGS`): the test suite compiles for
+compile speed process-wide and, with it, compiles the programs it compares with OpenGL
+as users' programs are compiled.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
 
 import equinox as eqx
@@ -24,16 +31,38 @@ import jax.numpy as jnp
 from ._arrays import is_traced
 
 _WANTED = {"xla_cpu_experimental_ynn_fusion_type": ""}  # no library fusions on the CPU
+_added: contextvars.ContextVar[tuple] = contextvars.ContextVar("jaxphong_compiler_options", default=())
 
 
 @functools.cache
-def compiler_options() -> dict:
-    """The XLA compiler options `jit` passes: {} where this jaxlib does not accept them."""
+def _accepted() -> tuple:
     try:
         jax.jit(lambda x: x + 1, compiler_options=_WANTED).lower(jnp.zeros(2)).compile()
     except Exception:  # an unknown option (older jaxlib) or no compiler_options argument
-        return {}
-    return dict(_WANTED)
+        return ()
+    return tuple(_WANTED.items())
+
+
+def compiler_options() -> dict:
+    """The XLA compiler options `jit` passes: {} where this jaxlib does not accept them
+    (and any that `compiled_with` adds)."""
+    return dict(_accepted() + _added.get())
+
+
+@contextlib.contextmanager
+def compiled_with(**options):
+    """Inside the block, `jit`, `filter_jit` and the library's own programs compile with
+    these XLA options too, e.g. `compiled_with(xla_backend_optimization_level=0)`.
+
+    Programs already compiled with other options are not reused: each set of options
+    compiles (and caches) its own. `jit` reads the options when it wraps a function,
+    `filter_jit` at each call. An option XLA does not know fails at compilation.
+    """
+    token = _added.set(_added.get() + tuple(options.items()))
+    try:
+        yield
+    finally:
+        _added.reset(token)
 
 
 def jit(fun=None, **jit_kwargs):
@@ -51,14 +80,15 @@ def jit(fun=None, **jit_kwargs):
 def filter_jit(fun):
     """`equinox.filter_jit` with `compiler_options()`, for functions of pytrees that hold
     non-array leaves (solvers, problems); built at the first call, so that decorating
-    at import compiles nothing."""
-    compiled = []
+    at import compiles nothing, and once for each set of options (`compiled_with`)."""
+    compiled = {}
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
-        if not compiled:
-            compiled.append(eqx.filter_jit(fun, compiler_options=compiler_options() or None))
-        return compiled[0](*args, **kwargs)
+        key = _accepted() + _added.get()
+        if key not in compiled:
+            compiled[key] = eqx.filter_jit(fun, compiler_options=dict(key) or None)
+        return compiled[key](*args, **kwargs)
 
     return call
 

@@ -1,3 +1,4 @@
+import json
 import os
 import sys
 
@@ -17,23 +18,25 @@ import mesa_gl  # noqa: E402
 # Most of the suite's time is XLA compiling (a thousand programs, nearly all run once on a
 # small image), so it compiles them for compile speed: XLA's backend optimisation level 0
 # and the CPU backend's older loop emitters in place of its fusion emitters
-# (`compiled.FAST_COMPILE_FLAGS`; together 38% off the suite's wall time, 548 s -> 341 s; a render
-# compiles about 2x faster). Neither changes float semantics (no fast math either
-# way); they change the rounding of some sums, and the older emitters round a program
-# differently from the same arithmetic split over two programs (by ~1 ulp), so the tests
-# that assert bit-identical images across programs assert it only under XLA's defaults
-# and float32 rounding otherwise (`compiled.assert_same_pixels`). An XLA_FLAGS set by the
-# caller is left alone: `XLA_FLAGS= python -m pytest` compiles as users' programs are,
-# and CI runs the OpenGL comparisons and the exact-equality tests that way too (`.ci/run`).
-# A jaxlib that no longer knows a flag aborts on it at start-up, so the flags are tried
-# once in a child process first (about 1.5 s; pytest-xdist's workers inherit the result).
+# (`compiled.FAST_COMPILE`, as XLA_FLAGS; together 38% off the suite's wall time, 548 s ->
+# 341 s). Neither changes float semantics (no fast math either way); they change the
+# rounding of some sums, by about 1e-6 on values in [0, 1], a hundredth of the tolerance
+# of the comparisons with OpenGL (1e-4). Tests marked `users_compile` compile jaxphong's
+# programs with XLA's defaults for those flags, per program (`jaxphong._jit.compiled_with`,
+# which overrides XLA_FLAGS): the tests of bit-identical images across programs (exact
+# only there, see `compiled.assert_same_pixels`) and the OpenGL comparisons that use every
+# lighting term, flag and material kind (teapot, Cornell box), so that CI compares with
+# OpenGL what users run. (Compiled that way, a comparison costs 2-3x: all of them took
+# 325 s of the 2 workers' time against 139 s.) An XLA_FLAGS set by the caller is left
+# alone: `XLA_FLAGS= python -m pytest tests/test_mesa.py` compiles every comparison as
+# users' programs are. A jaxlib that no longer knows a flag aborts on it at start-up, so
+# the flags used are those XLA lists, with their defaults, in a child process (about
+# 1.5 s); pytest-xdist's workers inherit the result through the environment.
 if "XLA_FLAGS" not in os.environ:
-    import subprocess
-
-    _flags = compiled.FAST_COMPILE_FLAGS
-    _probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
-                            env=dict(os.environ, XLA_FLAGS=_flags, JAX_PLATFORMS="cpu"), capture_output=True)
-    os.environ["XLA_FLAGS"] = _flags if _probe.returncode == 0 else "--xla_backend_optimization_level=0"
+    _defaults = compiled.xla_defaults(compiled.FAST_COMPILE)
+    os.environ["XLA_FLAGS"] = " ".join(f"--{k}={compiled._flag(v)}" for k, v in compiled.FAST_COMPILE.items()
+                                       if k in _defaults)
+    os.environ[compiled.USERS_OPTIONS_VARIABLE] = json.dumps(_defaults)
 os.environ.setdefault("JAXPHONG_CACHE_DIR", os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), ".pytest_cache", "jaxphong-compilation"))
 import jaxphong  # noqa: E402
@@ -50,6 +53,17 @@ def mesa():
             pytest.fail(msg + " (JAXPHONG_REQUIRE_MESA=1)")
         pytest.skip(msg)
     return mesa_gl
+
+
+@pytest.fixture(autouse=True)
+def _users_compile(request):
+    """Tests marked `users_compile`: jaxphong's programs compile as users' do (see the
+    top of this file)."""
+    if compiled.users_options() and request.node.get_closest_marker("users_compile"):
+        with jaxphong._jit.compiled_with(**compiled.users_options()):
+            yield
+    else:
+        yield
 
 
 @pytest.fixture

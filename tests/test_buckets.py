@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 import trimesh
 
 import compiled
@@ -21,6 +22,7 @@ def test_the_ladder_rounds_up_by_at_most_half():
     assert all(jp.bucket_size(r) == r for r in rungs)
 
 
+@pytest.mark.users_compile
 def test_a_padded_mesh_renders_the_same_image_and_gradient():
     # (Eager `render` pads every mesh, so test_render.py's test_jit_and_eager_agree also
     # compares padded and unpadded images, exactly, in all three shadings.) Gouraud is

@@ -145,6 +145,9 @@ def _sharded_main():
 
 
 def test_sharded_over_four_devices_equals_one():
+    # XLA's default options, not the suite's (tests/conftest.py): under the older CPU
+    # emitters, a device's one-row program and the one device's four-row program round
+    # differently, enough to change a fit's step count (13 against 14 seen).
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     here = os.path.dirname(os.path.abspath(__file__))
     out = subprocess.run([sys.executable, "-c", "import test_fit_many as t; t._sharded_main()"], cwd=here,

@@ -82,6 +82,7 @@ def test_spot_mesh_each_light_kind(mesa, shading, lights):
     assert_matches_mesa(mesa, scenes.make("spot", lights, shading))
 
 
+@pytest.mark.users_compile  # every lighting term and flag: compared as users' programs compile
 @pytest.mark.parametrize("shading", SHADINGS)
 def test_teapot_open_two_sided_local_viewer(mesa, shading):
     # The teapot is open: looking in, back faces show and get the back material.

@@ -17,6 +17,7 @@ def scene(request):
                        light_model={"two_side": True})
 
 
+@pytest.mark.users_compile
 def test_jit_and_eager_agree(scene):
     assert jp.pad_scene(scene).mesh.faces.shape[0] > scene.mesh.faces.shape[0]  # eager pads it
     eager = np.asarray(jp.render(scene))
@@ -40,6 +41,25 @@ def test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit(scene):
     if options and jax.default_backend() == "cpu":  # the option reached XLA: no library fusion left
         loss = lambda mat: jnp.sum(jp.render(scene.replace(material=mat)) ** 2)
         assert "ynn" not in jp.jit(jax.grad(loss)).lower(scene.material).compile().as_text()
+
+
+def test_compiled_with_adds_options_for_its_block_only():
+    traces = []
+
+    def double(x):
+        traces.append(1)
+        return 2 * x
+
+    f = jp.filter_jit(double)
+    base = jp.compiler_options()
+    f(jnp.ones(3))
+    with jp._jit.compiled_with(xla_backend_optimization_level=1):
+        assert jp.compiler_options() == {**base, "xla_backend_optimization_level": 1}
+        f(jnp.ones(3))  # other options: compiled again
+        assert jp.jit(double).lower(jnp.ones(3)).compile() is not None
+    assert jp.compiler_options() == base
+    f(jnp.ones(3))  # the first program, reused
+    assert len(traces) == 3  # two compilations of f, one lowering of jp.jit(double)
 
 
 def test_vmap_over_a_batch_of_materials(scene):
