@@ -11,7 +11,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._arrays import as_float, as_int32
+from ._arrays import as_float, as_int32, is_traced
 
 
 class MeshError(ValueError):
@@ -31,6 +31,10 @@ class Mesh(eqx.Module):
             (every triangle has the scene's one material). In gouraud shading a vertex is
             lit once, with one material, so the faces around it must share theirs (OBJ
             files are split so by `load_obj_groups`).
+
+    Raises ValueError, naming the entry, for a wrong shape, a position or normal that is
+    not finite, a face index that is not a whole number in [0, V), or a negative
+    material index (values are checked when they are concrete, not inside `jit`).
     """
 
     vertices: Float[Array, "V 3"]
@@ -39,6 +43,8 @@ class Mesh(eqx.Module):
     face_material: Int[Array, " F"] | None
 
     def __init__(self, vertices, faces, normals=None, face_material=None):
+        if not is_traced((vertices, faces, normals, face_material)):
+            _check_values(vertices, faces, normals, face_material)
         vertices = as_float(vertices)
         faces = as_int32(faces)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -61,6 +67,48 @@ class Mesh(eqx.Module):
         self.faces = faces
         self.normals = normals
         self.face_material = face_material
+
+
+def _first_bad(bad: np.ndarray) -> tuple:
+    return tuple(int(i) for i in np.argwhere(bad)[0])
+
+
+def _check_values(vertices, faces, normals, face_material) -> None:
+    """ValueError naming the first entry of a concrete mesh that cannot be drawn as
+    meant: a position or normal that is not finite, a face index that is not a whole
+    number or names no vertex (NumPy and JAX indexing would wrap -1 to the last vertex,
+    or clamp past the end, and draw a different triangle), a negative material index.
+    Shapes are checked after conversion, by `Mesh.__init__`."""
+    v, f = np.asarray(vertices), np.asarray(faces)
+    if v.ndim == 2 and v.size and not np.isfinite(v).all():
+        i, j = _first_bad(~np.isfinite(v))
+        raise ValueError(f"Mesh vertices: vertex {i} is not finite (component {j}: {v[i, j]})")
+    if normals is not None:
+        n = np.asarray(normals)
+        if n.ndim == 2 and n.size and not np.isfinite(n).all():
+            i, j = _first_bad(~np.isfinite(n))
+            raise ValueError(f"Mesh normals: normal {i} is not finite (component {j}: {n[i, j]})")
+    if f.size == 0 or f.ndim != 2:
+        return
+    if not np.issubdtype(f.dtype, np.integer):
+        whole = np.isfinite(f) & (f == np.round(f)) if np.issubdtype(f.dtype, np.floating) else np.zeros(f.shape, bool)
+        if not whole.all():
+            i, j = _first_bad(~whole)
+            raise ValueError(f"Mesh faces: face {i} has index {f[i, j]!r}, not a whole number")
+    n_vertices = v.shape[0] if v.ndim == 2 else 0
+    outside = (f < 0) | (f >= n_vertices)
+    if outside.any():
+        i, j = _first_bad(outside)
+        raise ValueError(f"Mesh faces: face {i} has vertex index {int(f[i, j])}, outside [0, {n_vertices}) "
+                         f"for {n_vertices} vertices")
+    if face_material is not None:
+        m = np.asarray(face_material)
+        if m.size and (not np.issubdtype(m.dtype, np.integer) or m.min() < 0):
+            bad = (m < 0) | (m != np.round(m)) if np.issubdtype(m.dtype, np.number) else np.ones(m.shape, bool)
+            if bad.any():
+                i = _first_bad(bad)[0]
+                raise ValueError(f"Mesh face_material: face {i} has material index {m.reshape(-1)[i]!r}, "
+                                 "not a whole number >= 0")
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._arrays import as_float, float_dtype
+from ._arrays import as_float, float_dtype, is_traced
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import MAX_SHININESS, Light, LightModel, Material
@@ -191,6 +191,16 @@ class Scene(eqx.Module):
                                  f"{getattr(self.material.shininess, 'shape', ())} shininess values")
         elif stacked:
             raise SceneError("a stacked material (several materials) needs material_names")
+        faces_material = None if self.mesh is None else self.mesh.face_material
+        if faces_material is not None:
+            if self.material_names is None:
+                raise SceneError("mesh.face_material picks one of several materials per face, but the scene "
+                                 "has one material: give material_names and stacked materials, or no face_material")
+            if not is_traced(faces_material) and faces_material.size:
+                m, top = len(self.material_names), int(np.max(np.asarray(faces_material)))
+                if top >= m:
+                    raise SceneError(f"mesh.face_material names material {top}, but the scene has {m} "
+                                     f"materials (material_names)")
         back = self.back_material
         if back is not None and getattr(back.shininess, "shape", ()) != getattr(self.material.shininess, "shape", ()):
             raise SceneError(f"back_material holds {getattr(back.shininess, 'shape', ())} shininess values, "

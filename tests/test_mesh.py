@@ -396,3 +396,48 @@ def test_valid_files_read_back_exactly(tmp_path_factory, case):
     if data.normals is not None:  # every corner wrote '//1' or '/1/1': the one normal, +z
         used = np.isin(np.arange(len(vertices)), data.faces)
         np.testing.assert_array_equal(data.normals, np.where(used[:, None], [0.0, 0.0, 1.0], 0.0))
+
+
+TRIANGLE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+
+
+def _with_nan(row, col):
+    v = TRIANGLE.copy()
+    v[row, col] = np.nan
+    return v
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    # NumPy and JAX indexing would draw vertex 2 for -1, and clamp 3 to vertex 2: no error.
+    ({"faces": [[0, 1, -1]]}, r"face 0 has vertex index -1, outside \[0, 3\) for 3 vertices"),
+    ({"faces": [[0, 1, 2], [0, 1, 3]]}, r"face 1 has vertex index 3, outside \[0, 3\)"),
+    ({"faces": [[0, 1, 2.5]]}, r"face 0 has index .*2\.5.*, not a whole number"),
+    ({"vertices": _with_nan(1, 2)}, r"vertex 1 is not finite \(component 2: nan\)"),
+    ({"normals": _with_nan(2, 0)}, r"normal 2 is not finite \(component 0: nan\)"),
+    ({"face_material": [-1]}, r"face_material: face 0 has material index .*-1.*, not a whole number >= 0"),
+])
+def test_mesh_values_that_cannot_be_drawn_are_errors_naming_the_entry(kwargs, message):
+    args = {"vertices": TRIANGLE, "faces": [[0, 1, 2]], **kwargs}
+    with pytest.raises(ValueError, match=message):
+        jp.Mesh(**args)
+
+
+def test_whole_float_indices_are_accepted_and_a_traced_mesh_is_not_checked():
+    import jax
+    mesh = jp.Mesh(TRIANGLE, np.array([[0.0, 1.0, 2.0]]))
+    assert mesh.faces.dtype == np.int32 and mesh.faces.tolist() == [[0, 1, 2]]
+    # Inside jit the values are unknown: the constructor builds the mesh as before.
+    out = jax.jit(lambda v: jp.Mesh(v, mesh.faces, mesh.normals).vertices.sum())(mesh.vertices)
+    assert float(out) == 2.0
+
+
+def test_a_face_material_the_scene_does_not_have_is_a_scene_error():
+    base = jp.load_scene(jp.example_path("spot.json"))
+    with pytest.raises(jp.SceneError, match="the scene has one material"):
+        base.replace(mesh=jp.Mesh(TRIANGLE, [[0, 1, 2]], face_material=[0]))
+    box = jp.load_scene(jp.example_path("cornell-box.json"))
+    m = len(box.material_names)
+    bad = np.asarray(box.mesh.face_material).copy()
+    bad[3] = m
+    with pytest.raises(jp.SceneError, match=f"names material {m}, but the scene has {m} materials"):
+        box.replace(mesh=jp.Mesh(box.mesh.vertices, box.mesh.faces, box.mesh.normals, bad))
