@@ -246,7 +246,6 @@ def cmd_fit(args) -> int:
         raise CliError(str(e)) from None
     record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
                          mask_paths=masks, srgb=args.srgb, free_given=args.free)
-    record["starts"], record["starts_agreeing"] = result.starts, result.starts_agreeing
     atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0])

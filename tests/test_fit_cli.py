@@ -46,6 +46,7 @@ def test_fit_png_writes_result_and_mtl(files):
     for key in ("status", "steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):
         assert key in result
     assert result["status"] == "converged"
+    assert (result["starts"], result["starts_agreeing"], result["best_start"], result["start_status"]) == (1, None, 0, [])
     np.testing.assert_allclose(result["params"]["material.diffuse"], [0.7, 0.35, 0.2], atol=3e-3)
     mtl = (d / "out.mtl").read_text()
     lines = dict(line.split(" ", 1) for line in mtl.splitlines() if line and not line.startswith("#"))

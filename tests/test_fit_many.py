@@ -178,6 +178,12 @@ def test_multistart_recovers_what_one_far_start_misses(far_guess):
     assert multi.starts == 4 and multi.best_start != 0
     assert multi.start_status[0] == single.status
     assert 2 <= multi.starts_agreeing <= 3 and "of 4" in multi.message
+    # RESULT.json and fit-many's result lines record the starts.
+    from fitting._io import result_to_dict
+    record = result_to_dict(multi)
+    assert (record["starts"], record["starts_agreeing"], record["best_start"]) == (4, multi.starts_agreeing,
+                                                                                 multi.best_start)
+    assert record["start_status"] == multi.start_status and len(record["start_status"]) == 4
     # With a tolerance no other start meets, the best is reached by one start: a warning.
     alone = fitting.fit_multistart(problem.guess, problem.targets, problem.free, starts=4, solver="gauss-newton",
                                    max_steps=30, compact=False, agree=0.0, batch="vmap")
