@@ -11,7 +11,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._arrays import as_float, as_int32, is_traced
+from ._arrays import as_float, as_int32, float_dtype, is_traced
 
 
 class MeshError(ValueError):
@@ -80,14 +80,17 @@ def _check_values(vertices, faces, normals, face_material) -> None:
     or clamp past the end, and draw a different triangle), a negative material index.
     Shapes are checked after conversion, by `Mesh.__init__`."""
     v, f = np.asarray(vertices), np.asarray(faces)
-    if v.ndim == 2 and v.size and not np.isfinite(v).all():
-        i, j = _first_bad(~np.isfinite(v))
-        raise ValueError(f"Mesh vertices: vertex {i} is not finite (component {j}: {v[i, j]})")
-    if normals is not None:
-        n = np.asarray(normals)
-        if n.ndim == 2 and n.size and not np.isfinite(n).all():
-            i, j = _first_bad(~np.isfinite(n))
-            raise ValueError(f"Mesh normals: normal {i} is not finite (component {j}: {n[i, j]})")
+    # Beyond the float type's range is infinite once converted (float32: 3.4e38).
+    largest = float(np.finfo(float_dtype()).max)
+    for what, x in (("vertex", v), ("normal", None if normals is None else np.asarray(normals))):
+        if x is not None and x.ndim == 2 and x.size and np.issubdtype(x.dtype, np.number):
+            bad = ~(np.abs(x) <= largest)
+            if bad.any():
+                i, j = _first_bad(bad)
+                raise ValueError(f"Mesh {what}s: {what} {i} is not a finite {np.dtype(float_dtype()).name} "
+                                 f"position (component {j}: {x[i, j]})" if what == "vertex" else
+                                 f"Mesh normals: normal {i} is not finite in {np.dtype(float_dtype()).name} "
+                                 f"(component {j}: {x[i, j]})")
     if f.size == 0 or f.ndim != 2:
         return
     if not np.issubdtype(f.dtype, np.integer):

@@ -412,8 +412,9 @@ def _with_nan(row, col):
     ({"faces": [[0, 1, -1]]}, r"face 0 has vertex index -1, outside \[0, 3\) for 3 vertices"),
     ({"faces": [[0, 1, 2], [0, 1, 3]]}, r"face 1 has vertex index 3, outside \[0, 3\)"),
     ({"faces": [[0, 1, 2.5]]}, r"face 0 has index .*2\.5.*, not a whole number"),
-    ({"vertices": _with_nan(1, 2)}, r"vertex 1 is not finite \(component 2: nan\)"),
-    ({"normals": _with_nan(2, 0)}, r"normal 2 is not finite \(component 0: nan\)"),
+    ({"vertices": _with_nan(1, 2)}, r"vertex 1 is not a finite float32 position \(component 2: nan\)"),
+    ({"vertices": TRIANGLE * [1, 1e39, 1]}, r"vertex 2 is not a finite float32 position \(component 1: 1e\+39\)"),
+    ({"normals": _with_nan(2, 0)}, r"normal 2 is not finite in float32 \(component 0: nan\)"),
     ({"face_material": [-1]}, r"face_material: face 0 has material index .*-1.*, not a whole number >= 0"),
 ])
 def test_mesh_values_that_cannot_be_drawn_are_errors_naming_the_entry(kwargs, message):
