@@ -86,3 +86,27 @@ def finite(x, name: str):
         raise ValueError(f"{name}: {v!r} is not a finite {info.dtype.name} number "
                          f"(|x| <= {info.max.item()!r})")
     return x
+
+
+def in_range(x, name: str, lo: float | None = None, hi: float | None = None, *, above: bool = False,
+             also: tuple = (), what: str = "") -> None:
+    """ValueError naming `name` if a concrete `x` (not being traced) holds a value below
+    `lo` (at or below it, `above`), above `hi`, and not one of `also`: OpenGL's ranges,
+    whose values glLight and glMaterial refuse (GL_INVALID_VALUE) rather than draw. `what`
+    says whose range it is in the message."""
+    if is_traced(x):
+        return
+    a = np.asarray(x, dtype=np.float64)
+    bad = np.zeros(a.shape, bool)
+    if lo is not None:
+        bad |= (a <= lo) if above else (a < lo)
+    if hi is not None:
+        bad |= a > hi
+    for v in also:
+        bad &= a != v
+    if bad.any():
+        v = float(a[bad].flat[0] if a.ndim else a)
+        low = "" if lo is None else (f"> {lo:g}" if above else f">= {lo:g}")
+        high = "" if hi is None else f"<= {hi:g}"
+        rule = " and ".join(r for r in (low, high) if r) + "".join(f" or {o:g}" for o in also)
+        raise ValueError(f"{name}: {v:g} is outside {what or 'its range'} (must be {rule})")

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from ._arrays import as_float, finite
+from ._arrays import as_float, finite, in_range, is_traced
 from ._math import normalize
 
 
@@ -21,6 +22,8 @@ class Camera(eqx.Module):
         near, far: () distances to the clipping planes, world units, 0 < near < far.
 
     The aspect ratio is not stored: it is width / height of the image being rendered.
+    ValueError for a value that is not finite, a field of view outside (0, 179.9], a
+    near plane <= 0 or >= far, or a target at the eye (not looked at inside `jit`).
     """
 
     eye: Float[Array, "3"]
@@ -41,6 +44,14 @@ class Camera(eqx.Module):
         for name in ("eye", "target", "up"):
             if getattr(self, name).shape != (3,):
                 raise ValueError(f"Camera.{name} must have shape (3,), got {getattr(self, name).shape}")
+        # gluPerspective's: a field of view in (0, 180) degrees, 0 < near < far.
+        in_range(self.fovy_deg, "Camera.fovy_deg", 0, above=True, what="gluPerspective's range")
+        in_range(self.fovy_deg, "Camera.fovy_deg", hi=179.9, what="what float32's tan(fovy / 2) can hold")
+        in_range(self.near, "Camera.near", 0, above=True, what="gluPerspective's range")
+        if not is_traced((self.near, self.far)) and not float(self.far) > float(self.near):
+            raise ValueError(f"Camera.far ({float(self.far):g}) must be greater than Camera.near ({float(self.near):g})")
+        if not is_traced((self.eye, self.target)) and np.array_equal(np.asarray(self.eye), np.asarray(self.target)):
+            raise ValueError("Camera.target equals Camera.eye: the view direction is undefined")
 
     def view_matrix(self) -> Float[Array, "4 4"]:
         """World -> eye coordinates (gluLookAt): the camera at the origin looking down -z."""

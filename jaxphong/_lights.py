@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from ._arrays import as_float, broadcast, finite, rgba as _rgba
+from ._arrays import as_float, broadcast, finite, in_range, is_traced, rgba as _rgba
 from ._math import normalize
 
 # OpenGL's limit for GL_SHININESS and GL_SPOT_EXPONENT (glMaterial, glLight): [0, 128].
@@ -30,6 +31,11 @@ class Light(eqx.Module):
         constant_attenuation, linear_attenuation, quadratic_attenuation: (L,) k0, k1, k2
             >= 0, with attenuation 1 / (k0 + k1 d + k2 d^2) at distance d (world units);
             ignored for directional lights.
+
+    Raises ValueError, naming the field, for a value OpenGL refuses (a spot exponent
+    outside [0, 128], a cutoff outside [0, 90] and not 180, a negative attenuation, a
+    positional light whose three attenuations are all zero) or that is not finite
+    (values are checked when they are concrete, not inside `jit`).
     """
 
     ambient: Float[Array, "L 4"]
@@ -80,6 +86,7 @@ class Light(eqx.Module):
         self.constant_attenuation = scalar(constant_attenuation, "constant_attenuation")
         self.linear_attenuation = scalar(linear_attenuation, "linear_attenuation")
         self.quadratic_attenuation = scalar(quadratic_attenuation, "quadratic_attenuation")
+        _check_gl_ranges(self)
 
     @property
     def count(self) -> int:
@@ -112,6 +119,23 @@ class Light(eqx.Module):
         return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *lights)
 
 
+def _check_gl_ranges(light: "Light") -> None:
+    """OpenGL's ranges for a glLight state (as scene files are read): ValueError naming
+    the field. Values being traced are not looked at."""
+    gl = "OpenGL's range"
+    in_range(light.spot_exponent, "Light.spot_exponent", 0, MAX_SHININESS, what=gl)
+    in_range(light.spot_cutoff, "Light.spot_cutoff", 0, 90, also=(180,), what=gl)
+    for name in ("constant_attenuation", "linear_attenuation", "quadratic_attenuation"):
+        in_range(getattr(light, name), f"Light.{name}", 0, what=gl)
+    parts = (light.position, light.constant_attenuation, light.linear_attenuation, light.quadratic_attenuation)
+    if not is_traced(parts):
+        w, c, lin, q = (np.asarray(x) for x in parts)
+        none = (w[:, 3] != 0) & (c == 0) & (lin == 0) & (q == 0)
+        if none.any():
+            raise ValueError(f"Light {int(np.flatnonzero(none)[0])}: a positional light's constant, linear and "
+                             "quadratic attenuation are all zero (its light would be divided by zero)")
+
+
 class LightModel(eqx.Module):
     """glLightModel state.
 
@@ -138,7 +162,8 @@ class Material(eqx.Module):
 
     Fields:
         ambient, diffuse, specular, emission: (4,) RGBA; the result's alpha is diffuse's.
-        shininess: () specular exponent, OpenGL accepts [0, 128].
+        shininess: () specular exponent, OpenGL accepts [0, 128] (ValueError outside
+            it, or for a value that is not finite; not looked at inside `jit`).
     """
 
     ambient: Float[Array, "4"]
@@ -154,3 +179,4 @@ class Material(eqx.Module):
         self.specular = _rgba(finite(specular, "Material.specular"), "Material.specular")
         self.emission = _rgba(finite(emission, "Material.emission"), "Material.emission")
         self.shininess = as_float(finite(shininess, "Material.shininess"))
+        in_range(self.shininess, "Material.shininess", 0, MAX_SHININESS, what="OpenGL's range")

@@ -334,3 +334,35 @@ def test_any_damaged_scene_is_a_scene_error_of_one_line():
             jp.scene_from_dict(data, mesh=mesh, source="f.json")
         except jp.SceneError as e:
             assert str(e).startswith("f.json: ") and "\n" not in str(e) and len(str(e)) < 400, str(e)
+
+
+# The Python constructors refuse what OpenGL refuses (glMaterial / glLight raise
+# GL_INVALID_VALUE and keep the old state; gluPerspective needs 0 < near < far), as the
+# scene reader does, instead of drawing something else.
+@pytest.mark.parametrize("make,message", [
+    (lambda: jp.Material(shininess=200.0), r"Material.shininess: 200 is outside OpenGL's range \(must be >= 0 and <= 128\)"),
+    (lambda: jp.Material(shininess=-1.0), r"Material.shininess: -1 is outside"),
+    (lambda: jp.Light(position=[0, 0, 5, 1], spot_cutoff=120.0), r"Light.spot_cutoff: 120 .* <= 90 or 180"),
+    (lambda: jp.Light(position=[[0, 0, 5, 1], [1, 0, 5, 1]], spot_exponent=[2.0, 129.0]),
+     r"Light.spot_exponent: 129 is outside"),
+    (lambda: jp.Light(position=[0, 0, 5, 1], linear_attenuation=-0.1), r"Light.linear_attenuation: -0.1 is outside"),
+    (lambda: jp.Light(position=[[0, 0, 5, 0], [0, 0, 5, 1]], constant_attenuation=0.0),
+     r"Light 1: a positional light's constant, linear and quadratic attenuation are all zero"),
+    (lambda: jp.Camera(near=0.0), r"Camera.near: 0 is outside gluPerspective's range \(must be > 0\)"),
+    (lambda: jp.Camera(near=10.0, far=1.0), r"Camera.far \(1\) must be greater than Camera.near \(10\)"),
+    (lambda: jp.Camera(fovy_deg=180.0), r"Camera.fovy_deg: 180 is outside"),
+    (lambda: jp.Camera(eye=(1, 2, 3), target=(1, 2, 3)), r"Camera.target equals Camera.eye"),
+])
+def test_constructors_refuse_what_opengl_refuses(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_constructors_accept_opengl_edges_and_do_not_look_at_traced_values():
+    jp.Material(shininess=128.0), jp.Material(shininess=0.0)
+    jp.Light(position=[0, 0, 5, 1], spot_cutoff=180.0, spot_exponent=128.0)
+    jp.Light(position=[0, 0, 1, 0], constant_attenuation=0.0)  # directional: not attenuated
+    # Under jit the values are unknown: built as before (a fit's values are kept in range by
+    # their transforms, not by these checks).
+    out = jax.jit(lambda s: jp.Material(shininess=s).shininess * 2)(jnp.asarray(300.0))
+    assert float(out) == 600.0
