@@ -18,6 +18,7 @@ from ._shading import select_pixels as select_pixels, surface as surface
 from ._examples import example_path as example_path
 from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
 from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
-from ._jit import compiler_options as compiler_options, filter_jit as filter_jit, jit as jit
+from ._jit import compiled_with as compiled_with, compiler_options as compiler_options
+from ._jit import filter_jit as filter_jit, jit as jit
 
 __version__ = "0.1.0"

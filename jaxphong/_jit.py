@@ -52,7 +52,9 @@ def compiler_options() -> dict:
 @contextlib.contextmanager
 def compiled_with(**options):
     """Inside the block, `jit`, `filter_jit` and the library's own programs compile with
-    these XLA options too, e.g. `compiled_with(xla_backend_optimization_level=0)`.
+    these XLA options too, e.g. `compiled_with(xla_backend_optimization_level=0)` for
+    programs that run once (a render compiles 2-3x faster and runs ~5x slower; see the
+    compilation page). Per program they override `XLA_FLAGS`.
 
     Programs already compiled with other options are not reused: each set of options
     compiles (and caches) its own. `jit` reads the options when it wraps a function,

@@ -3,7 +3,7 @@
 tests/conftest.py compiles the suite with FAST_COMPILE (as XLA_FLAGS) unless XLA_FLAGS is
 set, and the tests that compare with OpenGL or assert bit-identical images with the
 options users' programs compile with (XLA's defaults for the same flags, per program:
-`jaxphong._jit.compiled_with`). Under XLA's default CPU emitters the same arithmetic
+`jaxphong.compiled_with`). Under XLA's default CPU emitters the same arithmetic
 gives the same bits whether it runs as one program or as several (eager `render` is two
 programs, padded meshes are other programs): those tests say so exactly. The older
 emitters of FAST_COMPILE round a few pixels differently across program boundaries (by up

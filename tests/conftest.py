@@ -22,7 +22,7 @@ import mesa_gl  # noqa: E402
 # 341 s). Neither changes float semantics (no fast math either way); they change the
 # rounding of some sums, by about 1e-6 on values in [0, 1], a hundredth of the tolerance
 # of the comparisons with OpenGL (1e-4). Tests marked `users_compile` compile jaxphong's
-# programs with XLA's defaults for those flags, per program (`jaxphong._jit.compiled_with`,
+# programs with XLA's defaults for those flags, per program (`jaxphong.compiled_with`,
 # which overrides XLA_FLAGS): the tests of bit-identical images across programs (exact
 # only there, see `compiled.assert_same_pixels`) and the OpenGL comparisons that use every
 # lighting term, flag and material kind (teapot, Cornell box), so that CI compares with
@@ -60,7 +60,7 @@ def _users_compile(request):
     """Tests marked `users_compile`: jaxphong's programs compile as users' do (see the
     top of this file)."""
     if compiled.users_options() and request.node.get_closest_marker("users_compile"):
-        with jaxphong._jit.compiled_with(**compiled.users_options()):
+        with jaxphong.compiled_with(**compiled.users_options()):
             yield
     else:
         yield

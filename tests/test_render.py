@@ -53,7 +53,7 @@ def test_compiled_with_adds_options_for_its_block_only():
     f = jp.filter_jit(double)
     base = jp.compiler_options()
     f(jnp.ones(3))
-    with jp._jit.compiled_with(xla_backend_optimization_level=1):
+    with jp.compiled_with(xla_backend_optimization_level=1):
         assert jp.compiler_options() == {**base, "xla_backend_optimization_level": 1}
         f(jnp.ones(3))  # other options: compiled again
         assert jp.jit(double).lower(jnp.ones(3)).compile() is not None
