@@ -52,6 +52,14 @@ def users_options() -> dict:
     return json.loads(os.environ.get(USERS_OPTIONS_VARIABLE, "{}"))
 
 
+def as_users():
+    """A block inside which jaxphong's programs compile as users' do
+    (`jaxphong.compiled_with(**users_options())`)."""
+    import jaxphong as jp  # not at import: conftest.py sets XLA_FLAGS first
+
+    return jp.compiled_with(**users_options())
+
+
 def fast_compile() -> bool:
     """Whether jaxphong's programs compiled here use the older CPU emitters."""
     import jaxphong as jp  # not at import: conftest.py sets XLA_FLAGS first

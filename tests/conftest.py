@@ -21,12 +21,13 @@ import mesa_gl  # noqa: E402
 # (`compiled.FAST_COMPILE`, as XLA_FLAGS; together 38% off the suite's wall time, 548 s ->
 # 341 s). Neither changes float semantics (no fast math either way); they change the
 # rounding of some sums, by about 1e-6 on values in [0, 1], a hundredth of the tolerance
-# of the comparisons with OpenGL (1e-4). Tests marked `users_compile` compile jaxphong's
-# programs with XLA's defaults for those flags, per program (`jaxphong.compiled_with`,
-# which overrides XLA_FLAGS): the tests of bit-identical images across programs (exact
-# only there, see `compiled.assert_same_pixels`) and the OpenGL comparisons that use every
-# lighting term, flag and material kind (teapot, Cornell box), so that CI compares with
-# OpenGL what users run. (Compiled that way, a comparison costs 2-3x: all of them took
+# of the comparisons with OpenGL (1e-4). The parts of tests inside `compiled.as_users()`
+# compile jaxphong's programs with XLA's defaults for those flags, per program
+# (`jaxphong.compiled_with`, which overrides XLA_FLAGS):
+# the tests of bit-identical images across programs (exact only there, see
+# `compiled.assert_same_pixels`) and the OpenGL comparisons that use every lighting term,
+# flag and material kind (teapot, Cornell box), so that CI compares with OpenGL what
+# users run. (Compiled that way, a comparison costs 2-3x: all of them took
 # 325 s of the 2 workers' time against 139 s.) An XLA_FLAGS set by the caller is left
 # alone: `XLA_FLAGS= python -m pytest tests/test_mesa.py` compiles every comparison as
 # users' programs are. A jaxlib that no longer knows a flag aborts on it at start-up, so
@@ -53,17 +54,6 @@ def mesa():
             pytest.fail(msg + " (JAXPHONG_REQUIRE_MESA=1)")
         pytest.skip(msg)
     return mesa_gl
-
-
-@pytest.fixture(autouse=True)
-def _users_compile(request):
-    """Tests marked `users_compile`: jaxphong's programs compile as users' do (see the
-    top of this file)."""
-    if compiled.users_options() and request.node.get_closest_marker("users_compile"):
-        with jaxphong.compiled_with(**compiled.users_options()):
-            yield
-    else:
-        yield
 
 
 @pytest.fixture

@@ -2,7 +2,6 @@
 
 import jax
 import numpy as np
-import pytest
 import trimesh
 
 import compiled
@@ -22,7 +21,6 @@ def test_the_ladder_rounds_up_by_at_most_half():
     assert all(jp.bucket_size(r) == r for r in rungs)
 
 
-@pytest.mark.users_compile
 def test_a_padded_mesh_renders_the_same_image_and_gradient():
     # (Eager `render` pads every mesh, so test_render.py's test_jit_and_eager_agree also
     # compares padded and unpadded images, exactly, in all three shadings.) Gouraud is
@@ -31,8 +29,10 @@ def test_a_padded_mesh_renders_the_same_image_and_gradient():
     padded = jp.pad_scene(scene)
     assert padded.mesh.faces.shape[0] == jp.bucket_size(scene.mesh.faces.shape[0]) > scene.mesh.faces.shape[0]
     assert padded.mesh.vertices.shape[0] == jp.bucket_size(scene.mesh.vertices.shape[0])
-    render = jp.jit(jp.render)
-    compiled.assert_same_pixels(render(padded), render(scene))  # exactly, as users' programs compile
+    with compiled.as_users():  # exactly, as users' programs compile
+        render = jp.jit(jp.render)
+        compiled.assert_same_pixels(render(padded), render(scene))
+    # The gradients to float32 rounding (a tolerance, so the suite's compile options do).
 
     def loss(material, s):
         return jax.numpy.sum(jp.render(s.replace(material=material)) ** 2)

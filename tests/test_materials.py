@@ -37,10 +37,10 @@ def test_the_cornell_box_loads_with_its_materials():
     assert np.asarray(scene.mesh.face_material).tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4] + [5] * 10 + [6] * 10 + [7, 7]
 
 
-@pytest.mark.users_compile  # compared as users' programs compile (tests/conftest.py)
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
 def test_the_cornell_box_matches_mesa_drawing_each_group_with_its_material(mesa, shading):
-    assert_matches_mesa(mesa, box(shading=shading))
+    # Every material kind: compared as users' programs compile (tests/conftest.py).
+    assert_matches_mesa(mesa, box(shading=shading), as_users=True)
 
 
 def test_a_fit_of_four_per_material_parameters_from_a_mesa_image(mesa, tmp_path):

@@ -14,9 +14,12 @@ lies within a few ulps of a rounding boundary. Such pixels must be at most 0.1% 
 two triangles must touch (share a vertex position), or the pixel must be a silhouette.
 """
 
+import contextlib
+
 import numpy as np
 import pytest
 
+import compiled
 import jaxphong as jp
 import scenes
 
@@ -38,9 +41,12 @@ def _silhouette(covered: np.ndarray, front: np.ndarray) -> np.ndarray:
     return _any_near(~covered) | (_any_near(covered & front) & _any_near(covered & ~front))
 
 
-def assert_matches_mesa(mesa, scene):
+def assert_matches_mesa(mesa, scene, as_users: bool = False):
+    """`as_users`: our image compiled as users' programs are (`compiled.as_users`), not
+    with the suite's compile-speed options (images differ by float32 rounding)."""
     ref = mesa.render(scene)
-    ours = np.asarray(render(scene))
+    with compiled.as_users() if as_users else contextlib.nullcontext():
+        ours = np.asarray(render(scene))
     fragments = jp.rasterize_scene(scene)
     front, covered = np.asarray(fragments.front_facing), np.asarray(fragments.coverage)
     assert np.all(np.isfinite(ours))
@@ -82,7 +88,6 @@ def test_spot_mesh_each_light_kind(mesa, shading, lights):
     assert_matches_mesa(mesa, scenes.make("spot", lights, shading))
 
 
-@pytest.mark.users_compile  # every lighting term and flag: compared as users' programs compile
 @pytest.mark.parametrize("shading", SHADINGS)
 def test_teapot_open_two_sided_local_viewer(mesa, shading):
     # The teapot is open: looking in, back faces show and get the back material.
@@ -93,7 +98,8 @@ def test_teapot_open_two_sided_local_viewer(mesa, shading):
                                            "specular": [0.3, 0.3, 0.3, 1], "shininess": 10}})
     fr = jp.rasterize_scene(scene)
     assert (~np.asarray(fr.front_facing) & np.asarray(fr.coverage)).mean() > 0.01, "no back faces visible"
-    assert_matches_mesa(mesa, scene)
+    # Every lighting term and light-model flag: compared as users' programs compile.
+    assert_matches_mesa(mesa, scene, as_users=True)
 
 
 @pytest.mark.parametrize("shading", SHADINGS)

@@ -17,18 +17,18 @@ def scene(request):
                        light_model={"two_side": True})
 
 
-@pytest.mark.users_compile
 def test_jit_and_eager_agree(scene):
     assert jp.pad_scene(scene).mesh.faces.shape[0] > scene.mesh.faces.shape[0]  # eager pads it
-    eager = np.asarray(jp.render(scene))
     # Eagerly, `render` runs as two programs compiled with `jp.jit`'s options: the same
-    # image as the one program of `jp.jit(render)`, exactly (`compiled`: to float32
-    # rounding when the suite compiles for compile speed). (Plain `jax.jit` compiles
-    # with other XLA options: see test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit.)
-    jitted = np.asarray(jp.jit(jp.render)(scene))
+    # image as the one program of `jp.jit(render)`, exactly, as users' programs compile
+    # (`compiled`). (Plain `jax.jit` compiles with other XLA options: see
+    # test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit.)
+    with compiled.as_users():
+        eager = np.asarray(jp.render(scene))
+        jitted = np.asarray(jp.jit(jp.render)(scene))
+        compiled.assert_same_pixels(eager, jitted)
     np.testing.assert_array_equal(np.asarray(jp.rasterize_scene(scene).triangle),
                                   np.asarray(jax.jit(jp.rasterize_scene)(scene).triangle))
-    compiled.assert_same_pixels(eager, jitted)
     assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
 
 
