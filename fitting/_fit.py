@@ -11,6 +11,7 @@ computed from the unclamped colour so that its gradient survives.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 from typing import Callable, Sequence
@@ -237,13 +238,27 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
     `jaxphong.render`; the pixels are selected on the host, so that another pixel count
     in the same bucket compiles nothing.
     """
+    return _make_target(scene, image, mask, weight, buckets, None)
+
+
+def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: dict | None) -> Target:
+    """`make_target`; `shared`, a dict kept by the caller over several targets, holds the
+    visibility of each mesh, camera and image size and the surface at each set of pixels
+    already prepared (keyed by their values: `_geometry_key`), so that targets of one
+    scene rasterise and gather once."""
     size = jp.bucket_size if buckets else int
     dtype = np.dtype(scene.mesh.vertices.dtype)
     image = check_target(image).astype(dtype)
     if image.shape[:2] != (scene.height, scene.width):
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
-    geometry, vis, coverage = _visibility(scene, buckets)
+    view_key = None if shared is None else _geometry_key(scene, buckets)
+    seen = None if shared is None else shared.get(view_key)
+    if seen is None:
+        seen = _visibility(scene, buckets)
+        if shared is not None:
+            shared[view_key] = seen
+    geometry, vis, coverage = seen
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -263,6 +278,21 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
     n = size(real.size)
     pixels = np.concatenate([real, np.full(n - real.size, real[0], np.int32)])
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
+    surface_key = None if shared is None else (view_key, scene.shading, pixels.tobytes())
+    surface = None if shared is None else shared.get(surface_key)
+    if surface is None:
+        surface = _surface(scene, geometry, vis, pixels, n, size)
+        if shared is not None:
+            shared[surface_key] = surface
+    shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
+    colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
+    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
+                                                           np.int32(real.size)]))
+
+
+def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, size) -> jp.Surface:
+    """The surface a target is shaded on: at `pixels` (n flat indices, top row first),
+    and in gouraud shading the vertices they use only."""
     row, col = np.divmod(pixels, scene.width)
     gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
     at = surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
@@ -283,12 +313,20 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
         keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
         points, normals = points[keep], normals[keep]
         index = None if index is None else index[keep]
-    surface = jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
-                         scene.shading, None if index is None else jax.device_put(index))
-    shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
-    colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
-    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
-                                                           np.int32(real.size)]))
+    return jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
+                      scene.shading, None if index is None else jax.device_put(index))
+
+
+def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
+    """What a target's visibility and surface depend on, by value: the mesh's and the
+    camera's arrays (a digest of their bytes, shapes and types), the image size, and
+    whether the mesh is padded."""
+    digest = hashlib.sha256()
+    for x in jax.tree.leaves((scene.mesh, scene.camera)):
+        a = np.asarray(x)
+        digest.update(f"{a.shape}{a.dtype}".encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest(), scene.width, scene.height, buckets
 
 
 def _visibility(scene: jp.Scene, buckets: bool = True):
@@ -887,9 +925,10 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
 
 
 def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
-             buckets=True) -> tuple[Problem, list]:
+             buckets=True, shared: dict | None = None) -> tuple[Problem, list]:
     """The `Problem` `fit` solves (free parameters resolved in every scene, targets made),
-    and the scenes as fitted (simplified), whose geometry the targets no longer hold."""
+    and the scenes as fitted (simplified), whose geometry the targets no longer hold.
+    `shared`: see `_make_target` (problems prepared together share their setup)."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
     params = tuple(resolve(free, scenes[0]))
@@ -898,7 +937,7 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
     # Compile only the lighting terms the scenes use or the free parameters can reach.
     scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
               for s in scenes]
-    problem = Problem([make_target(s, t, m, w, buckets=buckets)
+    problem = Problem([_make_target(s, t, m, w, buckets, shared)
                        for s, t, m, w in zip(scenes, targets, masks, weights)], params)
     n_free, n_res = sum(len(p.components) for p in params), problem.n_pixels * 3
     if n_res <= n_free:

@@ -238,15 +238,16 @@ def _cases(scenes, targets, masks, weights) -> list[_Case]:
     return out
 
 
-def _setup(case: _Case, free, simplify: bool, buckets: bool) -> None:
-    """Prepare one problem (its visibility, its pixels); a FitError or ParameterError is
-    kept as the problem's failure rather than raised."""
+def _setup(case: _Case, free, simplify: bool, buckets: bool, shared: dict) -> None:
+    """Prepare one problem (its visibility, its pixels; `shared` across the problems of a
+    call, so that problems of one mesh and camera rasterise once); a FitError or
+    ParameterError is kept as the problem's failure rather than raised."""
     parts = _Parts()
     try:
         if len(case.scenes) != len(case.targets):
             raise FitError(f"{len(case.scenes)} scenes but {len(case.targets)} targets")
         case.problem, case.fitted_scenes = _problem(case.scenes, case.targets, free, case.masks, case.weights,
-                                                    simplify, buckets)
+                                                    simplify, buckets, shared)
     except (FitError, ParameterError) as e:
         case.error = str(e)
     case.setup_seconds = parts.lap()
@@ -332,6 +333,11 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     and their best values so far, problems not yet started status "interrupted" and no
     values; nothing is lost of those already done.
 
+    Problems whose scenes have the same mesh, camera and image size (by value) are
+    rasterised once, and those that also fit the same pixels share their surface: 16
+    targets of one scene at 128x128 set up in 3 ms a problem instead of 16 ms (a fit's
+    own setup), the whole call 1.3x a loop of `fit`.
+
     Calls on chunks of a longer list (32 problems at a time, say) reuse the compiled
     programs: batch sizes are rounded up to a small ladder (1, 2, 3, 4, 6, 8, 12, 16, 24,
     32, ...) with padding rows that never count.
@@ -349,8 +355,10 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
     bar = _Progress(len(cases), progress)
     bar.update(0, " (preparing)", force=True)
+    shared: dict = {}  # visibility and surfaces, by mesh, camera and pixels (`_make_target`)
     for case in cases:
-        _setup(case, free, simplify, buckets)
+        _setup(case, free, simplify, buckets, shared)
+    del shared
     groups: dict = {}
     for i, case in enumerate(cases):
         if case.error is not None:

@@ -83,6 +83,20 @@ def test_loop_is_fit_itself(six):
         fitting.fit_many(guesses[:1], targets[:1], FREE, batch="pmap")
 
 
+def test_problems_of_one_mesh_and_camera_rasterise_once(six, monkeypatch):
+    guesses, targets, _ = six
+    calls = []
+    visibility = fitting._fit._visibility
+    monkeypatch.setattr(fitting._fit, "_visibility", lambda *a: calls.append(1) or visibility(*a))
+    # Cases 0 and 1: spot, the same camera (scenes built apart, equal values), other
+    # materials and targets; case 2 another mesh.
+    results = fitting.fit_many(guesses[:3], targets[:3], FREE, max_steps=2, batch="loop")
+    assert len(calls) == 2
+    for guess, target, r in zip(guesses[:3], targets[:3], results):
+        alone = fitting.fit(guess, target, FREE, max_steps=2)
+        assert r.params == alone.params and r.stderr == alone.stderr and r.steps == alone.steps
+
+
 @pytest.mark.parametrize("batch", ["vmap", "loop"])
 def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch, batch):
     guesses, targets, _ = six
