@@ -155,6 +155,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
     vmap_batches = [int(b) for b in args.vmap_batches.split(",")]
+    if not set(vmap_batches) <= set(batches):
+        # The forced-device runs are compared with this process's vmap run of their size.
+        ap.error(f"--vmap-batches {args.vmap_batches}: each must be one of --batches {args.batches}")
     if args.worker:
         print(json.dumps(worker(args.size, batches[-1], args.repeats)))
         return 0
@@ -171,7 +174,8 @@ def main(argv=None) -> int:
         if b in vmap_batches:
             many_first, many_t, many = timed(lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="vmap"),
                                              args.repeats)
-            vmapped = many
+            if b == max(vmap_batches):
+                vmapped = many
         loop_mode_first, loop_mode_t, looped = timed(
             lambda: fitting.fit_many(scenes, targets[:b], FREE, batch="loop"), args.repeats)
         loop_first, loop_t, loop = timed(lambda: [fitting.fit(guess, t, FREE) for t in targets[:b]], args.repeats)

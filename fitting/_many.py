@@ -336,7 +336,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     Problems whose scenes have the same mesh, camera and image size (by value) are
     rasterised once, and those that also fit the same pixels share their surface: 16
     targets of one scene at 128x128 set up in 3 ms a problem instead of 16 ms (a fit's
-    own setup), the whole call 1.3x a loop of `fit`.
+    own setup, on a loaded machine), and the call ran 1.05-1.1x a loop of `fit`
+    (`python -m benchmarks.fit_many_throughput --batches 16,32`).
 
     Calls on chunks of a longer list (32 problems at a time, say) reuse the compiled
     programs: batch sizes are rounded up to a small ladder (1, 2, 3, 4, 6, 8, 12, 16, 24,
