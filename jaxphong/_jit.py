@@ -49,6 +49,12 @@ def compiler_options() -> dict:
     return dict(_accepted() + _added.get())
 
 
+def options_key() -> tuple:
+    """`compiler_options()` as a hashable key, the same for the same options however
+    they were added."""
+    return tuple(sorted(compiler_options().items()))
+
+
 @contextlib.contextmanager
 def compiled_with(**options):
     """Inside the block, `jit`, `filter_jit` and the library's own programs compile with
@@ -87,7 +93,7 @@ def filter_jit(fun):
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
-        key = _accepted() + _added.get()
+        key = options_key()
         if key not in compiled:
             compiled[key] = eqx.filter_jit(fun, compiler_options=dict(key) or None)
         return compiled[key](*args, **kwargs)

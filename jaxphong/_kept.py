@@ -30,7 +30,7 @@ import numpy as np
 from . import _cache
 from ._arrays import is_traced
 from ._io import atomic_write_bytes
-from ._jit import compiler_options, filter_jit, jit
+from ._jit import filter_jit, jit, options_key
 from ._versions import package_versions
 
 _ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
@@ -95,7 +95,7 @@ def kept_call(name: str, fun, *args):
     folder = _cache._state["path"]
     if folder is None or name in _failed or is_traced(leaves):
         return _plain_call(name, fun, args)
-    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), tuple(compiler_options().items()))
+    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key())
     arrays = [x for x in leaves if _is_array(x)]
     compiled = _memory.get(signature)
     if compiled is None:

@@ -56,6 +56,8 @@ def test_compiled_with_adds_options_for_its_block_only():
     with jp.compiled_with(xla_backend_optimization_level=1):
         assert jp.compiler_options() == {**base, "xla_backend_optimization_level": 1}
         f(jnp.ones(3))  # other options: compiled again
+        with jp.compiled_with(xla_backend_optimization_level=1):
+            f(jnp.ones(3))  # the same options, added twice: the same program
         assert jp.jit(double).lower(jnp.ones(3)).compile() is not None
     assert jp.compiler_options() == base
     f(jnp.ones(3))  # the first program, reused
