@@ -253,12 +253,7 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
     view_key = None if shared is None else _geometry_key(scene, buckets)
-    seen = None if shared is None else shared.get(view_key)
-    if seen is None:
-        seen = _visibility(scene, buckets)
-        if shared is not None:
-            shared[view_key] = seen
-    geometry, vis, coverage = seen
+    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, buckets))
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -278,16 +273,23 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     n = size(real.size)
     pixels = np.concatenate([real, np.full(n - real.size, real[0], np.int32)])
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
-    surface_key = None if shared is None else (view_key, scene.shading, pixels.tobytes())
-    surface = None if shared is None else shared.get(surface_key)
-    if surface is None:
-        surface = _surface(scene, geometry, vis, pixels, n, size)
-        if shared is not None:
-            shared[surface_key] = surface
+    surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
+                      lambda: _surface(scene, geometry, vis, pixels, n, size))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
                                                            np.int32(real.size)]))
+
+
+def _shared(shared: dict | None, key, compute):
+    """`compute()`, or with a `shared` dict the value it holds under `key()` (computed
+    and kept there the first time)."""
+    if shared is None:
+        return compute()
+    k = key()
+    if k not in shared:
+        shared[k] = compute()
+    return shared[k]
 
 
 def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, size) -> jp.Surface:
@@ -939,7 +941,7 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
               for s in scenes]
     problem = Problem([_make_target(s, t, m, w, buckets, shared)
                        for s, t, m, w in zip(scenes, targets, masks, weights)], params)
-    n_free, n_res = sum(len(p.components) for p in params), problem.n_pixels * 3
+    n_free, n_res = sum(len(p.components) for p in params), problem.n_residuals
     if n_res <= n_free:
         # With no more residuals than unknowns the least-squares problem has a family of
         # exact solutions (and no noise estimate): whatever a solver returned would look

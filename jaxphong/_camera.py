@@ -11,6 +11,11 @@ from ._arrays import as_float, finite, in_range, is_traced
 from ._math import normalize
 
 
+# The widest field of view, degrees: nearer 180, float32's tan(fovy / 2) loses its digits
+# (at 180, its sign).
+MAX_FOVY_DEG = 179.9
+
+
 class Camera(eqx.Module):
     """A pinhole camera, as gluLookAt(eye, target, up) and gluPerspective(fovy, aspect, near, far).
 
@@ -22,7 +27,7 @@ class Camera(eqx.Module):
         near, far: () distances to the clipping planes, world units, 0 < near < far.
 
     The aspect ratio is not stored: it is width / height of the image being rendered.
-    ValueError for a value that is not finite, a field of view outside (0, 179.9], a
+    ValueError for a value that is not finite, a field of view outside (0, MAX_FOVY_DEG], a
     near plane <= 0 or >= far, or a target at the eye (not looked at inside `jit`).
     """
 
@@ -44,9 +49,10 @@ class Camera(eqx.Module):
         for name in ("eye", "target", "up"):
             if getattr(self, name).shape != (3,):
                 raise ValueError(f"Camera.{name} must have shape (3,), got {getattr(self, name).shape}")
-        # gluPerspective's: a field of view in (0, 180) degrees, 0 < near < far.
-        in_range(self.fovy_deg, "Camera.fovy_deg", 0, above=True, what="gluPerspective's range")
-        in_range(self.fovy_deg, "Camera.fovy_deg", hi=179.9, what="what float32's tan(fovy / 2) can hold")
+        # gluPerspective's: a field of view in (0, 180) degrees (up to MAX_FOVY_DEG in
+        # float32), 0 < near < far.
+        in_range(self.fovy_deg, "Camera.fovy_deg", 0, MAX_FOVY_DEG, above=True,
+                 what="gluPerspective's range, as float32's tan(fovy / 2) holds it")
         in_range(self.near, "Camera.near", 0, above=True, what="gluPerspective's range")
         if not is_traced((self.near, self.far)) and not float(self.far) > float(self.near):
             raise ValueError(f"Camera.far ({float(self.far):g}) must be greater than Camera.near ({float(self.near):g})")

@@ -81,20 +81,19 @@ def _check_values(vertices, faces, normals, face_material) -> None:
     Shapes are checked after conversion, by `Mesh.__init__`."""
     v, f = np.asarray(vertices), np.asarray(faces)
     # Beyond the float type's range is infinite once converted (float32: 3.4e38).
-    largest = float(np.finfo(float_dtype()).max)
-    for what, x in (("vertex", v), ("normal", None if normals is None else np.asarray(normals))):
-        if x is not None and x.ndim == 2 and x.size and np.issubdtype(x.dtype, np.number):
-            bad = ~(np.abs(x) <= largest)
+    dtype = np.dtype(float_dtype())
+    for field, x, what in (("vertices", v, "vertex {i} is not a finite {dtype} position"),
+                           ("normals", None if normals is None else np.asarray(normals),
+                            "normal {i} is not finite in {dtype}")):
+        if x is not None and x.ndim == 2 and np.issubdtype(x.dtype, np.number):
+            bad = ~(np.abs(x) <= np.finfo(dtype).max)
             if bad.any():
                 i, j = _first_bad(bad)
-                raise ValueError(f"Mesh {what}s: {what} {i} is not a finite {np.dtype(float_dtype()).name} "
-                                 f"position (component {j}: {x[i, j]})" if what == "vertex" else
-                                 f"Mesh normals: normal {i} is not finite in {np.dtype(float_dtype()).name} "
-                                 f"(component {j}: {x[i, j]})")
+                raise ValueError(f"Mesh {field}: {what.format(i=i, dtype=dtype.name)} (component {j}: {x[i, j]})")
     if f.size == 0 or f.ndim != 2:
         return
-    if not np.issubdtype(f.dtype, np.integer):
-        whole = np.isfinite(f) & (f == np.round(f)) if np.issubdtype(f.dtype, np.floating) else np.zeros(f.shape, bool)
+    if not np.issubdtype(f.dtype, np.integer):  # (integer indices are whole: no pass over them)
+        whole = np.isfinite(f) & (f == np.round(f)) if np.issubdtype(f.dtype, np.number) else np.zeros(f.shape, bool)
         if not whole.all():
             i, j = _first_bad(~whole)
             raise ValueError(f"Mesh faces: face {i} has index {f[i, j]!r}, not a whole number")
@@ -105,13 +104,14 @@ def _check_values(vertices, faces, normals, face_material) -> None:
         raise ValueError(f"Mesh faces: face {i} has vertex index {int(f[i, j])}, outside [0, {n_vertices}) "
                          f"for {n_vertices} vertices")
     if face_material is not None:
-        m = np.asarray(face_material)
-        if m.size and (not np.issubdtype(m.dtype, np.integer) or m.min() < 0):
+        m = np.asarray(face_material).reshape(-1)
+        if np.issubdtype(m.dtype, np.integer):
+            bad = m < 0
+        else:
             bad = (m < 0) | (m != np.round(m)) if np.issubdtype(m.dtype, np.number) else np.ones(m.shape, bool)
-            if bad.any():
-                i = _first_bad(bad)[0]
-                raise ValueError(f"Mesh face_material: face {i} has material index {m.reshape(-1)[i]!r}, "
-                                 "not a whole number >= 0")
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"Mesh face_material: face {i} has material index {m[i]!r}, not a whole number >= 0")
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

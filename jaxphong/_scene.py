@@ -19,7 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._arrays import as_float, float_dtype, is_traced
-from ._camera import Camera
+from ._camera import MAX_FOVY_DEG, Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import MAX_SHININESS, Light, LightModel, Material
 from ._mesh import Mesh, MeshError, load_obj, load_obj_groups, model_matrix, transform_mesh
@@ -69,7 +69,7 @@ COORDINATE_LIMIT = 1e18
 COLOUR_LIMIT = 1e12
 MIN_NEAR_FAR_RATIO = 2.0 ** -24
 NEAR_LIMITS = (1e-18, 1e18)
-FOVY_LIMITS = (1e-6, 179.9)
+FOVY_LIMITS = (1e-6, MAX_FOVY_DEG)
 UP_MIN_SINE = 1e-3
 MIN_TRANSFORM_RATIO = 2.0 ** -24
 _MAX_JSON_DEPTH = 64
