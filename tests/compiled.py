@@ -1,9 +1,9 @@
 """How the suite's programs are compiled, and equality that depends on it.
 
 tests/conftest.py compiles the suite with FAST_COMPILE (as XLA_FLAGS) unless XLA_FLAGS is
-set, and the tests that compare with OpenGL or assert bit-identical images with the
-options users' programs compile with (XLA's defaults for the same flags, per program:
-`jaxphong.compiled_with`). Under XLA's default CPU emitters the same arithmetic
+set; inside `as_users()` jaxphong's programs compile as users' programs do (XLA's
+defaults for the same flags, per program: `jaxphong.compiled_with`), which the tests of
+bit-identical images and some comparisons with OpenGL use. Under XLA's default CPU emitters the same arithmetic
 gives the same bits whether it runs as one program or as several (eager `render` is two
 programs, padded meshes are other programs): those tests say so exactly. The older
 emitters of FAST_COMPILE round a few pixels differently across program boundaries (by up
@@ -24,8 +24,9 @@ import numpy as np
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 
 
-def _flag(value) -> str:
-    return str(value).lower() if isinstance(value, bool) else str(value)
+def xla_flags(options: dict) -> str:
+    """`options` as XLA_FLAGS text: `--name=value`, booleans as XLA spells them."""
+    return " ".join(f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items())
 
 
 def xla_defaults(names) -> dict:
@@ -67,7 +68,7 @@ def fast_compile() -> bool:
     option = jp.compiler_options().get("xla_cpu_use_fusion_emitters")
     if option is not None:
         return not option
-    return "--xla_cpu_use_fusion_emitters=false" in os.environ.get("XLA_FLAGS", "")
+    return xla_flags({"xla_cpu_use_fusion_emitters": False}) in os.environ.get("XLA_FLAGS", "")
 
 
 def assert_same_pixels(actual, desired) -> None:

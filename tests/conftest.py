@@ -23,20 +23,19 @@ import mesa_gl  # noqa: E402
 # rounding of some sums, by about 1e-6 on values in [0, 1], a hundredth of the tolerance
 # of the comparisons with OpenGL (1e-4). The parts of tests inside `compiled.as_users()`
 # compile jaxphong's programs with XLA's defaults for those flags, per program
-# (`jaxphong.compiled_with`, which overrides XLA_FLAGS):
-# the tests of bit-identical images across programs (exact only there, see
-# `compiled.assert_same_pixels`) and the OpenGL comparisons that use every lighting term,
-# flag and material kind (teapot, Cornell box), so that CI compares with OpenGL what
-# users run. (Compiled that way, a comparison costs 2-3x: all of them took
-# 325 s of the 2 workers' time against 139 s.) An XLA_FLAGS set by the caller is left
-# alone: `XLA_FLAGS= python -m pytest tests/test_mesa.py` compiles every comparison as
-# users' programs are. A jaxlib that no longer knows a flag aborts on it at start-up, so
-# the flags used are those XLA lists, with their defaults, in a child process (about
-# 1.5 s); pytest-xdist's workers inherit the result through the environment.
+# (`jaxphong.compiled_with`, which overrides XLA_FLAGS): the tests of bit-identical
+# images across programs (exact only there, see `compiled.assert_same_pixels`) and the
+# OpenGL comparisons that use every lighting term, flag and material kind (teapot,
+# Cornell box), so that CI compares with OpenGL what users run. (Compiled that way, a
+# comparison costs 2-3x: all of them took 325 s of the 2 workers' time against 139 s.)
+# An XLA_FLAGS set by the caller is left alone: `XLA_FLAGS= python -m pytest
+# tests/test_mesa.py` compiles every comparison as users' programs are. A jaxlib that no
+# longer knows a flag aborts on it at start-up, so the flags used are those XLA lists,
+# with their defaults, in a child process (about 1.5 s); pytest-xdist's workers inherit
+# the result through the environment.
 if "XLA_FLAGS" not in os.environ:
     _defaults = compiled.xla_defaults(compiled.FAST_COMPILE)
-    os.environ["XLA_FLAGS"] = " ".join(f"--{k}={compiled._flag(v)}" for k, v in compiled.FAST_COMPILE.items()
-                                       if k in _defaults)
+    os.environ["XLA_FLAGS"] = compiled.xla_flags({k: v for k, v in compiled.FAST_COMPILE.items() if k in _defaults})
     os.environ[compiled.USERS_OPTIONS_VARIABLE] = json.dumps(_defaults)
 os.environ.setdefault("JAXPHONG_CACHE_DIR", os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), ".pytest_cache", "jaxphong-compilation"))
