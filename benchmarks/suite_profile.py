@@ -33,11 +33,11 @@ _spans: list = []
 _listening: list = []
 
 
-def _record(event: str, duration: float, **_) -> None:
+def _record(event: str, duration: float, fun_name: str = "?", **_) -> None:
     if event == _COMPILE:
-        _spans.append(("compile", duration))
+        _spans.append(("compile", duration, fun_name))
     elif event in _TRACE:
-        _spans.append(("trace", duration))
+        _spans.append(("trace", duration, fun_name))
 
 
 try:  # the plugin half: imported by pytest (`-p benchmarks.suite_profile`)
@@ -55,10 +55,16 @@ try:  # the plugin half: imported by pytest (`-p benchmarks.suite_profile`)
         first, start = len(_spans), time.perf_counter()
         yield
         spans = _spans[first:]
+        programs: dict = {}
+        for kind, duration, name in spans:
+            if kind == "compile":
+                programs.setdefault(name, [0, 0.0])
+                programs[name][0] += 1
+                programs[name][1] += duration
         line = {"test": item.nodeid, "wall": time.perf_counter() - start,
-                "compile": sum(d for k, d in spans if k == "compile"),
-                "compilations": sum(1 for k, _ in spans if k == "compile"),
-                "trace": sum(d for k, d in spans if k == "trace")}
+                "compile": sum(d for k, d, _ in spans if k == "compile"),
+                "compilations": sum(1 for k, _, _ in spans if k == "compile"),
+                "trace": sum(d for k, d, _ in spans if k == "trace"), "programs": programs}
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
         with open(f"{os.environ[_OUT]}.{worker}.jsonl", "a") as f:
             f.write(json.dumps(line) + "\n")
@@ -79,6 +85,14 @@ def summary(lines: list[dict], top: int) -> str:
     out.append("\nfile                                   tests   wall s  compile s  trace s")
     for name, f in sorted(files.items(), key=lambda kv: -kv[1]["wall"]):
         out.append(f"{name:38s} {f['tests']:5d} {f['wall']:8.1f} {f['compile']:10.1f} {f['trace']:8.1f}")
+    programs = collections.defaultdict(lambda: [0, 0.0])
+    for x in lines:
+        for name, (count, seconds) in x.get("programs", {}).items():
+            programs[name][0] += count
+            programs[name][1] += seconds
+    out.append(f"\nprograms by XLA compile time (top {top})        compilations  compile s")
+    for name, (count, seconds) in sorted(programs.items(), key=lambda kv: -kv[1][1])[:top]:
+        out.append(f"{name[:50]:50s} {count:8d} {seconds:10.1f}")
     out.append(f"\nslowest {top} tests                                                  wall s  compile s  trace s")
     for x in sorted(lines, key=lambda x: -x["wall"])[:top]:
         out.append(f"{x['test'][:66]:66s} {x['wall']:6.1f} {x['compile']:10.1f} {x['trace']:8.1f}")

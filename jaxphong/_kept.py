@@ -110,9 +110,16 @@ def kept_call(name: str, fun, *args):
     return compiled(*arrays)
 
 
+def _named(name: str, fun):
+    """`fun` under the kept name, which JAX's compile logs and monitoring events then show
+    (`JAX_LOG_COMPILES=1`: "Finished XLA compilation of jit(visibility)")."""
+    fun.__name__ = fun.__qualname__ = name.replace("-", "_")
+    return fun
+
+
 def _plain_call(name, fun, args):
     if name not in _plain:
-        _plain[name] = filter_jit(lambda *a: tuple(fun(*a)))
+        _plain[name] = filter_jit(_named(name, lambda *a: tuple(fun(*a))))
     return _plain[name](*args)
 
 
@@ -136,7 +143,7 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys):
             full = [next(arrays) if a else next(fixed) for a in is_array]
             return tuple(fun(*jax.tree.unflatten(treedef, full)))
 
-        flat.__name__ = flat.__qualname__ = name.replace("-", "_")  # how JAX's logs name it
+        _named(name, flat)
         specs = [jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
                  for x, a in zip(leaves, is_array) if a]
         # LAPACK's custom calls (the solvers' QR) carry no cross-version guarantee: safe
@@ -151,7 +158,7 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys):
             atomic_write_bytes(path, serialized)
         except OSError:
             pass  # the cache folder went away or filled up: the program still runs
-    return jit(exported.call)
+    return jit(_named(name, lambda *arrays: exported.call(*arrays)))
 
 
 MAX_KEPT = 2000  # kept programs per cache folder (each some 10 to 60 KB)

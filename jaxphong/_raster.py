@@ -438,6 +438,13 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
     # Padded so that a window never runs off the end: ends past the last are "never".
     window_ends = jnp.concatenate([packed_ends, jnp.full(chunk, jnp.iinfo(jnp.int32).max, jnp.int32)])
 
+    # The table's columns stacked by dtype, so that a loop step gathers its items' rows
+    # with one gather per dtype rather than one per column.
+    groups: dict = {}
+    for name, column in tab.items():
+        groups.setdefault(column.dtype, []).append(name)
+    stacked = [(names, jnp.stack([tab[name] for name in names], axis=1)) for names in groups.values()]
+
     def items(step, first):
         # `first`: the packed index of the first triangle whose items reach past step*chunk.
         base = step * chunk
@@ -460,22 +467,10 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
             lambda: _lanes(rows, tx, ty, valid, tile, width, n_pix, wide=True))
         return first + jnp.sum(ends <= base + chunk, dtype=jnp.int32), (t, pix, depth)
 
-    def run(update, init):
-        def body(carry):
-            step, first, buf = carry
-            first, work = items(step, first)
-            return step + 1, first, update(buf, *work)
-
-        start = (jnp.int32(0), jnp.int32(0), init)
-        return jax.lax.while_loop(lambda c: c[0] * chunk < total, body, start)[2]
-
-    def zmin(buf, t, pix, depth):
+    def zmin(buf, pix, depth):
         return buf.at[pix.ravel()].min(depth.ravel(), mode="drop")
 
-    zbuf = zmin(jnp.ones(n_pix, dtype), None, *direct)
-    zbuf = run(zmin, zbuf)
-
-    def pick(buf, t, pix, depth):
+    def pick(buf, zbuf, t, pix, depth):
         # A fragment at the minimum depth is a candidate; the lowest triangle index wins,
         # as the first drawn does under GL_LESS.
         at_min = depth <= zbuf.at[pix].get(mode="fill", fill_value=-1.0)
@@ -483,8 +478,27 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
         ids = jnp.broadcast_to(t[:, None], pix.shape) if t.ndim == 1 else t
         return buf.at[pix.ravel()].min(ids.ravel(), mode="drop")
 
-    winner = pick(jnp.full(n_pix, n_sub, jnp.int32), direct_ids, *direct)
-    winner = run(pick, winner)
+    # Both passes in one loop that goes over the work list twice (steps from n_steps on
+    # are the second pass), so that its body, the costliest part of the program to trace,
+    # lower and compile, is built once. Each step scatters into both buffers, the pass it
+    # is not in with every pixel index out of range (dropped): a `lax.cond` between the
+    # two would copy a whole-image buffer at each step. The direct triangles' depths go
+    # in first; their pick, which needs the final depth buffer, after (a minimum of ids,
+    # so the order does not matter).
+    n_steps = (total + chunk - 1) // chunk
+
+    def body(carry):
+        step, first, zbuf, winner = carry
+        second = step >= n_steps
+        first, (t, pix, depth) = items(jnp.where(second, step - n_steps, step),
+                                       jnp.where(step == n_steps, 0, first))
+        zbuf = zmin(zbuf, jnp.where(second, n_pix, pix), depth)
+        winner = pick(winner, zbuf, t, jnp.where(second, pix, n_pix), depth)
+        return step + 1, first, zbuf, winner
+
+    start = (jnp.int32(0), jnp.int32(0), zmin(jnp.ones(n_pix, dtype), *direct), jnp.full(n_pix, n_sub, jnp.int32))
+    _, _, zbuf, winner = jax.lax.while_loop(lambda c: c[0] < 2 * n_steps, body, start)
+    winner = pick(winner, zbuf, direct_ids, *direct)
     covered = winner < n_sub
     safe_winner = jnp.where(covered, winner, 0)
     face = jnp.where(covered, safe_winner % n_faces, -1)
