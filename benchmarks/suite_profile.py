@@ -1,6 +1,6 @@
 """Where the test suite's time goes: wall, XLA compiling and JAX tracing, per test and per file.
 
-    python -m benchmarks.suite_profile [--top 25] [PYTEST ARGS ...]
+    python -m benchmarks.suite_profile [--top 25] [--raw FILE] [PYTEST ARGS ...]
 
 Runs `python -m pytest` (the README's command, with any PYTEST ARGS, e.g. a file or
 `-k mesa`) with this module as a pytest plugin. The plugin listens to JAX's monitoring
@@ -102,6 +102,7 @@ def summary(lines: list[dict], top: int) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--top", type=int, default=25, help="how many of the slowest tests to list")
+    ap.add_argument("--raw", metavar="FILE", help="also write every test's record, one JSON line each, to FILE")
     args, pytest_args = ap.parse_known_args()
     with tempfile.TemporaryDirectory() as folder:
         prefix = os.path.join(folder, "profile")
@@ -113,6 +114,9 @@ def main() -> int:
         for name in sorted(os.listdir(folder)):
             with open(os.path.join(folder, name)) as f:
                 lines += [json.loads(line) for line in f]
+    if args.raw:
+        with open(args.raw, "w") as f:
+            f.writelines(json.dumps(line) + "\n" for line in lines)
     print(f"\npytest exited {r.returncode} after {wall:.0f} s wall")
     print(summary(lines, args.top) if lines else "no test ran")
     return r.returncode

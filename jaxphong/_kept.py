@@ -158,7 +158,9 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys):
             atomic_write_bytes(path, serialized)
         except OSError:
             pass  # the cache folder went away or filled up: the program still runs
-    return jit(_named(name, lambda *arrays: exported.call(*arrays)))
+    # (Named apart from the traced function: JAX's events then tell a process that traced
+    # `name` from one that only loaded it.)
+    return jit(_named(f"kept-{name}", lambda *arrays: exported.call(*arrays)))
 
 
 MAX_KEPT = 2000  # kept programs per cache folder (each some 10 to 60 KB)
