@@ -16,8 +16,8 @@ How: each (clipped) triangle's screen bounding box is cut into `tile` x `tile` p
 tiles; one flat work list of (triangle, tile) items is processed in fixed-size chunks in
 a `lax.while_loop`, so the cost grows with pixels covered by boxes plus triangles, never
 with their product, and shapes stay static under `jit` (the loop count is dynamic).
-Two passes: the first scatters the minimum depth per pixel, the second the lowest
-triangle index whose depth equals that minimum. Triangles whose bounding box fits in
+Two passes over the work list, in one loop: the first scatters the minimum depth per
+pixel, the second the lowest triangle index whose depth equals that minimum. Triangles whose bounding box fits in
 `small_tile` pixels skip the work list (one vectorised pass).
 
 The edge test is exact, in integers of 1/256 pixel: plain int32 products for triangles
@@ -437,13 +437,6 @@ def visibility(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int
     total = packed_ends[-1]
     # Padded so that a window never runs off the end: ends past the last are "never".
     window_ends = jnp.concatenate([packed_ends, jnp.full(chunk, jnp.iinfo(jnp.int32).max, jnp.int32)])
-
-    # The table's columns stacked by dtype, so that a loop step gathers its items' rows
-    # with one gather per dtype rather than one per column.
-    groups: dict = {}
-    for name, column in tab.items():
-        groups.setdefault(column.dtype, []).append(name)
-    stacked = [(names, jnp.stack([tab[name] for name in names], axis=1)) for names in groups.values()]
 
     def items(step, first):
         # `first`: the packed index of the first triangle whose items reach past step*chunk.
