@@ -705,6 +705,8 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     setup_seconds = parts.lap()
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
     n_res = problem.n_residuals
+    # Each way of running the starts gives (status, best loss, values) per start, and
+    # `report(best)`: the FitResult of the best start and the seconds all starts solved.
     if batch == "loop":
         runs = []
         for row in u0:
@@ -713,22 +715,24 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
                 break
         found = [(r.status, r.best_loss, _natural(problem, r.best_u)) for r in runs]
         found += [("interrupted", math.nan, None)] * (starts - len(runs))
+
+        def report(best):
+            return (_result(opt, problem, fitted_scenes, runs[best], parts, setup_seconds, **options),
+                    sum(r.seconds for r in runs))
     else:
         outcomes = _solve(opt, [problem], u0, shared=True, max_steps=max_steps, devices=devices, compact=compact)
         found = [(o.status, o.best_loss, o.values) for o in outcomes]
+
+        def report(best):
+            total = dataclasses.replace(outcomes[best], seconds=sum(o.seconds for o in outcomes),
+                                        compile_seconds=sum(o.compile_seconds for o in outcomes),
+                                        trace_seconds=sum(o.trace_seconds for o in outcomes))
+            return _report(problem, fitted_scenes, total, noise, setup_seconds + parts.lap(), options), total.seconds
     usable = [i for i, (status, loss, values) in enumerate(found)
               if status not in ("diverged", "failed") and np.isfinite(loss) and values is not None]
     best = min(usable, key=lambda i: found[i][1]) if usable else 0
     agreeing = sum(_agrees(found[i][2], found[best][2], agree) for i in usable) if usable else 0
-    if batch == "loop":
-        solve_seconds = sum(r.seconds for r in runs)
-        result = _result(opt, problem, fitted_scenes, runs[best], parts, setup_seconds, **options)
-    else:
-        total = dataclasses.replace(outcomes[best], seconds=sum(o.seconds for o in outcomes),
-                                    compile_seconds=sum(o.compile_seconds for o in outcomes),
-                                    trace_seconds=sum(o.trace_seconds for o in outcomes))
-        result = _report(problem, fitted_scenes, total, noise, setup_seconds + parts.lap(), options)
-        solve_seconds = total.seconds
+    result, solve_seconds = report(best)
     result = dataclasses.replace(
         result, seconds=solve_seconds, starts=starts, starts_agreeing=agreeing, best_start=best,
         start_rmse=[float(np.sqrt(found[i][1] / n_res)) if i in usable else math.nan for i in range(starts)],
