@@ -7,8 +7,9 @@ Runs `python -m pytest` (the README's command, with any PYTEST ARGS, e.g. a file
 events in each pytest worker (`/jax/core/compile/backend_compile_duration`, and the
 trace and lowering events `jaxpr_trace_duration`, `jaxpr_to_mlir_module_duration`) and
 writes one JSON line per test: its wall time, the seconds XLA compiled and JAX traced
-and lowered in it, and the number of compilations. The summary prints the totals, the
-files by time and the slowest tests. Time in processes a test starts (the CLI, notebook
+and lowered in it, the number of compilations, and the compilations and seconds of each
+program by name. The summary prints the totals, the files by time, the programs by
+compile time and the slowest tests. Time in processes a test starts (the CLI, notebook
 kernels) counts as that test's wall time only: their compiling is not seen.
 
 A run's compilation cache is the suite's own (`.pytest_cache/jaxphong-compilation`): clear
@@ -55,15 +56,15 @@ try:  # the plugin half: imported by pytest (`-p benchmarks.suite_profile`)
         first, start = len(_spans), time.perf_counter()
         yield
         spans = _spans[first:]
-        programs: dict = {}
+        programs: dict = {}  # name -> [compilations, seconds]
         for kind, duration, name in spans:
             if kind == "compile":
                 programs.setdefault(name, [0, 0.0])
                 programs[name][0] += 1
                 programs[name][1] += duration
         line = {"test": item.nodeid, "wall": time.perf_counter() - start,
-                "compile": sum(d for k, d, _ in spans if k == "compile"),
-                "compilations": sum(1 for k, _, _ in spans if k == "compile"),
+                "compile": sum(s for _, s in programs.values()),
+                "compilations": sum(n for n, _ in programs.values()),
                 "trace": sum(d for k, d, _ in spans if k == "trace"), "programs": programs}
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
         with open(f"{os.environ[_OUT]}.{worker}.jsonl", "a") as f:

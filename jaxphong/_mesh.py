@@ -110,7 +110,7 @@ def _check_values(vertices, faces, normals, face_material) -> None:
         else:
             bad = (m < 0) | (m != np.round(m)) if np.issubdtype(m.dtype, np.number) else np.ones(m.shape, bool)
         if bad.any():
-            i = int(np.flatnonzero(bad)[0])
+            i = _first_bad(bad)[0]
             raise ValueError(f"Mesh face_material: face {i} has material index {m[i]!r}, not a whole number >= 0")
 
 

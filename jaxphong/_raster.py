@@ -17,8 +17,8 @@ tiles; one flat work list of (triangle, tile) items is processed in fixed-size c
 a `lax.while_loop`, so the cost grows with pixels covered by boxes plus triangles, never
 with their product, and shapes stay static under `jit` (the loop count is dynamic).
 Two passes over the work list, in one loop: the first scatters the minimum depth per
-pixel, the second the lowest triangle index whose depth equals that minimum. Triangles whose bounding box fits in
-`small_tile` pixels skip the work list (one vectorised pass).
+pixel, the second the lowest triangle index whose depth equals that minimum. Triangles
+whose bounding box fits in `small_tile` pixels skip the work list (one vectorised pass).
 
 The edge test is exact, in integers of 1/256 pixel: plain int32 products for triangles
 spanning under 128 pixels (every one of a dense mesh), 45-bit products from 12-bit limbs

@@ -3,11 +3,12 @@
 tests/conftest.py compiles the suite with FAST_COMPILE (as XLA_FLAGS) unless XLA_FLAGS is
 set; inside `as_users()` jaxphong's programs compile as users' programs do (XLA's
 defaults for the same flags, per program: `jaxphong.compiled_with`), which the tests of
-bit-identical images and some comparisons with OpenGL use. Under XLA's default CPU emitters the same arithmetic
-gives the same bits whether it runs as one program or as several (eager `render` is two
-programs, padded meshes are other programs): those tests say so exactly. The older
-emitters of FAST_COMPILE round a few pixels differently across program boundaries (by up
-to ~1e-6 on values in [0, 1]), so `assert_same_pixels` allows float32 rounding there.
+bit-identical images and some comparisons with OpenGL use. Under XLA's default CPU
+emitters the same arithmetic gives the same bits whether it runs as one program or as
+several (eager `render` is two programs, padded meshes are other programs): those tests
+say so exactly. The older emitters of FAST_COMPILE round a few pixels differently across
+program boundaries (by up to ~1e-6 on values in [0, 1]), so `assert_same_pixels` allows
+float32 rounding there.
 """
 
 import json
