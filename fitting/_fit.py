@@ -432,7 +432,8 @@ class FitResult:
     warnings: what else makes the result doubtful even when the solver converged: a
         residual well above the noise level (the model does not explain the images), a
         parameter pinned at a bound of its range.
-    scenes: the fitted scenes, one per target.
+    scenes: the fitted scenes, one per target: the given scenes with the fitted values,
+        their `terms` with those the free parameters need added.
     selection: with free="auto", one entry per model tried (see `fitting.select_model`).
     setup_seconds: wall time of building the problem before the solve: resolving the
         free parameters and each target's visibility (run once), less compilation.
@@ -929,18 +930,18 @@ def _coarse_to_fine(scenes, targets, free, *, masks, weights, **kwargs) -> FitRe
 def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
              buckets=True, shared: dict | None = None) -> tuple[Problem, list]:
     """The `Problem` `fit` solves (free parameters resolved in every scene, targets made),
-    and the scenes as fitted (simplified), whose geometry the targets no longer hold.
-    `shared`: see `_make_target` (problems prepared together share their setup)."""
+    and the scenes to put the fitted values in: the given ones, their `terms` with those
+    of the free parameters added. (The problem lights `simplify`'d copies.) `shared`: see `_make_target` (problems prepared together share their setup)."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
     params = tuple(resolve(free, scenes[0]))
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
     # Compile only the lighting terms the scenes use or the free parameters can reach.
-    scenes = [jp.simplify(s, keep=terms_for(params)) if simplify else s.replace(terms=jp.Terms())
-              for s in scenes]
+    keep = terms_for(params)
+    fitted = [jp.simplify(s, keep=keep) if simplify else s.replace(terms=jp.Terms()) for s in scenes]
     problem = Problem([_make_target(s, t, m, w, buckets, shared)
-                       for s, t, m, w in zip(scenes, targets, masks, weights)], params)
+                       for s, t, m, w in zip(fitted, targets, masks, weights)], params)
     n_free, n_res = sum(len(p.components) for p in params), problem.n_residuals
     if n_res <= n_free:
         # With no more residuals than unknowns the least-squares problem has a family of
@@ -949,7 +950,10 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
         raise FitError(f"{problem.n_pixels} fitted pixel(s) give {n_res} residuals for {n_free} free "
                        f"scalars ({', '.join(p.name for p in params)}); a fit needs more residuals than "
                        "unknowns: a larger mask or image, or fewer free parameters")
-    return problem, scenes
+    # The result's scenes are the caller's, with the terms the free parameters need added:
+    # simplified terms would be another static field, so rendering a fitted scene would
+    # compile programs that its guess already compiled.
+    return problem, [s.replace(terms=s.terms.union(keep)) for s in scenes]
 
 
 def fit_rmse_at(scenes, targets, free, masks=None, weights=None) -> float:

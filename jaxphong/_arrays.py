@@ -21,6 +21,22 @@ def is_traced(tree) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
+def strong_types(tree):
+    """`tree` with each concrete weakly typed array (one made from a Python number, such as
+    `jnp.asarray(10.0)`) as an ordinary array of its dtype, the same value.
+
+    JAX keys a compiled program by its inputs' weak types too: a scene whose shininess was
+    set with `eqx.tree_at(..., jnp.asarray(10.0))` would otherwise compile every program
+    its renders and fits use a second time. Traced leaves are left as they are."""
+    def strong(x):
+        if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer) and x.weak_type:
+            # (Where it is, and committed there only if it was: commitment keys programs too.)
+            return jax.device_put(np.asarray(x), x.sharding if x.committed else None)
+        return x
+
+    return jax.tree.map(strong, tree)
+
+
 def float_dtype():
     """JAX's default float type: float32, or float64 under `jax_enable_x64`."""
     return jnp.dtype(jax.dtypes.canonicalize_dtype(float))

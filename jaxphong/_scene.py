@@ -18,7 +18,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._arrays import as_float, float_dtype, is_traced
+from ._arrays import as_float, float_dtype, is_traced, strong_types
 from ._camera import MAX_FOVY_DEG, Camera
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import MAX_SHININESS, Light, LightModel, Material
@@ -151,13 +151,14 @@ class Scene(eqx.Module):
     from `replace`.
     """
 
-    mesh: Mesh
-    camera: Camera
-    lights: Light
-    light_model: LightModel
-    material: Material
-    back_material: Material | None
-    background: Float[Array, "4"]
+    # (Converted at construction and at `replace`: see `strong_types`.)
+    mesh: Mesh = eqx.field(converter=strong_types)
+    camera: Camera = eqx.field(converter=strong_types)
+    lights: Light = eqx.field(converter=strong_types)
+    light_model: LightModel = eqx.field(converter=strong_types)
+    material: Material = eqx.field(converter=strong_types)
+    back_material: Material | None = eqx.field(converter=strong_types)
+    background: Float[Array, "4"] = eqx.field(converter=strong_types)
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
     shading: str = eqx.field(static=True, default="gouraud")

@@ -1,5 +1,6 @@
 """Shape buckets: padding that changes no value, and compiled programs shared across meshes."""
 
+import equinox as eqx
 import jax
 import numpy as np
 import trimesh
@@ -106,3 +107,41 @@ def test_five_meshes_in_one_bucket_compile_the_fit_once():
         jax.monitoring.unregister_event_duration_listener(listener)
     # The first fit compiles visibility, the step, the Jacobian...; the other four nothing.
     assert per_fit[0] > 0 and per_fit[1:] == [0, 0, 0, 0], per_fit
+
+
+def _compilations(during):
+    """How many XLA compilations `during()` makes (and its value)."""
+    events = []
+    listener = lambda event, seconds, **kw: events.append(event) \
+        if event == "/jax/core/compile/backend_compile_duration" else None
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        value = during()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    return len(events), value
+
+
+def _program_key(scene):
+    """What `jax.jit` keys a compiled program by, of a scene argument."""
+    return jax.tree.structure(scene), [(x.shape, x.dtype, x.weak_type, x.committed) for x in jax.tree.leaves(scene)]
+
+
+def test_a_guess_set_from_python_numbers_and_a_fitted_scene_reuse_the_truths_programs():
+    truth = make("spot", "point", "phong", size=(64, 48))
+    target = np.asarray(jp.render(truth))
+    # `jnp.asarray(12.0)` is weakly typed; JAX would key a second program by that.
+    material = eqx.tree_at(lambda m: (m.diffuse, m.shininess), truth.material,
+                           (jax.numpy.array([0.3, 0.5, 0.4, 1.0]), jax.numpy.asarray(12.0)))
+    guess = truth.replace(material=material)
+    assert _program_key(guess) == _program_key(truth)
+    assert _compilations(lambda: jp.render(guess))[0] == 0
+    result = fitting.fit(guess, target, "kd,shininess")
+    assert result.ok, result.message
+    # The fitted scene keeps the guess's terms (a point light without a spot cone:
+    # `simplify` would drop the cone, which the fit compiles without).
+    assert not jp.simplify(truth).terms.spot and result.scenes[0].terms == truth.terms
+    assert _program_key(result.scenes[0]) == _program_key(truth)
+    n, image = _compilations(lambda: np.asarray(jp.render(result.scenes[0])))
+    assert n == 0
+    np.testing.assert_allclose(image, target, atol=1e-4)
