@@ -23,17 +23,18 @@ def test_the_ladder_rounds_up_by_at_most_half():
 
 
 def test_a_padded_mesh_renders_the_same_image_and_gradient():
-    # (Eager `render` pads every mesh, so test_render.py's test_jit_and_eager_agree also
-    # compares padded and unpadded images, exactly, in all three shadings.) Gouraud is
-    # the shading that lights every vertex, the padded ones too.
+    # Gouraud is the shading that lights every vertex, the padded ones too. The images
+    # are equal exactly as users' programs compile; that is shown by test_render.py's
+    # test_jit_and_eager_agree, in all three shadings (eager `render` pads every mesh,
+    # `jp.jit(render)` does not), so here they are compared under the suite's options
+    # (`compiled.assert_same_pixels`), which compile in a third of the time.
     scene = make("suzanne", "several", "gouraud", size=(64, 48))
     padded = jp.pad_scene(scene)
     assert padded.mesh.faces.shape[0] == jp.bucket_size(scene.mesh.faces.shape[0]) > scene.mesh.faces.shape[0]
     assert padded.mesh.vertices.shape[0] == jp.bucket_size(scene.mesh.vertices.shape[0])
-    with compiled.as_users():  # exactly, as users' programs compile
-        render = jp.jit(jp.render)
-        compiled.assert_same_pixels(render(padded), render(scene))
-    # The gradients to float32 rounding (a tolerance, so the suite's compile options do).
+    render = jp.jit(jp.render)
+    compiled.assert_same_pixels(render(padded), render(scene))
+    # The gradients to float32 rounding.
 
     def loss(material, s):
         return jax.numpy.sum(jp.render(s.replace(material=material)) ** 2)

@@ -38,7 +38,9 @@ def test_jp_jit_compiles_with_its_options_and_agrees_with_jax_jit(scene):
     ours = jp.jit(jp.render)
     # Different fusions, so float32 rounding differs (up to 2e-5 seen, in a highlight).
     np.testing.assert_allclose(np.asarray(ours(scene)), np.asarray(jax.jit(jp.render)(scene)), atol=1e-4)
-    if options and jax.default_backend() == "cpu":  # the option reached XLA: no library fusion left
+    # The option reached XLA: no library fusion left in a gradient, whose sums over pixels
+    # are what it is for. (Checked in one shading: what XLA is told does not depend on it.)
+    if options and jax.default_backend() == "cpu" and scene.shading == "phong":
         loss = lambda mat: jnp.sum(jp.render(scene.replace(material=mat)) ** 2)
         assert "ynn" not in jp.jit(jax.grad(loss)).lower(scene.material).compile().as_text()
 
