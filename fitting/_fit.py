@@ -931,7 +931,8 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
              buckets=True, shared: dict | None = None) -> tuple[Problem, list]:
     """The `Problem` `fit` solves (free parameters resolved in every scene, targets made),
     and the scenes to put the fitted values in: the given ones, their `terms` with those
-    of the free parameters added. (The problem lights `simplify`'d copies.) `shared`: see `_make_target` (problems prepared together share their setup)."""
+    of the free parameters added (the problem lights `simplify`'d copies).
+    `shared`: see `_make_target` (problems prepared together share their setup)."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
     params = tuple(resolve(free, scenes[0]))

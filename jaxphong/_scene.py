@@ -148,7 +148,8 @@ class Scene(eqx.Module):
             illumination models), or None for a scene built in code.
 
     A bad static field (an image too large, an unknown shading) raises SceneError, also
-    from `replace`.
+    from `replace`. Weakly typed arrays (`jnp.asarray(10.0)`) are stored as ordinary
+    ones of their dtype, so that they key no compiled program of their own.
     """
 
     # (Converted at construction and at `replace`: see `strong_types`.)
