@@ -35,9 +35,12 @@ jp.enable_cache()  # keep compiled programs on disk: running the notebook again 
     ("md", """## The scene and the target
 
 The shipped example scene: a point light with attenuation, a local viewer, Phong
-(per-pixel) shading. We render it at 128x128 to keep the notebook quick."""),
+(per-pixel) shading. We render it at 128x128 to keep the notebook quick. Called as it is
+here, outside `jax.jit`, `jp.render` runs as two compiled programs that JAX keeps on disk:
+which triangle each pixel sees, then the lighting. The fit below reuses the first, and
+the renders of the guess and of the fit reuse both."""),
     ("code", """truth = jp.load_scene(jp.example_path("spot.json")).replace(width=128, height=128)
-target = np.asarray(jp.jit(jp.render)(truth))
+target = np.asarray(jp.render(truth))
 print("true k_d", np.asarray(truth.material.diffuse[:3]), "k_s", np.asarray(truth.material.specular[:3]),
       "shininess", float(truth.material.shininess))"""),
     ("md", """## A poor initial guess
@@ -47,7 +50,7 @@ highlight."""),
     ("code", """guess_material = eqx.tree_at(lambda m: (m.diffuse, m.specular, m.shininess), truth.material,
                              (jnp.array([0.3, 0.6, 0.5, 1.0]), jnp.array([0.15, 0.15, 0.15, 1.0]), jnp.asarray(10.0)))
 guess = truth.replace(material=guess_material)
-initial = np.asarray(jp.jit(jp.render)(guess))"""),
+initial = np.asarray(jp.render(guess))"""),
     ("md", """## Fit
 
 `fitting.fit` rasterises once per target and only re-shades at every step. Parameters are
@@ -62,7 +65,7 @@ print("not determined by the image:", result.unidentified or "nothing")"""),
 np.testing.assert_allclose(result.params["material.diffuse"], np.asarray(truth.material.diffuse[:3]), rtol=1e-3)
 np.testing.assert_allclose(result.params["material.shininess"], [float(truth.material.shininess)], rtol=1e-3)"""),
     ("md", "## Compare"),
-    ("code", """fitted = np.asarray(jp.jit(jp.render)(result.scenes[0]))
+    ("code", """fitted = np.asarray(jp.render(result.scenes[0]))
 panels = {"target": target, "initial guess": initial, "fit": fitted,
           "|fit - target| x 1000": np.clip(np.abs(fitted - target) * 1000, 0, 1)}
 fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
