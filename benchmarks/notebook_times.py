@@ -2,7 +2,7 @@
 
     python -m benchmarks.notebook_times [NAME ...] [--runs 2]
 
-Runs each notebook of `notebooks/` (default: all three) top to bottom in a new kernel, as
+Runs each notebook of `notebooks/` (default: all of them) top to bottom in a new kernel, as
 `tests/test_notebooks.py` does, with a compilation cache folder of its own that starts
 empty: the first run is a new user's, the next ones a user's who runs the notebook again.
 Prints every code cell's wall time (from the kernel's execution timestamps, which
@@ -20,7 +20,7 @@ import tempfile
 import time
 
 HERE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "notebooks")
-NOTEBOOKS = ("01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb", "03_where_methods_fail.ipynb")
+NOTEBOOKS = sorted(n for n in os.listdir(HERE) if n.endswith(".ipynb"))
 
 
 def _seconds(cell) -> float | None:

@@ -78,6 +78,19 @@ def _sphere_scene(count, radius):
     return base.replace(mesh=mesh, camera=camera, mesh_path=None)
 
 
+def _compilations(during):
+    """How many XLA compilations `during()` makes (and its value)."""
+    events = []
+    listener = lambda event, seconds, **kw: events.append(event) \
+        if event == "/jax/core/compile/backend_compile_duration" else None
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        value = during()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    return len(events), value
+
+
 def test_five_meshes_in_one_bucket_compile_the_fit_once():
     # Five different meshes (triangle and vertex counts) and sizes on screen, whose counts
     # of triangles, vertices and covered pixels fall in one bucket each.
@@ -91,36 +104,15 @@ def test_five_meshes_in_one_bucket_compile_the_fit_once():
     assert len({s.mesh.faces.shape[0] for s in scenes}) == 5
     assert len({int((t[..., 3] > 0).sum()) for t in targets}) == 5
 
-    compiled = []
-    listener = lambda event, seconds, **kw: compiled.append(event) \
-        if event == "/jax/core/compile/backend_compile_duration" else None
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        per_fit = []
-        for scene, target in zip(scenes, targets):
-            guess = scene.replace(material=jp.Material(diffuse=[0.3, 0.5, 0.4, 1], specular=[0.2, 0.2, 0.2, 1],
-                                                       shininess=12.0))
-            before = len(compiled)
-            result = fitting.fit(guess, target, "kd,ks,shininess")
-            per_fit.append(len(compiled) - before)
-            assert result.converged, result.message
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
+    per_fit = []
+    for scene, target in zip(scenes, targets):
+        guess = scene.replace(material=jp.Material(diffuse=[0.3, 0.5, 0.4, 1], specular=[0.2, 0.2, 0.2, 1],
+                                                   shininess=12.0))
+        n, result = _compilations(lambda: fitting.fit(guess, target, "kd,ks,shininess"))
+        per_fit.append(n)
+        assert result.converged, result.message
     # The first fit compiles visibility, the step, the Jacobian...; the other four nothing.
     assert per_fit[0] > 0 and per_fit[1:] == [0, 0, 0, 0], per_fit
-
-
-def _compilations(during):
-    """How many XLA compilations `during()` makes (and its value)."""
-    events = []
-    listener = lambda event, seconds, **kw: events.append(event) \
-        if event == "/jax/core/compile/backend_compile_duration" else None
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        value = during()
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    return len(events), value
 
 
 def _program_key(scene):
