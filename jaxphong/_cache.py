@@ -12,8 +12,9 @@ on in a directory of jaxphong's own:
   programs, and a JAX upgrade never reads an older one's;
 - created private (mode 0700), since JAX executes what it loads from there; a directory
   that anyone else can write to, or that belongs to another user, is not used;
-- bounded (`JAXPHONG_CACHE_MAX_MB`, default 2048 MiB), the least recently used entries
-  evicted first.
+- bounded (`JAXPHONG_CACHE_MAX_MB`, default 2048 MiB, for XLA's entries; jaxphong's own
+  ready-to-load programs, `jaxphong._kept`, take at most a quarter of that more), the
+  least recently used entries evicted first.
 
 Importing jaxphong changes no JAX setting; the `jaxphong` command calls `enable_cache`
 unless `--no-cache` is given or `JAXPHONG_CACHE=off` is set. Library users call

@@ -1,10 +1,20 @@
-"""Traced programs kept on disk, so that a new process skips JAX's tracing and lowering.
+"""Programs kept on disk, so that a new process skips JAX's tracing, lowering and compiling.
 
 The compilation cache (`enable_cache`) keeps XLA's work, but a new process still traces
 each function to a jaxpr and lowers it to StableHLO before it can look the compiled
-program up: about a second for a fit. `kept_call` keeps that lowered program too, with
-`jax.export`, in the same cache folder: a later process deserialises it (milliseconds),
-and XLA's compiled code comes from the compilation cache.
+program up: about a second for a fit. `kept_call` keeps two more things in the same
+cache folder:
+
+- the traced program (`trace-*.jaxexport`, with `jax.export`): a later process
+  deserialises it in milliseconds instead of tracing, then lowers it and finds XLA's
+  compiled code in the compilation cache;
+- the compiled program itself (`program-*.xla`, with
+  `jax.experimental.serialize_executable`), when its inputs are on the default device: a
+  later process loads it directly and skips lowering and the cache lookup too (0.85 ->
+  0.39 s for a 256x256 render's visibility program; lowering a kept trace also loads
+  SciPy's LAPACK, 0.2 s, which a render does not need). These are bounded to a quarter of
+  `JAXPHONG_CACHE_MAX_MB`, the least recently used removed first. Any failure to read or
+  write one falls back to the traced program.
 
 What keys a kept program, so that a different computation can never be loaded in its
 place: the function's name; the structure of its arguments (the pytree definition, with
@@ -12,8 +22,11 @@ the values of every static field and every non-array leaf); each array's shape, 
 weak type; JAX's float64 setting; the versions of jax, jaxlib, equinox, lineax, optimistix
 and optax; and a hash of the source files of `jaxphong` and of the package that defines
 the kept function (`fitting`, for the solver's programs), so that any edit of
-the code traces afresh. Without an enabled cache, or with any traced argument (inside
-`jit`, `grad`, `vmap`), `kept_call` is a plain `jp.filter_jit` call.
+the code traces afresh. A compiled program's key adds what XLA compiles it with: the
+compiler options (`jp.compiled_with`), `XLA_FLAGS`, and the device's platform and kind
+(the folder is already one per machine kind and JAX version). Without an enabled cache,
+or with any traced argument (inside `jit`, `grad`, `vmap`), `kept_call` is a plain
+`jp.filter_jit` call.
 """
 
 from __future__ import annotations
@@ -34,7 +47,32 @@ from ._jit import filter_jit, jit, options_key
 from ._versions import package_versions
 
 _ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
-_memory: dict = {}  # in-process: signature -> compiled callable
+
+
+class _Programs(dict):
+    """In-process: signature -> compiled callable. It holds compiled programs (and their
+    memory mappings) alive, so `jax.clear_caches()` empties it too, as it does JAX's own."""
+
+    # JAX's registry holds it by weak reference, by identity (a dict is unhashable).
+    __hash__ = object.__hash__
+    __eq__ = object.__eq__
+
+    def cache_clear(self):
+        self.clear()
+
+    def cache_info(self):
+        return f"{len(self)} programs"
+
+    def cache_keys(self):
+        return list(self)
+
+
+_memory = _Programs()
+try:  # JAX's registry of caches that `jax.clear_caches` clears (not public API: optional)
+    from jax._src.util import register_cache as _register_cache
+    _register_cache(_memory, "jaxphong._kept programs")
+except Exception:  # noqa: BLE001
+    pass
 _plain: dict = {}
 _failed: set = set()
 _LAPACK = [f"lapack_{p}{op}_ffi" for p in "sdcz" for op in ("geqrf", "ormqr", "orgqr", "potrf", "getrf", "gesdd",
@@ -100,7 +138,7 @@ def kept_call(name: str, fun, *args):
     compiled = _memory.get(signature)
     if compiled is None:
         try:
-            compiled = _load_or_export(folder, name, fun, leaves, treedef, tuple(_leaf_key(x) for x in leaves))
+            compiled = _load(folder, name, fun, leaves, treedef, arrays)
             out = compiled(*arrays)
         except Exception:  # export or its first call refused something: trace as usual
             _failed.add(name)
@@ -108,6 +146,125 @@ def kept_call(name: str, fun, *args):
         _memory[signature] = compiled
         return out
     return compiled(*arrays)
+
+
+def _load(folder, name, fun, leaves, treedef, arrays):
+    """The kept program for these arguments: compiled and loaded from disk if it is there,
+    else from its kept (or new) trace, compiled and written for the next process."""
+    keys = tuple(_leaf_key(x) for x in leaves)
+    text = _trace_text(name, fun, treedef, keys)
+    device = _one_default_device(arrays)
+    if device is None:  # placed elsewhere: JAX's jit places the program with them
+        return _load_or_export(folder, name, fun, leaves, treedef, keys, text)
+    path = _program_path(folder, name, text, device)
+    loaded = _read_program(path, len(arrays))
+    if loaded is not None:
+        return _OnDefaultDevice(loaded, lambda: _load_or_export(folder, name, fun, leaves, treedef, keys, text))
+    jitted = _load_or_export(folder, name, fun, leaves, treedef, keys, text)
+    lowered = jitted.lower(*arrays)
+    compiled = lowered.compile()
+    _write_program(folder, path, compiled, len(arrays), needs_lapack="lapack_" in lowered.as_text())
+    return _OnDefaultDevice(compiled, lambda: jitted)
+
+
+class _OnDefaultDevice:
+    """A program compiled for the default device; called with inputs committed to another
+    device (which it refuses, ValueError, before running), the jitted program instead."""
+
+    def __init__(self, compiled, jitted):
+        self.compiled, self._jitted, self._elsewhere = compiled, jitted, None
+
+    def __call__(self, *arrays):
+        try:
+            return self.compiled(*arrays)
+        except ValueError:
+            if self._elsewhere is None:
+                self._elsewhere = self._jitted()
+            return self._elsewhere(*arrays)
+
+
+def _one_default_device(arrays):
+    """The default device, when no input is committed to another one; else None."""
+    device = jax.devices()[0]
+    for x in arrays:
+        if isinstance(x, jax.Array) and x.devices() != {device}:
+            return None
+    return device
+
+
+_PROGRAM_MAGIC = b"jaxphong compiled program 2\n"
+
+
+def _program_path(folder, name, text, device) -> str:
+    compiled_as = repr((text, options_key(), os.environ.get("XLA_FLAGS", ""), device.platform,
+                        device.device_kind, device.client.platform_version))
+    return os.path.join(folder, f"program-{name}-{hashlib.sha256(compiled_as.encode()).hexdigest()[:40]}.xla")
+
+
+def _trees(n_in: int, n_out: int):
+    """The argument and result trees of a kept program: n_in arrays in, a tuple out."""
+    return jax.tree.structure((tuple(range(n_in)), {})), jax.tree.structure(tuple(range(n_out)))
+
+
+def _read_program(path: str, n_in: int):
+    """The compiled program at `path`, loaded, or None (absent, unreadable, stale)."""
+    from jax.experimental import serialize_executable
+
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+        head, fields, body = data.split(b"\n", 2)
+        if head + b"\n" != _PROGRAM_MAGIC:
+            return None
+        n_out, needs_lapack = (int(x) for x in fields.split())
+        if needs_lapack:
+            # A CPU program calling LAPACK (the solvers' QR, a matrix inverse) needs JAX's
+            # LAPACK handlers set up, which lowering does (`jax.export` calls this for the
+            # same reason) and loading a compiled program does not: without it, a crash.
+            from jax._src.lax import linalg
+            linalg.initialize_lapack()
+        compiled = serialize_executable.deserialize_and_load(body, *_trees(n_in, n_out))
+        os.utime(path)  # recently used: evicted last
+        return compiled
+    except Exception:  # noqa: BLE001  (absent, cut short, from another JAX: compile it)
+        return None
+
+
+def _write_program(folder: str, path: str, compiled, n_in: int, *, needs_lapack: bool) -> None:
+    from jax.experimental import serialize_executable
+
+    try:
+        body, in_tree, out_tree = serialize_executable.serialize(compiled)
+        if (in_tree, out_tree) != _trees(n_in, out_tree.num_leaves):
+            return
+        _evict_programs(folder, len(body))
+        fields = f"{out_tree.num_leaves} {int(needs_lapack)}\n".encode()
+        atomic_write_bytes(path, _PROGRAM_MAGIC + fields + body)
+    except Exception:  # noqa: BLE001  (not serialisable, folder gone or full: it still runs)
+        pass
+
+
+def _evict_programs(folder: str, incoming: int) -> None:
+    """Remove the least recently used compiled programs until `incoming` more bytes fit in
+    a quarter of the cache's size bound."""
+    budget = _cache._max_bytes() // 4
+    found = []
+    for n in os.listdir(folder):
+        if n.startswith("program-"):
+            try:
+                st = os.stat(os.path.join(folder, n))
+            except OSError:
+                continue
+            found.append((st.st_mtime, st.st_size, os.path.join(folder, n)))
+    total = sum(size for _, size, _ in found) + incoming
+    for _, size, p in sorted(found):
+        if total <= budget:
+            break
+        try:
+            os.unlink(p)
+        except OSError:
+            pass
+        total -= size
 
 
 def _named(name: str, fun):
@@ -123,9 +280,14 @@ def _plain_call(name, fun, args):
     return _plain[name](*args)
 
 
-def _load_or_export(folder, name, fun, leaves, treedef, keys):
+def _trace_text(name, fun, treedef, keys) -> str:
+    """What keys a kept trace (see the module's docstring)."""
     source = os.path.dirname(os.path.abspath(inspect.getfile(fun)))
-    text = repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment(source)))
+    return repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment(source)))
+
+
+def _load_or_export(folder, name, fun, leaves, treedef, keys, text=None):
+    text = text or _trace_text(name, fun, treedef, keys)
     path = os.path.join(folder, f"trace-{name}-{hashlib.sha256(text.encode()).hexdigest()[:40]}.jaxexport")
     exported = None
     if os.path.exists(path):

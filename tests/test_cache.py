@@ -142,19 +142,27 @@ def test_size_bound_must_be_positive(value, monkeypatch):
         _cache._max_bytes()
 
 
-# A fit, and which functions JAX traced to do it (from its monitoring events).
+# A fit, and which functions JAX traced, lowered and compiled (or loaded from its
+# compilation cache) to do it (from its monitoring events).
 _FIT_TRACES = """
     import json, sys, jax, numpy as np, jaxphong as jp, fitting
-    traced = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda e, s, fun_name="?", **k: traced.append((fun_name, s)) if e.endswith("jaxpr_trace_duration") else None)
+    traced, lowered, compiled = [], [], []
+    def on(e, s, fun_name="?", **k):
+        if e.endswith("jaxpr_trace_duration"):
+            traced.append((fun_name, s))
+        elif e.endswith("jaxpr_to_mlir_module_duration"):
+            lowered.append(fun_name)
+        elif e.endswith("backend_compile_duration"):
+            compiled.append(fun_name)
+    jax.monitoring.register_event_duration_secs_listener(on)
     jp.enable_cache()
     truth = jp.load_scene(jp.example_path("spot.json")).replace(width=48, height=40)
     target = np.asarray(jp.render(jp.simplify(truth)))
     guess = truth.replace(material=jp.Material(ambient=truth.material.ambient, diffuse=[0.4, 0.4, 0.4, 1],
                                                specular=[0.3, 0.3, 0.3, 1], shininess=12.0))
     r = fitting.fit(guess, target, "kd,ks,shininess")
-    print(json.dumps({"traced": traced, "params": r.params, "steps": r.steps, "ok": r.ok}))
+    print(json.dumps({"traced": traced, "lowered": lowered, "compiled": compiled, "params": r.params,
+                      "steps": r.steps, "ok": r.ok}))
 """
 
 
@@ -174,6 +182,14 @@ def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
     assert not [n for n, _ in second["traced"] if n in kept], second["traced"]
     seconds = [sum(s for _, s in run["traced"]) for run in runs]
     assert seconds[1] < 0.25 * seconds[0], seconds
+    # Nor did it lower them or look them up in XLA's cache: it loaded their compiled
+    # programs (`program-*.xla`), the solver's LAPACK calls (QR) and the surface's
+    # (a matrix inverse) included, which need JAX's LAPACK set up first (else a crash).
+    kept_names = {f"jit(kept_{n})" for n in kept}
+    assert kept_names <= set(first["lowered"]) and kept_names <= set(first["compiled"]), first["lowered"]
+    assert not kept_names & set(second["lowered"] + second["compiled"]), (second["lowered"], second["compiled"])
+    folder = next(p for p in tmp_path.iterdir() if p.is_dir())
+    assert {f"program-{n.replace('_', '-')}" for n in kept} <= {p.name.rsplit("-", 1)[0] for p in folder.iterdir()}
     assert second["params"] == first["params"] and second["steps"] == first["steps"] and second["ok"]
 
 
@@ -199,3 +215,74 @@ def test_a_kept_trace_is_keyed_by_the_code_and_versions(tmp_path, monkeypatch):
 def jax_flatten(tree):
     import jax
     return jax.tree.flatten(tree)
+
+
+def _double_plus_one(x):
+    return (x * 2 + 1,)
+
+
+def _programs(folder):
+    return sorted(p for p in folder.iterdir() if p.name.startswith("program-"))
+
+
+def test_a_damaged_compiled_program_is_compiled_again(tmp_path, monkeypatch):
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxphong import _cache, _kept
+    monkeypatch.setitem(_cache._state, "path", str(tmp_path))
+    monkeypatch.setattr(_kept, "_memory", _kept._Programs())
+    x = jnp.arange(5.0)
+    first = _kept.kept_call("t", _double_plus_one, x)[0]
+    (program,) = _programs(tmp_path)
+    whole = program.read_bytes()
+    assert whole.startswith(_kept._PROGRAM_MAGIC) and whole.split(b"\n")[1] == b"1 0"  # 1 result, no LAPACK
+    # Cut short (a full disk, a killed writer elsewhere), of an older format, empty:
+    # compiled again from the kept trace, the same values, and written whole again.
+    for damaged in (whole[:len(whole) // 2], b"jaxphong compiled program 1\n1\n" + whole, b""):
+        program.write_bytes(damaged)
+        assert _kept._read_program(str(program), 1) is None
+        _kept._memory.clear()
+        np.testing.assert_array_equal(_kept.kept_call("t", _double_plus_one, x)[0], first)
+        assert _programs(tmp_path) == [program] and _kept._read_program(str(program), 1) is not None
+
+
+def test_compiled_programs_stay_within_a_quarter_of_the_size_bound(tmp_path, monkeypatch):
+    import os
+
+    from jaxphong import _cache, _kept
+    monkeypatch.setattr(_cache, "_max_bytes", lambda: 4000)
+    for k in range(6):  # 6 x 300 bytes, oldest first
+        p = tmp_path / f"program-x-{k}.xla"
+        p.write_bytes(b"x" * 300)
+        os.utime(p, (k, k))
+    (tmp_path / "trace-x-0.jaxexport").write_bytes(b"y" * 3000)  # not a compiled program: kept
+    _kept._evict_programs(str(tmp_path), 400)
+    left = [p.name for p in _programs(tmp_path)]
+    assert left == ["program-x-4.xla", "program-x-5.xla"]  # 2 x 300 + 400 <= 1000
+    assert (tmp_path / "trace-x-0.jaxexport").exists()
+
+
+def test_jax_clear_caches_lets_go_of_the_loaded_programs(tmp_path, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxphong import _cache, _kept
+    monkeypatch.setitem(_cache._state, "path", str(tmp_path))
+    _kept.kept_call("t", _double_plus_one, jnp.arange(3.0))
+    assert len(_kept._memory) > 0
+    jax.clear_caches()  # also what tests/conftest.py does to return memory mappings
+    assert len(_kept._memory) == 0
+
+
+def test_a_loaded_program_given_inputs_on_another_device_runs_them_where_they_are():
+    from jaxphong import _kept
+
+    class Refuses:
+        def __call__(self, *arrays):
+            raise ValueError("Computation was compiled for input shardings that disagree")
+
+    calls = []
+    program = _kept._OnDefaultDevice(Refuses(), lambda: calls.append(1) or (lambda *a: ("elsewhere", a)))
+    assert program(1, 2) == ("elsewhere", (1, 2)) and program(3) == ("elsewhere", (3,))
+    assert calls == [1]  # the jitted program is made once
