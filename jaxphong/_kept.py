@@ -13,8 +13,9 @@ cache folder:
   later process loads it directly and skips lowering and the cache lookup too (0.85 ->
   0.39 s for a 256x256 render's visibility program; lowering a kept trace also loads
   SciPy's LAPACK, 0.2 s, which a render does not need). These are bounded to a quarter of
-  `JAXPHONG_CACHE_MAX_MB`, the least recently used removed first. Any failure to read or
-  write one falls back to the traced program.
+  `JAXPHONG_CACHE_MAX_MB`, the least recently used removed first. Only programs XLA
+  compiled in this process are written; a file that fails to load or to run is removed,
+  and the traced program used.
 
 What keys a kept program, so that a different computation can never be loaded in its
 place: the function's name; the structure of its arguments (the pytree definition, with
@@ -98,7 +99,8 @@ def _environment(package_dir: str) -> str:
 
 
 def _is_array(x) -> bool:
-    return isinstance(x, (jax.Array, np.ndarray, np.generic))
+    """An input of the program (a `jax.ShapeDtypeStruct` stands for one)."""
+    return isinstance(x, (jax.Array, np.ndarray, np.generic, jax.ShapeDtypeStruct))
 
 
 def _leaf_key(x):
@@ -138,8 +140,7 @@ def kept_call(name: str, fun, *args):
     compiled = _memory.get(signature)
     if compiled is None:
         try:
-            compiled = _load(folder, name, fun, leaves, treedef, arrays)
-            out = compiled(*arrays)
+            compiled, out = _load(folder, name, fun, leaves, treedef, arrays)
         except Exception:  # export or its first call refused something: trace as usual
             _failed.add(name)
             return _plain_call(name, fun, args)
@@ -149,22 +150,62 @@ def kept_call(name: str, fun, *args):
 
 
 def _load(folder, name, fun, leaves, treedef, arrays):
-    """The kept program for these arguments: compiled and loaded from disk if it is there,
-    else from its kept (or new) trace, compiled and written for the next process."""
+    """The kept program for these arguments and its first result: compiled and loaded from
+    disk if it is there, else from its kept (or new) trace, compiled and written for the
+    next process."""
     keys = tuple(_leaf_key(x) for x in leaves)
     text = _trace_text(name, fun, treedef, keys)
     device = _one_default_device(arrays)
     if device is None:  # placed elsewhere: JAX's jit places the program with them
-        return _load_or_export(folder, name, fun, leaves, treedef, keys, text)
+        jitted = _load_or_export(folder, name, fun, leaves, treedef, keys, text)
+        return jitted, jitted(*arrays)
     path = _program_path(folder, name, text, device)
     loaded = _read_program(path, len(arrays))
     if loaded is not None:
-        return _OnDefaultDevice(loaded, lambda: _load_or_export(folder, name, fun, leaves, treedef, keys, text))
+        # (The fallback needs the arrays' shapes and types, not the arrays: holding those
+        # would keep the first call's inputs, a fit's targets, alive with the program.)
+        shapes = [jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
+                  if _is_array(x) else x for x in leaves]
+        program = _OnDefaultDevice(loaded, lambda: _load_or_export(folder, name, fun, shapes, treedef, keys, text))
+        try:
+            # Waited for once: a program that fails to run (its file damaged in a way
+            # loading did not notice) fails here, not later in the caller's hands.
+            return program, jax.block_until_ready(program(*arrays))
+        except Exception:  # noqa: BLE001
+            _remove(path)
     jitted = _load_or_export(folder, name, fun, leaves, treedef, keys, text)
     lowered = jitted.lower(*arrays)
+    hits = _cache_hits()
     compiled = lowered.compile()
-    _write_program(folder, path, compiled, len(arrays), needs_lapack="lapack_" in lowered.as_text())
-    return _OnDefaultDevice(compiled, lambda: jitted)
+    # Written only when XLA compiled it here: an executable JAX loaded from its own cache
+    # serialises without the code of its kernels ("Function iota.6_kernel not found" in
+    # the process that loads that).
+    if _cache_hits() == hits:
+        _write_program(folder, path, compiled, len(arrays), needs_lapack="lapack_" in lowered.as_text())
+    return _OnDefaultDevice(compiled, lambda: jitted), compiled(*arrays)
+
+
+_hits: list = []  # XLA programs loaded from JAX's compilation cache in this process, once counted
+
+
+def _cache_hits() -> int:
+    """How many programs JAX has loaded from its compilation cache since the first call
+    (its monitoring events; the listener is added then, not at import)."""
+    if not _hits:
+        _hits.append(0)
+
+        def count(event, **_):
+            if event == "/jax/compilation_cache/cache_hits":
+                _hits[0] += 1
+        jax.monitoring.register_event_listener(count)
+    return _hits[0]
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 class _OnDefaultDevice:
@@ -207,15 +248,18 @@ def _trees(n_in: int, n_out: int):
 
 
 def _read_program(path: str, n_in: int):
-    """The compiled program at `path`, loaded, or None (absent, unreadable, stale)."""
+    """The compiled program at `path`, loaded, or None (absent; or damaged, then removed)."""
     from jax.experimental import serialize_executable
 
     try:
         with open(path, "rb") as f:
             data = f.read()
+    except OSError:
+        return None
+    try:
         head, fields, body = data.split(b"\n", 2)
         if head + b"\n" != _PROGRAM_MAGIC:
-            return None
+            raise ValueError("another format")
         n_out, needs_lapack = (int(x) for x in fields.split())
         if needs_lapack:
             # A CPU program calling LAPACK (the solvers' QR, a matrix inverse) needs JAX's
@@ -226,7 +270,8 @@ def _read_program(path: str, n_in: int):
         compiled = serialize_executable.deserialize_and_load(body, *_trees(n_in, n_out))
         os.utime(path)  # recently used: evicted last
         return compiled
-    except Exception:  # noqa: BLE001  (absent, cut short, from another JAX: compile it)
+    except Exception:  # noqa: BLE001  (cut short, another format: removed, compiled again)
+        _remove(path)
         return None
 
 

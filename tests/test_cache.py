@@ -221,30 +221,48 @@ def _double_plus_one(x):
     return (x * 2 + 1,)
 
 
+def _plus(x, k):
+    return (x + k,)
+
+
+def _unique() -> int:
+    """A number no run before used: fixed in a program (a static argument), it makes one
+    that neither JAX's compilation cache (the suite's, kept between runs) nor any kept
+    file has seen, so that it is compiled here."""
+    import time
+    return time.time_ns() % 1_000_003
+
+
 def _programs(folder):
     return sorted(p for p in folder.iterdir() if p.name.startswith("program-"))
 
 
-def test_a_damaged_compiled_program_is_compiled_again(tmp_path, monkeypatch):
+def test_a_damaged_compiled_program_is_removed_and_not_loaded(tmp_path, monkeypatch):
     import jax.numpy as jnp
     import numpy as np
 
     from jaxphong import _cache, _kept
     monkeypatch.setitem(_cache._state, "path", str(tmp_path))
     monkeypatch.setattr(_kept, "_memory", _kept._Programs())
-    x = jnp.arange(5.0)
-    first = _kept.kept_call("t", _double_plus_one, x)[0]
+    x, k = jnp.arange(5.0), _unique()
+    first = _kept.kept_call("t", _plus, x, k)[0]
     (program,) = _programs(tmp_path)
     whole = program.read_bytes()
     assert whole.startswith(_kept._PROGRAM_MAGIC) and whole.split(b"\n")[1] == b"1 0"  # 1 result, no LAPACK
-    # Cut short (a full disk, a killed writer elsewhere), of an older format, empty:
-    # compiled again from the kept trace, the same values, and written whole again.
+    # Cut short, of an older format, empty: not loaded but removed, and the same values
+    # from the kept trace (XLA's program from JAX's cache, so not written again: see below).
     for damaged in (whole[:len(whole) // 2], b"jaxphong compiled program 1\n1\n" + whole, b""):
         program.write_bytes(damaged)
-        assert _kept._read_program(str(program), 1) is None
         _kept._memory.clear()
-        np.testing.assert_array_equal(_kept.kept_call("t", _double_plus_one, x)[0], first)
-        assert _programs(tmp_path) == [program] and _kept._read_program(str(program), 1) is not None
+        np.testing.assert_array_equal(_kept.kept_call("t", _plus, x, k)[0], first)
+        assert _programs(tmp_path) == []
+    program.write_bytes(whole)
+    # Loaded whole: what runs inputs placed on another device is made from the kept trace
+    # and the inputs' shapes (not the first call's arrays, which it does not hold).
+    _kept._memory.clear()
+    np.testing.assert_array_equal(_kept.kept_call("t", _plus, x, k)[0], first)
+    (loaded,) = _kept._memory.values()
+    np.testing.assert_array_equal(loaded._jitted()(x)[0], first)
 
 
 def test_compiled_programs_stay_within_a_quarter_of_the_size_bound(tmp_path, monkeypatch):
@@ -286,3 +304,35 @@ def test_a_loaded_program_given_inputs_on_another_device_runs_them_where_they_ar
     program = _kept._OnDefaultDevice(Refuses(), lambda: calls.append(1) or (lambda *a: ("elsewhere", a)))
     assert program(1, 2) == ("elsewhere", (1, 2)) and program(3) == ("elsewhere", (3,))
     assert calls == [1]  # the jitted program is made once
+
+
+def test_a_program_jax_loaded_from_its_cache_is_not_written_and_one_that_fails_to_run_is_removed(
+        tmp_path, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxphong import _cache, _kept
+    monkeypatch.setitem(_cache._state, "path", str(tmp_path))
+    monkeypatch.setattr(_kept, "_memory", _kept._Programs())
+    x, k = jnp.arange(6.0) - 2, _unique()
+    first = _kept.kept_call("u", _plus, x, k)[0]  # compiled here: written
+    (program,) = _programs(tmp_path)
+    program.unlink()
+    _kept._memory.clear()
+    jax.clear_caches()
+    # Compiled again, found in JAX's compilation cache (the suite's, tests/conftest.py):
+    # such an executable serialises without its kernels' code, which a new process would
+    # then miss ("Function ... not found"), so nothing is written.
+    np.testing.assert_array_equal(_kept.kept_call("u", _plus, x, k)[0], first)
+    assert _programs(tmp_path) == []
+
+    class FailsToRun:
+        def __call__(self, *arrays):
+            raise RuntimeError("NOT_FOUND: Function iota.6_kernel not found")
+
+    program.write_bytes(b"a file that loads and then fails")
+    monkeypatch.setattr(_kept, "_read_program", lambda path, n_in: FailsToRun())
+    _kept._memory.clear()
+    np.testing.assert_array_equal(_kept.kept_call("u", _plus, x, k)[0], first)
+    assert not program.exists()  # removed; the result came from the kept trace
