@@ -225,8 +225,12 @@ class _OnDefaultDevice:
 
 
 def _one_default_device(arrays):
-    """The default device, when no input is committed to another one; else None."""
-    device = jax.devices()[0]
+    """The default device, when this is the only process (a program loaded in one of
+    several `jax.distributed` processes would wait for the others) and no input is
+    committed to another device; else None."""
+    if jax.process_count() != 1:
+        return None
+    device = jax.local_devices()[0]
     for x in arrays:
         if isinstance(x, jax.Array) and x.devices() != {device}:
             return None
@@ -267,7 +271,8 @@ def _read_program(path: str, n_in: int):
             # same reason) and loading a compiled program does not: without it, a crash.
             from jax._src.lax import linalg
             linalg.initialize_lapack()
-        compiled = serialize_executable.deserialize_and_load(body, *_trees(n_in, n_out))
+        compiled = serialize_executable.deserialize_and_load(body, *_trees(n_in, n_out),
+                                                             execution_devices=jax.local_devices()[:1])
         os.utime(path)  # recently used: evicted last
         return compiled
     except Exception:  # noqa: BLE001  (cut short, another format: removed, compiled again)
