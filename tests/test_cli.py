@@ -95,17 +95,23 @@ def test_existing_output_is_not_overwritten_on_error(tmp_path):
 def test_the_renderer_does_not_import_the_fitting_layer():
     # Every jaxphong module, the command line's included: fitting builds on jaxphong, never
     # the other way round (the `jaxphong` command is fitting.cli.main).
-    code = ("import pkgutil, importlib, sys, jaxphong\n"
+    # One process: import them all, then run `python -m jaxphong.cli --help` (the
+    # renderer's own command line, as __main__), then list what of fitting got imported.
+    code = ("import contextlib, importlib, io, pkgutil, runpy, sys, jaxphong\n"
             "for m in pkgutil.iter_modules(jaxphong.__path__):\n"
             "    if m.name != '__main__':  # (runs the command line)\n"
             "        importlib.import_module('jaxphong.' + m.name)\n"
+            "sys.argv = ['jaxphong.cli', '--help']\n"
+            "shown = io.StringIO()\n"
+            "with contextlib.redirect_stdout(shown), contextlib.suppress(SystemExit):\n"
+            "    runpy.run_module('jaxphong.cli', run_name='__main__')\n"
+            "print(shown.getvalue())\n"
             "print(sorted(n for n in sys.modules if n == 'fitting' or n.startswith('fitting.')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
-    r = subprocess.run([sys.executable, "-m", "jaxphong.cli", "--help"], capture_output=True, text=True, timeout=300)
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
     commands = [line.split()[0] for line in r.stdout.split("COMMAND\n", 1)[1].split("\n\n")[0].splitlines()]
-    assert r.returncode == 0 and commands == ["render", "export", "cache"], r.stdout
+    assert commands == ["render", "export", "cache"], r.stdout
 
 
 def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_path):

@@ -170,9 +170,10 @@ def test_outputs_never_replace_inputs(files, tmp_path):
 
 
 def test_command_without_arguments_shows_help_and_version():
-    r = run_process()
+    r = run_process()  # as a user runs it
     assert r.returncode == 0 and "usage: jaxphong" in r.stdout and "render" in r.stdout and "fit" in r.stdout
-    r = run_process("--version")
+    r = run("--version")  # the same `main` in this process (argparse's exit caught)
     assert r.returncode == 0 and r.stdout.startswith("jaxphong ") and "jax " in r.stdout
-    r = run_process("fit", "--help")
-    assert "(default: lm)" in r.stdout and "exit status: 0 a result to trust" in " ".join(r.stdout.split())
+    r = run("fit", "--help")
+    words = " ".join(r.stdout.split())  # (wrapped to the terminal's width)
+    assert "(default: lm)" in words and "exit status: 0 a result to trust" in words
