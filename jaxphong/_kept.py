@@ -126,7 +126,7 @@ def _memory_key(x):
 
 def kept_call(name: str, fun, *args):
     """`fun(*args)` as one compiled program (compiled with `jp.jit`'s options), its
-    lowered form kept on disk while the compilation cache is enabled.
+    traced and compiled forms kept on disk while the compilation cache is enabled.
 
     `fun` must return a tuple of arrays. Arguments are pytrees; array leaves are the
     program's inputs, everything else (static fields, numbers, functions) is fixed in it.
