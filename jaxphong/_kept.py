@@ -9,7 +9,8 @@ cache folder:
   deserialises it in milliseconds instead of tracing, then lowers it and finds XLA's
   compiled code in the compilation cache;
 - the compiled program itself (`program-*.xla`, with
-  `jax.experimental.serialize_executable`), when its inputs are on the default device: a
+  `jax.experimental.serialize_executable`), when its inputs are on the default device, a
+  CPU, in a single process: a
   later process loads it directly and skips lowering and the cache lookup too (0.85 ->
   0.39 s for a 256x256 render's visibility program; lowering a kept trace also loads
   SciPy's LAPACK, 0.2 s, which a render does not need). These are bounded to a quarter of
@@ -181,7 +182,7 @@ def _load(folder, name, fun, leaves, treedef, arrays):
     # serialises without the code of its kernels ("Function iota.6_kernel not found" in
     # the process that loads that).
     if _cache_hits() == hits:
-        _write_program(folder, path, compiled, len(arrays), needs_lapack="lapack_" in lowered.as_text())
+        _write_program(folder, path, compiled, len(arrays), custom_calls="custom_call" in lowered.as_text())
     return _OnDefaultDevice(compiled, lambda: jitted), compiled(*arrays)
 
 
@@ -225,19 +226,21 @@ class _OnDefaultDevice:
 
 
 def _one_default_device(arrays):
-    """The default device, when this is the only process (a program loaded in one of
-    several `jax.distributed` processes would wait for the others) and no input is
-    committed to another device; else None."""
+    """The default device, when it is a CPU, this is the only process (a program loaded
+    in one of several `jax.distributed` processes would wait for the others) and no input
+    is committed to another device; else None."""
     if jax.process_count() != 1:
         return None
     device = jax.local_devices()[0]
+    if device.platform != "cpu":  # (the only platform these were tested on)
+        return None
     for x in arrays:
         if isinstance(x, jax.Array) and x.devices() != {device}:
             return None
     return device
 
 
-_PROGRAM_MAGIC = b"jaxphong compiled program 2\n"
+_PROGRAM_MAGIC = b"jaxphong compiled program 3\n"
 
 
 def _program_path(folder, name, text, device) -> str:
@@ -264,13 +267,13 @@ def _read_program(path: str, n_in: int):
         head, fields, body = data.split(b"\n", 2)
         if head + b"\n" != _PROGRAM_MAGIC:
             raise ValueError("another format")
-        n_out, needs_lapack = (int(x) for x in fields.split())
-        if needs_lapack:
-            # A CPU program calling LAPACK (the solvers' QR, a matrix inverse) needs JAX's
-            # LAPACK handlers set up, which lowering does (`jax.export` calls this for the
-            # same reason) and loading a compiled program does not: without it, a crash.
-            from jax._src.lax import linalg
-            linalg.initialize_lapack()
+        n_out, custom_calls = (int(x) for x in fields.split())
+        if custom_calls:
+            # A program with custom calls (the solver step's LAPACK QR) needs their
+            # handlers set up, which lowering does and loading a compiled program does not:
+            # without it, a crash. This is what `jax.export` runs before such a program.
+            from jax._src.export import _export
+            _export._ensure_backends_initialized(("cpu",))
         compiled = serialize_executable.deserialize_and_load(body, *_trees(n_in, n_out),
                                                              execution_devices=jax.local_devices()[:1])
         os.utime(path)  # recently used: evicted last
@@ -280,7 +283,7 @@ def _read_program(path: str, n_in: int):
         return None
 
 
-def _write_program(folder: str, path: str, compiled, n_in: int, *, needs_lapack: bool) -> None:
+def _write_program(folder: str, path: str, compiled, n_in: int, *, custom_calls: bool) -> None:
     from jax.experimental import serialize_executable
 
     try:
@@ -288,7 +291,7 @@ def _write_program(folder: str, path: str, compiled, n_in: int, *, needs_lapack:
         if (in_tree, out_tree) != _trees(n_in, out_tree.num_leaves):
             return
         _evict_programs(folder, len(body))
-        fields = f"{out_tree.num_leaves} {int(needs_lapack)}\n".encode()
+        fields = f"{out_tree.num_leaves} {int(custom_calls)}\n".encode()
         atomic_write_bytes(path, _PROGRAM_MAGIC + fields + body)
     except Exception:  # noqa: BLE001  (not serialisable, folder gone or full: it still runs)
         pass

@@ -183,8 +183,8 @@ def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
     seconds = [sum(s for _, s in run["traced"]) for run in runs]
     assert seconds[1] < 0.25 * seconds[0], seconds
     # Nor did it lower them or look them up in XLA's cache: it loaded their compiled
-    # programs (`program-*.xla`), the solver's LAPACK calls (QR) and the surface's
-    # (a matrix inverse) included, which need JAX's LAPACK set up first (else a crash).
+    # programs (`program-*.xla`), the solver step's included, whose LAPACK calls (QR)
+    # need JAX's LAPACK set up first (else a crash).
     kept_names = {f"jit(kept_{n})" for n in kept}
     assert kept_names <= set(first["lowered"]) and kept_names <= set(first["compiled"]), first["lowered"]
     assert not kept_names & set(second["lowered"] + second["compiled"]), (second["lowered"], second["compiled"])
@@ -248,10 +248,10 @@ def test_a_damaged_compiled_program_is_removed_and_not_loaded(tmp_path, monkeypa
     first = _kept.kept_call("t", _plus, x, k)[0]
     (program,) = _programs(tmp_path)
     whole = program.read_bytes()
-    assert whole.startswith(_kept._PROGRAM_MAGIC) and whole.split(b"\n")[1] == b"1 0"  # 1 result, no LAPACK
+    assert whole.startswith(_kept._PROGRAM_MAGIC) and whole.split(b"\n")[1] == b"1 0"  # 1 result, no custom call
     # Cut short, of an older format, empty: not loaded but removed, and the same values
     # from the kept trace (XLA's program from JAX's cache, so not written again: see below).
-    for damaged in (whole[:len(whole) // 2], b"jaxphong compiled program 1\n1\n" + whole, b""):
+    for damaged in (whole[:len(whole) // 2], b"jaxphong compiled program 2\n1 0\n" + whole.split(b"\n", 2)[2], b""):
         program.write_bytes(damaged)
         _kept._memory.clear()
         np.testing.assert_array_equal(_kept.kept_call("t", _plus, x, k)[0], first)
