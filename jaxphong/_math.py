@@ -89,16 +89,3 @@ def gl_pow(base: Float[Array, "..."], exponent: Float[Array, "..."]) -> Float[Ar
     safe_base = jnp.where(pos, base, 1.0)
     value = jnp.exp(exponent * jnp.log(safe_base))
     return jnp.where(pos, value, jnp.where(exponent == 0, 1.0, 0.0))
-
-
-def inverse3(m: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
-    """The inverse of a 3x3 matrix, by cofactors (its adjugate over its determinant), as
-    Mesa inverts an affine modelview for the normal matrix (`invert_matrix_3d`).
-
-    Written out rather than `jnp.linalg.inv`: on the CPU that is a LAPACK call (LU), and a
-    compiled program calling LAPACK makes every process that loads it import SciPy's
-    LAPACK first (0.2 s), which a render has no other use for.
-    """
-    r0, r1, r2 = m[0], m[1], m[2]
-    cof = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)])  # rows: cofactors of m's rows
-    return cof.T / jnp.dot(r0, cof[0])

@@ -16,7 +16,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, lighting
 from ._lights import Light, LightModel, Material
-from ._math import inverse3, normalize, safe_normalize, weighted3
+from ._math import normalize, safe_normalize, weighted3
 from ._mesh import Mesh
 from ._raster import Fragments
 
@@ -96,7 +96,7 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
     points = mesh.vertices @ rot.T + view[:3, 3]
     # Normals go to eye space with the inverse transpose of the modelview; per vertex,
     # `normalize` (any nonzero normal, however short, is a direction, as in OpenGL).
-    normals = normalize(mesh.normals @ inverse3(rot))
+    normals = normalize(mesh.normals @ jnp.linalg.inv(rot))
     covered = fragments.coverage
     face = jnp.where(covered, fragments.triangle, 0)
     corners = mesh.faces[face]  # (H, W, 3)
@@ -121,7 +121,7 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
         # Per face, with `normalize` (a triangle of edges 1e-10 has a cross product whose
         # squared length underflows), then gathered per pixel.
         tri = mesh.vertices[mesh.faces]
-        n = normalize(jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])) @ inverse3(rot)
+        n = normalize(jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])) @ jnp.linalg.inv(rot)
         n = safe_normalize(n[face])
     zeros = jnp.zeros_like(corners)
     index = None if mesh.face_material is None else mesh.face_material[face].reshape(h * w)
