@@ -104,6 +104,11 @@ def _is_array(x) -> bool:
     return isinstance(x, (jax.Array, np.ndarray, np.generic, jax.ShapeDtypeStruct))
 
 
+def _spec(x) -> jax.ShapeDtypeStruct:
+    """An array input's shape, dtype and weak type (what a program is traced for)."""
+    return jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
+
+
 def _leaf_key(x):
     if _is_array(x):
         return ("array", tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)))
@@ -165,8 +170,7 @@ def _load(folder, name, fun, leaves, treedef, arrays):
     if loaded is not None:
         # (The fallback needs the arrays' shapes and types, not the arrays: holding those
         # would keep the first call's inputs, a fit's targets, alive with the program.)
-        shapes = [jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
-                  if _is_array(x) else x for x in leaves]
+        shapes = [_spec(x) if _is_array(x) else x for x in leaves]
         program = _OnDefaultDevice(loaded, lambda: _load_or_export(folder, name, fun, shapes, treedef, keys, text))
         try:
             # Waited for once: a program that fails to run (its file damaged in a way
@@ -313,10 +317,7 @@ def _evict_programs(folder: str, incoming: int) -> None:
     for _, size, p in sorted(found):
         if total <= budget:
             break
-        try:
-            os.unlink(p)
-        except OSError:
-            pass
+        _remove(p)
         total -= size
 
 
@@ -359,8 +360,7 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys, text=None):
             return tuple(fun(*jax.tree.unflatten(treedef, full)))
 
         _named(name, flat)
-        specs = [jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
-                 for x, a in zip(leaves, is_array) if a]
+        specs = [_spec(x) for x, a in zip(leaves, is_array) if a]
         # LAPACK's custom calls (the solvers' QR) carry no cross-version guarantee: safe
         # here, since the key holds the exact jaxlib version.
         checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in _LAPACK]

@@ -237,13 +237,21 @@ def _programs(folder):
     return sorted(p for p in folder.iterdir() if p.name.startswith("program-"))
 
 
-def test_a_damaged_compiled_program_is_removed_and_not_loaded(tmp_path, monkeypatch):
-    import jax.numpy as jnp
-    import numpy as np
-
+@pytest.fixture
+def kept_folder(tmp_path, monkeypatch):
+    """`kept_call` keeping its programs in `tmp_path`, with an in-process table of its own."""
     from jaxphong import _cache, _kept
     monkeypatch.setitem(_cache._state, "path", str(tmp_path))
     monkeypatch.setattr(_kept, "_memory", _kept._Programs())
+    return tmp_path
+
+
+def test_a_damaged_compiled_program_is_removed_and_not_loaded(kept_folder):
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxphong import _kept
+    tmp_path = kept_folder
     x, k = jnp.arange(5.0), _unique()
     first = _kept.kept_call("t", _plus, x, k)[0]
     (program,) = _programs(tmp_path)
@@ -286,6 +294,7 @@ def test_jax_clear_caches_lets_go_of_the_loaded_programs(tmp_path, monkeypatch):
     import jax.numpy as jnp
 
     from jaxphong import _cache, _kept
+    # (The module's own table, not the fixture's: what JAX's registry knows is that one.)
     monkeypatch.setitem(_cache._state, "path", str(tmp_path))
     _kept.kept_call("t", _double_plus_one, jnp.arange(3.0))
     assert len(_kept._memory) > 0
@@ -307,14 +316,13 @@ def test_a_loaded_program_given_inputs_on_another_device_runs_them_where_they_ar
 
 
 def test_a_program_jax_loaded_from_its_cache_is_not_written_and_one_that_fails_to_run_is_removed(
-        tmp_path, monkeypatch):
+        kept_folder, monkeypatch):
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxphong import _cache, _kept
-    monkeypatch.setitem(_cache._state, "path", str(tmp_path))
-    monkeypatch.setattr(_kept, "_memory", _kept._Programs())
+    from jaxphong import _kept
+    tmp_path = kept_folder
     x, k = jnp.arange(6.0) - 2, _unique()
     first = _kept.kept_call("u", _plus, x, k)[0]  # compiled here: written
     (program,) = _programs(tmp_path)
