@@ -10,11 +10,14 @@ on in a directory of jaxphong's own:
   <hash of the CPU's feature flags>`): XLA's CPU code is compiled for the features of the
   processor it runs on, so two machines sharing a home directory never load each other's
   programs, and a JAX upgrade never reads an older one's;
-- created private (mode 0700), since JAX executes what it loads from there; a directory
-  that anyone else can write to, or that belongs to another user, is not used;
-- bounded (`JAXPHONG_CACHE_MAX_MB`, default 2048 MiB, for XLA's entries; jaxphong's own
-  ready-to-load programs, `jaxphong._kept`, take at most a quarter of that more), the
-  least recently used entries evicted first.
+- created private (mode 0700), since what is loaded from there runs as code: a folder or
+  any file in it that another user owns, or that group or others can write, makes the
+  cache unused (one line on stderr, the run goes on compiling), and an existing folder is
+  never chmodded (a shared one keeps its mode); a folder with the sticky bit (as /tmp)
+  may hold the private one;
+- bounded (`JAXPHONG_CACHE_MAX_MB`, default 2048 MiB), the least recently used entries
+  evicted first; a write that fails (a full disk) is one line on stderr, once, and leaves
+  no part of an entry behind.
 
 Importing jaxphong changes no JAX setting; the `jaxphong` command calls `enable_cache`
 unless `--no-cache` is given or `JAXPHONG_CACHE=off` is set. Library users call
@@ -87,19 +90,161 @@ def machine_key() -> str:
     return f"jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-{platform.machine()}-{features}"
 
 
-def _private_dir(path: str) -> None:
-    """Create `path` (and parents) so that only this user can read or write it.
+def _uid() -> int | None:
+    return os.getuid() if hasattr(os, "getuid") else None
 
-    Raises OSError naming what is wrong when it cannot be made private.
+
+def _unsafe(st: os.stat_result, *, shared_ok: bool = False, mode_matters: bool = True) -> str | None:
+    """Why a cache folder or file with this `stat` could hold code that another user
+    wrote (its owner, or group or others able to write it), or None. `shared_ok`: a
+    folder that anyone may write to but only an entry's owner may remove or rename from
+    (the sticky bit, as /tmp) is safe to keep a private folder in. `mode_matters`: False
+    for a file in a folder that no one else can enter (mode 0700), where a group-writable
+    mode (a umask of 002) gives no one access."""
+    uid = _uid()
+    sticky = stat.S_ISDIR(st.st_mode) and st.st_mode & stat.S_ISVTX
+    if shared_ok and sticky:
+        return None
+    if uid is not None and st.st_uid != uid:
+        return f"belongs to another user (uid {st.st_uid})"
+    if mode_matters and stat.S_IMODE(st.st_mode) & 0o022:
+        return f"group or others can write it (mode {stat.S_IMODE(st.st_mode):04o}; chmod go-w fixes that)"
+    return None
+
+
+def _others_can_enter(folder: str) -> bool:
+    return bool(stat.S_IMODE(os.stat(folder).st_mode) & 0o011)
+
+
+def _private_dir(path: str, *, shared_ok: bool = False) -> None:
+    """Create `path` (mode 0700, its parents as usual) if it is not there; refuse one that
+    is there and unsafe (`_unsafe`). A folder that exists is never chmodded: it may be
+    shared on purpose, and changing it would lock its other users out.
+
+    Raises OSError naming what is wrong.
     """
-    os.makedirs(path, mode=0o700, exist_ok=True)
+    parent = os.path.dirname(path)
+    if parent and not os.path.isdir(parent):
+        os.makedirs(parent, exist_ok=True)
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
     st = os.stat(path)
-    if hasattr(os, "getuid") and st.st_uid != os.getuid():
-        raise OSError(f"{path} belongs to another user")
-    if stat.S_IMODE(st.st_mode) & 0o077:
-        os.chmod(path, 0o700)
+    if not stat.S_ISDIR(st.st_mode):
+        raise OSError(f"{path} is not a directory")
+    why = _unsafe(st, shared_ok=shared_ok)
+    if why:
+        raise OSError(f"{path} {why}")
     if not os.access(path, os.W_OK | os.X_OK):
         raise OSError(f"{path} is not writable")
+
+
+def _check_entries(folder: str) -> None:
+    """Every entry of the cache folder must be a plain file (no link, no folder) of this
+    user's that no one else can write: XLA's cached programs are code, and JAX runs what
+    it loads from here. Raises OSError naming the first that is not."""
+    mode_matters = _others_can_enter(folder)
+    with os.scandir(folder) as entries:
+        for entry in entries:
+            st = entry.stat(follow_symlinks=False)
+            if not stat.S_ISREG(st.st_mode):
+                raise OSError(f"{entry.path} is not a plain file")
+            why = _unsafe(st, mode_matters=mode_matters)
+            if why:
+                raise OSError(f"{entry.path} {why}")
+
+
+def open_private(path: str):
+    """`path` opened for reading if it is a plain file of this user's that no one else
+    can write (checked on the open file, so that it cannot be swapped in between), else
+    None. What jaxphong loads from the cache folder is read through this."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        safe = stat.S_ISREG(st.st_mode) and not _unsafe(st, mode_matters=_others_can_enter(os.path.dirname(path)))
+    except OSError:
+        safe = False
+    if not safe:
+        os.close(fd)
+        return None
+    return os.fdopen(fd, "rb")
+
+
+# JAX writes an entry of its cache (`<key>-cache`) in place, then its last-use time
+# (`<key>-atime`), both under a lock file; a write cut short (a full disk) leaves the
+# first without the second, which JAX would then try to load, fail on, and never write again.
+_ENTRY, _ATIME, _LOCK = "-cache", "-atime", ".lockfile"
+
+
+def remove_partial_entries(folder: str) -> int:
+    """Remove the entries of JAX's cache in `folder` that a cut-short write left (an entry
+    without its last-use time), under JAX's own lock; returns how many."""
+    import filelock
+
+    removed = 0
+    try:
+        with filelock.FileLock(os.path.join(folder, _LOCK), timeout=10):
+            names = set(os.listdir(folder))
+            for name in names:
+                if name.endswith(_ENTRY) and name[: -len(_ENTRY)] + _ATIME not in names:
+                    try:
+                        os.unlink(os.path.join(folder, name))
+                        removed += 1
+                    except OSError:
+                        pass
+    except (OSError, filelock.Timeout):
+        pass
+    return removed
+
+
+_faults: set = set()
+
+
+def write_failed(folder: str, error: str) -> None:
+    """A program could not be written to the cache (a full disk, most often): one line on
+    stderr, the first time in this process, and no part of an entry left behind. The run
+    goes on: the program is compiled and runs as usual."""
+    remove_partial_entries(folder)
+    if "write" not in _faults:
+        _faults.add("write")
+        print(f"jaxphong: compilation cache: cannot write to {folder} ({error}); compiling as usual",
+              file=sys.stderr)
+
+
+_JAX_WRITE_ERROR = "Error writing persistent compilation cache entry"
+_JAX_READ_ERROR = "Error reading persistent compilation cache entry"
+
+
+def _route_jax_cache_warnings() -> None:
+    """JAX reports a failed write or read of its cache as a two-line UserWarning; while
+    jaxphong's cache is on, it is one line of jaxphong's instead (`write_failed`), and a
+    damaged entry is compiled again without a word."""
+    import warnings
+
+    if getattr(warnings.showwarning, "_jaxphong", False):
+        return
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        folder = _state["path"]
+        if folder and text.startswith(_JAX_WRITE_ERROR):
+            write_failed(folder, text.rpartition(": ")[2] or text)
+        elif folder and text.startswith(_JAX_READ_ERROR):
+            pass  # a damaged entry (a crash mid-write): XLA compiles it again
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    show._jaxphong = True
+    warnings.showwarning = show
+    # Every time, not once per message as by default: each failed write leaves a part of
+    # an entry to remove (and two programs of one name give one message).
+    for text in (_JAX_WRITE_ERROR, _JAX_READ_ERROR):
+        warnings.filterwarnings("always", message=text, category=UserWarning)
 
 
 def _max_bytes() -> int:
@@ -142,8 +287,9 @@ def enable_cache(path: str | None = None, *, quiet: bool = False) -> bool:
     try:
         max_bytes = _max_bytes()
         where = os.path.join(root, machine_key())
-        _private_dir(root)
+        _private_dir(root, shared_ok=True)
         _private_dir(where)
+        _check_entries(where)
     except (OSError, ValueError) as e:
         _state.update(path=None, reason=str(e))
         if not quiet:
@@ -156,6 +302,8 @@ def enable_cache(path: str | None = None, *, quiet: bool = False) -> bool:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     compilation_cache.reset_cache()  # JAX reads the settings at its first use of the cache
     _state.update(path=where, reason="")
+    remove_partial_entries(where)
+    _route_jax_cache_warnings()
     return True
 
 

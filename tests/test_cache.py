@@ -63,13 +63,72 @@ def test_cache_is_private_keyed_by_machine_and_reused_by_the_next_process(tmp_pa
     assert _lines(second.stdout)["hits"] == got["entries"]  # every program came from the disk
 
 
-def test_a_cache_directory_others_can_write_is_made_private(tmp_path):
+def test_a_cache_directory_others_can_write_is_refused_and_keeps_its_mode(tmp_path):
     root = tmp_path / "shared"
     root.mkdir()
     os.chmod(root, 0o777)
     r = python(_COMPILE_ONE, {"JAXPHONG_CACHE_DIR": str(root)})
     assert r.returncode == 0, r.stderr
-    assert stat.S_IMODE(os.stat(root).st_mode) == 0o700
+    assert _lines(r.stdout)["enabled"] == "False"
+    assert r.stderr.count("\n") == 1 and "group or others can write it" in r.stderr and str(root) in r.stderr
+    assert stat.S_IMODE(os.stat(root).st_mode) == 0o777 and list(root.iterdir()) == []
+
+
+def test_a_shared_sticky_folder_keeps_its_mode_and_holds_a_private_one(tmp_path):
+    root = tmp_path / "tmp-like"
+    root.mkdir()
+    os.chmod(root, 0o1777)
+    r = python(_COMPILE_ONE, {"JAXPHONG_CACHE_DIR": str(root)})
+    assert r.returncode == 0 and _lines(r.stdout)["enabled"] == "True", r.stderr
+    assert stat.S_IMODE(os.stat(root).st_mode) == 0o1777
+    (folder,) = root.iterdir()
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
+
+
+# A file that runs code when unpickled (as a compiled program once was): it must never be.
+_PLANTED = """
+    import os, pickle, sys
+    class Plant:
+        def __reduce__(self):
+            return (os.system, ("touch " + sys.argv[1],))
+    sys.stdout.buffer.write(pickle.dumps(Plant()))
+"""
+
+
+@pytest.mark.parametrize("how", ["world-writable folder", "group-writable file", "another user's file", "a link"])
+def test_a_planted_file_makes_the_cache_unused_runs_nothing_and_the_image_is_clean(tmp_path, how):
+    import numpy as np
+
+    root = tmp_path / "cache"
+    env = {"JAXPHONG_CACHE_DIR": str(root)}
+    clean = tmp_path / "clean.npy"
+    r = cli("render", "--size", "24x20", "--out", str(clean), env=env)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    (folder,) = root.iterdir()
+    marker = tmp_path / "it-ran"
+    planted = subprocess.run([sys.executable, "-c", textwrap.dedent(_PLANTED), str(marker)], capture_output=True)
+    for entry in folder.iterdir():  # every kept program replaced by the plant
+        entry.write_bytes(planted.stdout)
+    target = folder / ("program-visibility-0.xla" if how != "a link" else "trace-visibility-0.jaxexport")
+    target.write_bytes(planted.stdout)
+    if how == "world-writable folder":
+        os.chmod(folder, 0o777)
+    elif how == "group-writable file":
+        os.chmod(folder, 0o755)  # others may enter: the file's mode matters
+        os.chmod(target, 0o664)
+    elif how == "another user's file":
+        if os.geteuid() != 0:
+            pytest.skip("making a file of another user needs root (CI runs as root)")
+        os.chown(target, 65534, 65534)
+    else:
+        target.unlink()
+        target.symlink_to(tmp_path / "elsewhere")
+    again = tmp_path / "again.npy"
+    r = cli("render", "--size", "24x20", "--out", str(again), env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("\n") == 1 and "compilation cache not used" in r.stderr and str(folder) in r.stderr, r.stderr
+    assert not marker.exists()
+    np.testing.assert_array_equal(np.load(again), np.load(clean))
 
 
 def test_an_unusable_cache_directory_is_one_line_and_the_run_goes_on(tmp_path):
@@ -155,6 +214,8 @@ _FIT_TRACES = """
         elif e.endswith("backend_compile_duration"):
             compiled.append(fun_name)
     jax.monitoring.register_event_duration_secs_listener(on)
+    events = []
+    jax.monitoring.register_event_listener(lambda e, **k: events.append(e))
     jp.enable_cache()
     truth = jp.load_scene(jp.example_path("spot.json")).replace(width=48, height=40)
     target = np.asarray(jp.render(jp.simplify(truth)))
@@ -162,7 +223,8 @@ _FIT_TRACES = """
                                                specular=[0.3, 0.3, 0.3, 1], shininess=12.0))
     r = fitting.fit(guess, target, "kd,ks,shininess")
     print(json.dumps({"traced": traced, "lowered": lowered, "compiled": compiled, "params": r.params,
-                      "steps": r.steps, "ok": r.ok}))
+                      "steps": r.steps, "ok": r.ok,
+                      "misses": events.count("/jax/compilation_cache/cache_misses")}))
 """
 
 
@@ -182,14 +244,12 @@ def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
     assert not [n for n, _ in second["traced"] if n in kept], second["traced"]
     seconds = [sum(s for _, s in run["traced"]) for run in runs]
     assert seconds[1] < 0.25 * seconds[0], seconds
-    # Nor did it lower them or look them up in XLA's cache: it loaded their compiled
-    # programs (`program-*.xla`), the solver step's included, whose LAPACK calls (QR)
-    # need JAX's LAPACK set up first (else a crash).
+    # Nor did XLA compile anything again: every program came from the compilation cache.
     kept_names = {f"jit(kept_{n})" for n in kept}
-    assert kept_names <= set(first["lowered"]) and kept_names <= set(first["compiled"]), first["lowered"]
-    assert not kept_names & set(second["lowered"] + second["compiled"]), (second["lowered"], second["compiled"])
+    assert kept_names <= set(first["compiled"]), first["compiled"]
+    assert first["misses"] > len(kept) and second["misses"] == 0, (first["misses"], second["misses"])
     folder = next(p for p in tmp_path.iterdir() if p.is_dir())
-    assert {f"program-{n.replace('_', '-')}" for n in kept} <= {p.name.rsplit("-", 1)[0] for p in folder.iterdir()}
+    assert {f"trace-{n.replace('_', '-')}" for n in kept} <= {p.name.rsplit("-", 1)[0] for p in folder.iterdir()}
     assert second["params"] == first["params"] and second["steps"] == first["steps"] and second["ok"]
 
 
@@ -233,114 +293,89 @@ def _unique() -> int:
     return time.time_ns() % 1_000_003
 
 
-def _programs(folder):
-    return sorted(p for p in folder.iterdir() if p.name.startswith("program-"))
-
-
 @pytest.fixture
 def kept_folder(tmp_path, monkeypatch):
     """`kept_call` keeping its programs in `tmp_path`, with an in-process table of its own."""
     from jaxphong import _cache, _kept
+    os.chmod(tmp_path, 0o700)
     monkeypatch.setitem(_cache._state, "path", str(tmp_path))
-    monkeypatch.setattr(_kept, "_memory", _kept._Programs())
+    monkeypatch.setattr(_kept, "_memory", {})
     return tmp_path
 
 
-def test_a_damaged_compiled_program_is_removed_and_not_loaded(kept_folder):
+def _times_two(x, k):
+    return (x * k,)
+
+
+def test_swapped_kept_traces_are_misses_and_the_values_right(kept_folder):
     import jax.numpy as jnp
     import numpy as np
 
     from jaxphong import _kept
-    tmp_path = kept_folder
     x, k = jnp.arange(5.0), _unique()
-    first = _kept.kept_call("t", _plus, x, k)[0]
-    (program,) = _programs(tmp_path)
-    whole = program.read_bytes()
-    assert whole.startswith(_kept._PROGRAM_MAGIC) and whole.split(b"\n")[1] == b"1 0"  # 1 result, no custom call
-    # Cut short, of an older format, empty: not loaded but removed, and the same values
-    # from the kept trace (XLA's program from JAX's cache, so not written again: see below).
-    for damaged in (whole[:len(whole) // 2], b"jaxphong compiled program 2\n1 0\n" + whole.split(b"\n", 2)[2], b""):
-        program.write_bytes(damaged)
-        _kept._memory.clear()
-        np.testing.assert_array_equal(_kept.kept_call("t", _plus, x, k)[0], first)
-        assert _programs(tmp_path) == []
-    program.write_bytes(whole)
-    # Loaded whole: what runs inputs placed on another device is made from the kept trace
-    # and the inputs' shapes (not the first call's arrays, which it does not hold).
+    plus, times = _kept.kept_call("p", _plus, x, k)[0], _kept.kept_call("q", _times_two, x, k)[0]
+    (a,) = kept_folder.glob("trace-p-*")
+    (b,) = kept_folder.glob("trace-q-*")
+    data_a, data_b = a.read_bytes(), b.read_bytes()
+    a.write_bytes(data_b)
+    b.write_bytes(data_a)
     _kept._memory.clear()
-    np.testing.assert_array_equal(_kept.kept_call("t", _plus, x, k)[0], first)
-    (loaded,) = _kept._memory.values()
-    np.testing.assert_array_equal(loaded._jitted()(x)[0], first)
+    np.testing.assert_array_equal(_kept.kept_call("p", _plus, x, k)[0], plus)
+    np.testing.assert_array_equal(_kept.kept_call("q", _times_two, x, k)[0], times)
+    # Each file was a miss (another key's), removed and written again for its own key.
+    head = lambda data: data.split(b"\n", 1)[0]
+    assert head(a.read_bytes()) == head(data_a) and head(b.read_bytes()) == head(data_b)
+    assert head(data_a) != head(data_b)
 
 
-def test_compiled_programs_stay_within_a_quarter_of_the_size_bound(tmp_path, monkeypatch):
-    import os
-
-    from jaxphong import _cache, _kept
-    monkeypatch.setattr(_cache, "_max_bytes", lambda: 4000)
-    for k in range(6):  # 6 x 300 bytes, oldest first
-        p = tmp_path / f"program-x-{k}.xla"
-        p.write_bytes(b"x" * 300)
-        os.utime(p, (k, k))
-    (tmp_path / "trace-x-0.jaxexport").write_bytes(b"y" * 3000)  # not a compiled program: kept
-    _kept._evict_programs(str(tmp_path), 400)
-    left = [p.name for p in _programs(tmp_path)]
-    assert left == ["program-x-4.xla", "program-x-5.xla"]  # 2 x 300 + 400 <= 1000
-    assert (tmp_path / "trace-x-0.jaxexport").exists()
-
-
-def test_jax_clear_caches_lets_go_of_the_loaded_programs(tmp_path, monkeypatch):
-    import jax
+def test_a_kept_trace_others_could_write_is_not_loaded(kept_folder):
     import jax.numpy as jnp
 
-    from jaxphong import _cache, _kept
-    # (The module's own table, not the fixture's: what JAX's registry knows is that one.)
-    monkeypatch.setitem(_cache._state, "path", str(tmp_path))
-    _kept.kept_call("t", _double_plus_one, jnp.arange(3.0))
-    assert len(_kept._memory) > 0
-    jax.clear_caches()  # also what tests/conftest.py does to return memory mappings
-    assert len(_kept._memory) == 0
-
-
-def test_a_loaded_program_given_inputs_on_another_device_runs_them_where_they_are():
     from jaxphong import _kept
+    _kept.kept_call("g", _plus, jnp.arange(4.0), _unique())
+    (path,) = kept_folder.glob("trace-g-*")
+    key = path.read_bytes().split(b"\n", 1)[0][len(_kept._TRACE_MAGIC):].decode()
+    assert _kept._read_trace(str(path), key) is not None
+    os.chmod(kept_folder, 0o755)  # others may enter the folder: then a file's mode matters
+    os.chmod(path, 0o664)
+    assert _kept._read_trace(str(path), key) is None
+    os.chmod(path, 0o644)
+    assert _kept._read_trace(str(path), key) is not None
+    os.chmod(kept_folder, 0o700)  # no one else can enter: a umask of 002's files are safe
+    os.chmod(path, 0o664)
+    assert _kept._read_trace(str(path), key) is not None
 
-    class Refuses:
-        def __call__(self, *arrays):
-            raise ValueError("Computation was compiled for input shardings that disagree")
 
-    calls = []
-    program = _kept._OnDefaultDevice(Refuses(), lambda: calls.append(1) or (lambda *a: ("elsewhere", a)))
-    assert program(1, 2) == ("elsewhere", (1, 2)) and program(3) == ("elsewhere", (3,))
-    assert calls == [1]  # the jitted program is made once
+_FULL_DISK = """
+    import resource, sys
+    # Files of at most 1 KB (a write past that fails as on a full disk, EFBIG; Python
+    # ignores the SIGXFSZ it comes with): every compiled program is larger.
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1024, 1024))
+    import jax, jax.numpy as jnp, jaxphong as jp
+    print("enabled", jp.enable_cache())
+    jax.block_until_ready(jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * 3))(jnp.arange(300.0)))
+    jax.block_until_ready(jax.jit(lambda x: jnp.cumsum(jnp.cos(x) * 5))(jnp.arange(300.0)))
+    print("path", jp.cache_info().path)
+"""
 
 
-def test_a_program_jax_loaded_from_its_cache_is_not_written_and_one_that_fails_to_run_is_removed(
-        kept_folder, monkeypatch):
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+def test_a_full_disk_is_one_line_and_leaves_no_part_of_an_entry(tmp_path):
+    r = python(_FULL_DISK, {"JAXPHONG_CACHE_DIR": str(tmp_path / "c")})
+    assert r.returncode == 0, r.stderr
+    assert _lines(r.stdout)["enabled"] == "True"
+    assert r.stderr.count("\n") == 1 and "compilation cache: cannot write" in r.stderr, r.stderr
+    assert "Warning" not in r.stderr
+    folder = _lines(r.stdout)["path"]
+    names = set(os.listdir(folder))
+    entries = [n for n in names if n.endswith("-cache")]
+    assert all(n[:-len("-cache")] + "-atime" in names for n in entries), names
+    assert not [n for n in names if n.startswith(".tmp-")], names
 
-    from jaxphong import _kept
-    tmp_path = kept_folder
-    x, k = jnp.arange(6.0) - 2, _unique()
-    first = _kept.kept_call("u", _plus, x, k)[0]  # compiled here: written
-    (program,) = _programs(tmp_path)
-    program.unlink()
-    _kept._memory.clear()
-    jax.clear_caches()
-    # Compiled again, found in JAX's compilation cache (the suite's, tests/conftest.py):
-    # such an executable serialises without its kernels' code, which a new process would
-    # then miss ("Function ... not found"), so nothing is written.
-    np.testing.assert_array_equal(_kept.kept_call("u", _plus, x, k)[0], first)
-    assert _programs(tmp_path) == []
 
-    class FailsToRun:
-        def __call__(self, *arrays):
-            raise RuntimeError("NOT_FOUND: Function iota.6_kernel not found")
-
-    program.write_bytes(b"a file that loads and then fails")
-    monkeypatch.setattr(_kept, "_read_program", lambda path, n_in: FailsToRun())
-    _kept._memory.clear()
-    np.testing.assert_array_equal(_kept.kept_call("u", _plus, x, k)[0], first)
-    assert not program.exists()  # removed; the result came from the kept trace
+def test_a_part_entry_left_by_a_crash_is_removed_at_start(tmp_path):
+    from jaxphong import _cache
+    (tmp_path / "abc-cache").write_bytes(b"cut sho")
+    (tmp_path / "def-cache").write_bytes(b"whole")
+    (tmp_path / "def-atime").write_bytes(b"12345678")
+    assert _cache.remove_partial_entries(str(tmp_path)) == 1
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == ["def-atime", "def-cache"]
