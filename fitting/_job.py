@@ -17,24 +17,22 @@ by the next run, whatever its number of processes, and merged at its end.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import glob
 import json
 import math
 import os
-import signal
 import sys
-import threading
 import time
 
 from jaxphong._errors import CliError
 
-from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, exit_code, read_inputs, result_json
+from ._interrupts import deferred, stop_signals
+from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_TERMINATED, exit_code
+from .cli import read_inputs, result_json
 
 EXIT_BAD_INPUT = 2       # the command's own input (manifest, options, --out): nothing written
 EXIT_BAD_LINES = 5       # one or more manifest lines were bad input, reported and skipped
-EXIT_TERMINATED = 143    # stopped by SIGTERM, as by Ctrl-C (EXIT_INTERRUPTED): the results written kept
 
 # A result line's "outcome", and the per-problem exit code it stands for (`exit_code`'s).
 OUTCOMES = {EXIT_OK: "ok", EXIT_FLAGGED: "flagged", EXIT_NOT_CONVERGED: "not converged",
@@ -62,6 +60,7 @@ class Problem:
     noise: float | None = None
     srgb: bool = False
     error: str | None = None
+    duplicate: bool = False        # its id is an earlier line's: reported, never written (the id is that line's)
 
     def options(self) -> tuple:
         """What problems must share to be solved in one batch."""
@@ -107,6 +106,7 @@ def read_manifest(path: str, defaults: dict) -> list[Problem]:
         p = _problem(raw, number, base, defaults)
         if p.error is None and p.id in seen:
             p.error = f"id {p.id!r} is also line {seen[p.id]}'s; ids must be unique"
+            p.duplicate = True
         seen.setdefault(p.id, number)
         problems.append(p)
     return problems
@@ -431,6 +431,7 @@ class Job:
     command: tuple = ()
     process: int = 0
     processes: int = 1
+    allow_outside: bool = False  # see `jaxphong.load_scene`
 
 
 def run(job: Job) -> int:
@@ -444,51 +445,27 @@ def run(job: Job) -> int:
     own = job.out if job.processes == 1 else part_path(job.out, job.process)
     done = done_results(job.out, own)
     _warn_changed(mine, done)
-    todo = [p for p in mine if p.id not in done]
+    todo = [p for p in mine if p.duplicate or p.id not in done]
     if done and todo:
-        print(f"resuming: {len(mine) - len(todo)} of {len(mine)} problems already in {job.out}")
+        print(f"resuming: {sum(p.id in done and not p.duplicate for p in mine)} of {len(mine)} problems already in "
+              f"{job.out}")
     writer = ResultsFile(own)
-    interrupted, stopped_by = 0, []  # the exit status if stopped; the signal that stopped it
-    try:
-        with _sigterm_as_interrupt(stopped_by):
+    interrupted = 0  # the exit status if stopped
+    with stop_signals() as stop:  # (the command's own, when run from it)
+        try:
             _run_problems(job, todo, writer, done, len(mine))
-    except KeyboardInterrupt:
-        interrupted = EXIT_TERMINATED if stopped_by else EXIT_INTERRUPTED
-        why = "stopped (SIGTERM)" if stopped_by else "interrupted"
-        print(f"jaxphong fit-many: {why}; the problems in flight are not written, a re-run fits them",
-              file=sys.stderr)
-    finally:
-        writer.close()
+        except KeyboardInterrupt:
+            interrupted = stop.code or EXIT_INTERRUPTED
+            print(f"jaxphong fit-many: {stop.what}; the problems in flight are not written, a re-run fits them",
+                  file=sys.stderr)
+        finally:
+            writer.close()
     share = mine
     if not interrupted:
         merged = _finish(job)
         if merged is not None:
             done, share = {r["id"]: r for r in merged}, problems
     return _summary(share, done, time.perf_counter() - start, interrupted, job)
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt(came: list):
-    """SIGTERM (a batch system's stop, `kill`) handled as Ctrl-C is: a KeyboardInterrupt in
-    the main thread, so that the results written stay and the problems in flight are
-    dropped (fitted again by a re-run). `came` gets the signal's number once SIGTERM came
-    (the exit status is then EXIT_TERMINATED, 128 + 15, as a shell reports a process that
-    SIGTERM ends). The previous handler is put back after. Not outside the main thread (Python
-    sets signal handlers there only): there SIGTERM keeps its own handling."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        if not came:  # the first one: a second while the first unwinds must not cut that short
-            came.append(signum)
-            raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def check_outputs(job: Job, problems) -> None:
@@ -517,13 +494,16 @@ def _run_problems(job: Job, todo, writer: ResultsFile, done: dict, total: int) -
     counter = [total - len(todo)]
 
     def record(p, line):
-        writer.append(line)
-        done[p.id] = line
-        counter[0] += 1
-        _progress(p, line, counter[0], total)
+        with deferred():  # a line and its count, whole
+            writer.append(line)
+            done[p.id] = line
+            counter[0] += 1
+            _progress(p, line, counter[0], total)
 
     for p in todo:
-        if p.error is not None:
+        if p.duplicate:
+            bad_line(p, p.error, job)  # said, and counted as bad input, but the id's line is another's
+        elif p.error is not None:
             record(p, bad_line(p, p.error, job))
     groups = {}
     for p in todo:
@@ -559,13 +539,15 @@ def _run_chunk(job: Job, chunk, record) -> None:
 
 
 def _read(p: Problem, job: Job):
-    """(scenes, targets, masks) of a problem; also refuses a scene whose mesh is --out."""
-    from jaxphong.cli import check_not_an_input, mesh_files
+    """(scenes, targets, masks) of a problem; also refuses a scene whose mesh (or a
+    material library it names) is --out."""
+    from jaxphong.cli import check_not_an_input, scene_inputs
 
-    scenes, targets, masks = read_inputs(p.scenes, p.targets, p.masks, srgb=p.srgb, free=p.free, free_label="free")
-    meshes = [m for s, path in zip(scenes, p.scenes) for m in mesh_files(s, path)]
+    scenes, targets, masks = read_inputs(p.scenes, p.targets, p.masks, srgb=p.srgb, free=p.free, free_label="free",
+                                         allow_outside=job.allow_outside)
+    files = [f for s, path in zip(scenes, p.scenes) for f in scene_inputs(s, path)]
     for path in (job.out, part_path(job.out, job.process)):
-        check_not_an_input(path, "--out", meshes)
+        check_not_an_input(path, "--out", files)
     return scenes, targets, masks
 
 
@@ -636,10 +618,14 @@ def _summary(problems, done: dict, seconds: float, interrupted: int, job: Job) -
     """Counts by outcome of `problems`' results, a line of it, and the job's exit code
     (`interrupted`'s, if not 0: the run was stopped)."""
     counts = {name: 0 for name in OUTCOMES.values()}
+    missing = 0
     for p in problems:
-        if p.id in done:
+        if p.duplicate:  # its id's result is another line's
+            counts[OUTCOMES[EXIT_BAD_INPUT]] += 1
+        elif p.id in done:
             counts[done[p.id]["outcome"]] += 1
-    missing = sum(1 for p in problems if p.id not in done)
+        else:
+            missing += 1
     who = f" (process {job.process} of {job.processes})" if job.processes > 1 else ""
     parts = [f"{n} {name}" for name, n in counts.items()] + ([f"{missing} not done"] if missing else [])
     print(f"fit-many{who}: {len(problems)} problems: {', '.join(parts)}; {seconds:.1f} s; results in {job.out}")

@@ -380,8 +380,9 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         for case in cases:
             if case.result is None:
                 case.error = "interrupted before its fit started"
+                # (Not a setup failure: its inputs are fine, it was never started.)
                 case.result = dataclasses.replace(_setup_failure(case, free, options), status="interrupted",
-                                                  message=case.error)
+                                                  message=case.error, setup_error=None)
     finally:
         bar.close()
     return [c.result for c in cases]

@@ -3,11 +3,10 @@
 
 from __future__ import annotations
 
-import json
-import math
+# Only what the interpreter has loaded already: `console` sets up the handling of Ctrl-C
+# before anything that takes time is imported.
 import os
 import sys
-import time
 
 
 # Exit codes of `jaxphong fit` and `jaxphong demo` (2, bad input, is the renderer's too):
@@ -15,6 +14,7 @@ EXIT_OK = 0             # converged, every parameter determined, no warning: `re
 EXIT_NOT_CONVERGED = 3  # the solver did not converge (step limit, diverged, failed)
 EXIT_FLAGGED = 4        # converged, but the result is not to be trusted (see its report)
 EXIT_INTERRUPTED = 130  # Ctrl-C: the best values so far are written, marked "interrupted"
+EXIT_TERMINATED = 143   # SIGTERM (a batch system's stop, `kill`), handled as Ctrl-C is
 
 
 def exit_code(result) -> int:
@@ -125,7 +125,7 @@ def cmd_fit_many(args) -> int:
     defaults = {"free": args.free, "solver": args.solver, "max_steps": args.max_steps, "noise": args.noise,
                 "srgb": args.srgb}
     return _job.run(_job.Job(args.manifest, args.out, defaults, chunk=args.chunk, command=_command(args),
-                             process=process, processes=processes))
+                             process=process, processes=processes, allow_outside=args.allow_outside_files))
 
 
 def _distributed(args) -> tuple[int, int]:
@@ -138,6 +138,8 @@ def _distributed(args) -> tuple[int, int]:
         return 0, 1
     if args.num_processes is not None and args.num_processes < 1:
         raise CliError(f"--num-processes: must be at least 1, got {args.num_processes}")
+    import math
+
     if args.process_id is not None and not 0 <= args.process_id < (args.num_processes or math.inf):
         raise CliError(f"--process-id: must be 0 to {(args.num_processes or 0) - 1}, got {args.process_id}")
     import jax
@@ -149,16 +151,18 @@ def _distributed(args) -> tuple[int, int]:
     return jax.process_index(), jax.process_count()
 
 
-def read_inputs(scene_paths, target_paths, mask_paths, *, srgb: bool, free: str, free_label: str = "--free"):
+def read_inputs(scene_paths, target_paths, mask_paths, *, srgb: bool, free: str, free_label: str = "--free",
+                allow_outside: bool = False):
     """(scenes, targets, masks) of one fit, every file read and checked before any work:
     bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
-    `free_label` names where `free` came from in a message."""
+    `free_label` names where `free` came from in a message; `allow_outside`: see
+    `jaxphong.load_scene`."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
     from ._io import load_image, load_mask
 
-    scenes = [jp.load_scene(p) for p in scene_paths]
+    scenes = [jp.load_scene(p, allow_outside=allow_outside) for p in scene_paths]
     masks = list(mask_paths or [])
     try:
         targets = [load_image(p, srgb=srgb) for p in target_paths]
@@ -200,12 +204,15 @@ def _command(args) -> list:
 
 
 def cmd_fit(args) -> int:
-    from jaxphong._errors import CliError
-    from jaxphong.cli import check_not_an_input, check_out_dir, mesh_files, same_file
+    import json
 
-    from . import FitError, fit
+    from jaxphong._errors import CliError
+    from jaxphong.cli import check_not_an_input, check_out_dir, same_file, scene_inputs
+
     from jaxphong._io import atomic_write_text
 
+    from . import FitError, fit
+    from ._interrupts import current, deferred
     from ._io import write_mtl
 
     if len(args.scene) != len(args.target):
@@ -225,9 +232,10 @@ def cmd_fit(args) -> int:
     if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
     try:
-        scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, srgb=args.srgb, free=args.free)
-        for flag, path in outputs:  # the scenes' meshes are inputs too
-            check_not_an_input(path, flag, [m for s, p in zip(scenes, args.scene) for m in mesh_files(s, p)])
+        scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, srgb=args.srgb, free=args.free,
+                                                   allow_outside=args.allow_outside_files)
+        for flag, path in outputs:  # the scenes' meshes and their .mtl files are inputs too
+            check_not_an_input(path, flag, [f for s, p in zip(scenes, args.scene) for f in scene_inputs(s, p)])
     except FitError as e:
         raise CliError(str(e)) from None
 
@@ -244,16 +252,20 @@ def cmd_fit(args) -> int:
                      starts=args.starts)
     except FitError as e:
         raise CliError(str(e)) from None
-    record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
-                         mask_paths=masks, srgb=args.srgb, free_given=args.free)
-    atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
-    if args.mtl:
-        write_mtl(args.mtl, result.scenes[0])
-    _report(result)
-    written = args.out + (f" and {args.mtl}" if args.mtl else "")
-    print(f"solve {result.seconds:.3f} s (+{result.compile_seconds:.1f} s compile, "
-          f"{result.trace_seconds:.1f} s trace); wrote {written}")
-    return exit_code(result)
+    with deferred():  # a signal now is handled once the result is written whole
+        record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
+                             mask_paths=masks, srgb=args.srgb, free_given=args.free)
+        atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
+        if args.mtl:
+            write_mtl(args.mtl, result.scenes[0])
+        _report(result)
+        written = args.out + (f" and {args.mtl}" if args.mtl else "")
+        print(f"solve {result.seconds:.3f} s (+{result.compile_seconds:.1f} s compile, "
+              f"{result.trace_seconds:.1f} s trace); wrote {written}")
+    code = exit_code(result)
+    if code == EXIT_INTERRUPTED:
+        print(f"jaxphong fit: {current().what}; the best values so far are in {args.out}", file=sys.stderr)
+    return code
 
 
 def _report(result) -> None:
@@ -312,6 +324,8 @@ def demo_problem():
 
 def cmd_demo(args) -> int:
     import io
+    import math
+    import time
 
     import numpy as np
 
@@ -387,12 +401,69 @@ def cmd_demo(args) -> int:
 
 
 def main(argv=None) -> int:
-    """The `jaxphong` command: the renderer's commands (render, cache) and fit, demo."""
-    from jaxphong import cli
+    """The `jaxphong` command: the renderer's commands (render, export, cache) and fit,
+    fit-many, demo. Returns the exit status; Ctrl-C or SIGTERM at any moment is one line
+    on stderr and 130 or 143 (`fitting._interrupts`)."""
+    from ._interrupts import deferred, stop_signals
 
-    from . import FitError, ParameterError
-    return cli.main(argv, more_commands=(add_commands,), input_errors=(FitError, ParameterError))
+    with stop_signals() as stop:
+        try:
+            # A signal while JAX loads is handled once it has: a C extension whose set-up
+            # is cut short by a KeyboardInterrupt fails to import ("ImportError:
+            # Encountered an error while initializing the extension").
+            with deferred():
+                from jaxphong import cli
+
+                from . import FitError, ParameterError
+            code = cli.main(argv, more_commands=(add_commands,), input_errors=(FitError, ParameterError),
+                            catch_interrupt=False)
+        except BaseException:
+            if stop.signum is None:
+                raise
+            # Whatever the interrupt broke on its way out (it may come as another error,
+            # raised where it landed) is the interrupt.
+            print(f"jaxphong{_command_name(argv)}: {stop.what}", file=sys.stderr)
+            code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED and stop.code is not None:
+        code = stop.code  # 143 for SIGTERM
+    return code
+
+
+def _command_name(argv) -> str:
+    """" fit" for `jaxphong fit ...` (for a message), else ""."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    name = next((w for w in words if not w.startswith("-")), "")
+    return f" {name}" if name in ("render", "export", "cache", "fit", "fit-many", "demo") else ""
+
+
+def console():
+    """The `jaxphong` command as a process (`python -m fitting.cli` too): `main`, then its
+    exit status. Until `main` handles them, and after, SIGINT and SIGTERM end the process
+    at once (one line, 128 + the signal's number): nothing is written then. An
+    interrupted run ends with `os._exit`, skipping the interpreter's teardown
+    (`fitting._interrupts`)."""
+    import signal
+
+    def at_once(signum, frame):  # (until `exit_at_once` below: `_interrupts` takes a moment to load)
+        os.write(2, f"jaxphong{_command_name(None)}: interrupted\n".encode())
+        os._exit(128 + signum)
+
+    signal.signal(signal.SIGINT, at_once)
+    signal.signal(signal.SIGTERM, at_once)
+    from ._interrupts import exit_at_once, flush
+
+    exit_at_once(f"jaxphong{_command_name(None)}")
+    # Loaded here, where a signal ends the process at once, rather than in `main`, where it
+    # would wait for them.
+    import jaxphong.cli  # noqa: F401
+
+    from . import FitError  # noqa: F401  (and the solvers: optimistix, equinox)
+    code = main()
+    flush()
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        os._exit(code)
+    sys.exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

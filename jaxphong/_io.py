@@ -3,21 +3,15 @@
 from __future__ import annotations
 
 import os
-import stat
 import tempfile
 
 import numpy as np
 
 
-def _mode_for(path: str) -> int:
-    """The permissions a new file gets from open(): 0666 less the umask; for a file being
-    replaced, its own (as an editor keeps them)."""
-    try:
-        st = os.stat(path)
-        if stat.S_ISREG(st.st_mode):
-            return stat.S_IMODE(st.st_mode)
-    except OSError:
-        pass
+def _umask_mode() -> int:
+    """The permissions a new file gets from open(): 0666 less the umask. A file replaced
+    gets them too (not the old file's), as a new file would: what the umask says is what
+    an output gets."""
     umask = os.umask(0)  # reading the umask means setting it; put it straight back
     os.umask(umask)
     return 0o666 & ~umask
@@ -30,7 +24,7 @@ def _atomic(path, write) -> None:
     if os.path.isdir(path):
         raise IsADirectoryError(f"{path}: is a directory")
     directory = os.path.dirname(os.path.abspath(path))
-    mode = _mode_for(path)
+    mode = _umask_mode()
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
     try:
         os.fchmod(fd, mode)  # mkstemp makes it 0600 whatever the umask

@@ -694,6 +694,19 @@ def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
     return ObjGroups(Mesh(vertices, faces, normals, groups), names, libs, lines)
 
 
+def mtllib_paths(path: str | os.PathLike) -> list[str]:
+    """The material libraries an OBJ file names (`mtllib`), resolved against its folder,
+    as `load_obj_groups` reads them, without reading the rest of the file: the files a
+    command must never write over. Raises MeshError for a file that cannot be read."""
+    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
+    found = []
+    for _, text in _statements(_read_text(os.fsdecode(path))):
+        words = text.split()
+        if words and words[0] == "mtllib":
+            found += [os.path.join(base, name) for name in words[1:]]
+    return found
+
+
 # --- Placing a mesh in the world -----------------------------------------------------------
 
 def _cos_sin_deg(angle: float) -> tuple[float, float]:

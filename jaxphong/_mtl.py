@@ -55,6 +55,12 @@ class MtlMaterial:
     line: int = 0
 
 
+def _known(key: str) -> bool:
+    """Whether `key` is a statement of .mtl files (and so safe to quote in a message)."""
+    return (key in _COLOURS or key in ("Ns", "d", "Tr", "illum") or key in _MAPS or key.startswith("map_")
+            or key in _PBR or key in _SILENT)
+
+
 def _fail(path, line, key, problem):
     raise MaterialFileError(f"{path}:{line}: {key}: {problem}")
 
@@ -118,6 +124,9 @@ def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
             materials.append(current)
             continue
         if current is None:
+            if not _known(key):  # not yet seen to be a material library: none of it is quoted
+                raise MaterialFileError(f"{path}:{number}: not a material library (a .mtl file starts its "
+                                        "materials with newmtl)")
             _fail(path, number, key, "comes before any newmtl")
         if key in _COLOURS:
             values = _numbers(path, number, key, words, (1, 3))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import warnings
 from typing import Any, NamedTuple
 
@@ -312,8 +313,9 @@ def _depth(value, limit: int) -> int:
 
 
 class _Reader:
-    def __init__(self, source: str, dtype):
+    def __init__(self, source: str, dtype, allow_outside: bool = False):
         self.source = source
+        self.allow_outside = allow_outside  # files a mesh names (mtllib) may be outside its folder
         info = np.finfo(dtype)
         self.dtype = np.dtype(dtype)
         self.max, self.tiny = float(info.max), float(info.tiny)
@@ -522,7 +524,7 @@ class _Reader:
 
 
 def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
-                    mesh: Mesh | None = None, dtype=None) -> Scene:
+                    mesh: Mesh | None = None, dtype=None, allow_outside: bool = False) -> Scene:
     """Build a `Scene` from a parsed scene file (the keys: docs/scene-format.md).
 
     Args:
@@ -531,6 +533,10 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         source: name used in error messages (normally the file's path).
         mesh: an already loaded mesh to use instead of reading `mesh.path` again.
         dtype: float dtype of the arrays (default: JAX's default float).
+        allow_outside: read the material libraries a mesh names (`mtllib`) wherever they
+            are; by default only those in the mesh file's folder or below it are read, and
+            another is refused (SceneError): a mesh file from elsewhere must not make the
+            reader open, or quote, any file on the machine.
 
     Raises:
         SceneError: naming `source`, the key and the problem (the limits on values are
@@ -541,7 +547,7 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
             .mtl file, what the .mtl reader warns about.
     """
     dt = np.dtype(dtype or float_dtype())
-    r = _Reader(source, dt)
+    r = _Reader(source, dt, allow_outside)
     if _depth(data, _MAX_JSON_DEPTH) > _MAX_JSON_DEPTH:
         r.fail("the file's top level", f"nested more than {_MAX_JSON_DEPTH} levels deep (a scene needs 4)")
     top = r.table(data, "", "top", label="the file's top level")
@@ -795,8 +801,17 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
     overrides = r.table(overrides if overrides is not None else {}, key, None)
     library, illum, missing = {}, {}, []
     for line, lib in groups.mtllibs:
-        if not os.path.isfile(lib):
-            missing.append((line, lib))
+        if not r.allow_outside and not _inside(lib, os.path.dirname(os.path.abspath(obj))):
+            r.fail(path_key, f"{obj}:{line}: mtllib names a file outside the mesh's folder; material "
+                             "libraries are read from the mesh's folder and below (to read others: "
+                             "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
+        kind = _file_kind(lib)
+        if kind != "file":
+            if kind == "missing":
+                missing.append((line, lib))
+            else:
+                warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
+                              SceneWarning, stacklevel=4)
             continue
         try:
             materials, notes = read_mtl(lib)
@@ -828,6 +843,27 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
     return out
 
 
+def _inside(path: str, folder: str) -> bool:
+    """Whether `path` is in `folder` or below it, links followed."""
+    real, base = os.path.realpath(path), os.path.realpath(folder)
+    return real == base or real.startswith(base.rstrip(os.sep) + os.sep)
+
+
+def _file_kind(path: str) -> str:
+    """"file" for a plain file, "missing", or what else is there ("a directory", ...)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "missing"
+    except (OSError, ValueError) as e:
+        return f"cannot be opened ({getattr(e, 'strerror', None) or e})"
+    if stat.S_ISREG(st.st_mode):
+        return "file"
+    if stat.S_ISDIR(st.st_mode):
+        return "a directory"
+    return "a device or pipe, not a plain file"
+
+
 def _free_name(name: str, taken) -> str:
     while name in taken:
         name += "_"
@@ -849,6 +885,7 @@ def simplify(scene: Scene, keep: Terms = Terms.none()) -> Scene:
 
 def load_scene(path: str | os.PathLike, **kwargs) -> Scene:
     """Read a JSON scene file; a relative mesh path is taken from the file's directory.
+    Keyword arguments are `scene_from_dict`'s (`allow_outside`, `dtype`, `mesh`).
 
     Raises:
         SceneError: naming the file, the key and the problem.

@@ -68,6 +68,15 @@ def mesh_files(scene, scene_path: str) -> list[str]:
     return [mesh_file(scene, scene_path)]
 
 
+def scene_inputs(scene, scene_path: str) -> list[str]:
+    """Every file a scene read from `scene_path` comes from: the scene file, its meshes,
+    and the material libraries they name (read or not): what no output may replace."""
+    from ._mesh import mtllib_paths
+
+    meshes = mesh_files(scene, scene_path)
+    return [scene_path, *meshes, *(lib for m in meshes for lib in mtllib_paths(m))]
+
+
 def check_not_an_input(path: str, flag: str, inputs) -> None:
     """Refuse an output that would replace one of the command's input files."""
     for given in inputs:
@@ -87,8 +96,8 @@ def cmd_render(args) -> int:
     check_out_dir(out, "--out")
     scene_path = args.scene or jp.example_path("spot.json")
     check_not_an_input(out, "--out", [scene_path])
-    scene = jp.load_scene(scene_path)
-    check_not_an_input(out, "--out", mesh_files(scene, scene_path))
+    scene = jp.load_scene(scene_path, allow_outside=args.allow_outside_files)
+    check_not_an_input(out, "--out", scene_inputs(scene, scene_path))
     changes = {}
     if args.shading:
         if args.shading not in SHADINGS:
@@ -114,7 +123,7 @@ def cmd_export(args) -> int:
 
     import jaxphong as jp
     from jaxphong._io import atomic_write_text
-    from jaxphong._mesh import _read_obj, obj_text
+    from jaxphong._mesh import obj_text
     from jaxphong._mtl import mtl_text, scene_materials
     from jaxphong._scene import SceneWarning
 
@@ -127,12 +136,9 @@ def cmd_export(args) -> int:
         raise CliError(f"--obj: {out}: a file name with spaces cannot be named by the OBJ's mtllib line")
     for path in (out, mtl):
         check_not_an_input(path, "--obj", [args.scene])
-    scene = jp.load_scene(args.scene)
-    meshes = mesh_files(scene, args.scene)
-    # The .mtl files the meshes name are inputs too, read or not.
-    libraries = [os.path.join(os.path.dirname(m), lib) for m in meshes for _, lib in _read_obj(m).mtllibs]
+    scene = jp.load_scene(args.scene, allow_outside=args.allow_outside_files)
     for path in (out, mtl):
-        check_not_an_input(path, "--obj", meshes + libraries)
+        check_not_an_input(path, "--obj", scene_inputs(scene, args.scene))
     one = os.path.splitext(os.path.basename(scene.mesh_path or ""))[0].strip() or "material"
     materials, illum = scene_materials(scene, name=one.replace("#", "_"))
     if scene.back_material is not None:
@@ -187,6 +193,8 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=_version())
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
+    p.add_argument("--allow-outside-files", action="store_true",
+                   help="read the material libraries a mesh names (mtllib) outside the mesh's own folder too")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     r = sub.add_parser("render", help="render a scene file to PNG or .npy", formatter_class=formatter)
     r.add_argument("scene", nargs="?", help="scene JSON (default: the shipped spot example)")
@@ -232,11 +240,12 @@ def _warnings_as_lines(command: str) -> None:
     warnings.showwarning = show
 
 
-def main(argv=None, more_commands=(), input_errors=()) -> int:
+def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = True) -> int:
     """Run a command line. `more_commands`: see `build_parser`; `input_errors`: further
-    exception types that mean bad input (one line on stderr, exit 2). The `jaxphong`
-    command is `fitting.cli.main`, which adds fitting's commands and errors: the renderer
-    does not know the layer above it."""
+    exception types that mean bad input (one line on stderr, exit 2); `catch_interrupt`:
+    Ctrl-C is one line and 130 here (False: it propagates, for a caller that handles it).
+    The `jaxphong` command is `fitting.cli.main`, which adds fitting's commands and
+    errors, and its own handling of signals: the renderer does not know the layer above it."""
     import jaxphong as jp
     from jaxphong._mesh import MeshError
 
@@ -258,6 +267,8 @@ def main(argv=None, more_commands=(), input_errors=()) -> int:
         print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
+        if not catch_interrupt:
+            raise
         print(f"jaxphong {args.command}: interrupted", file=sys.stderr)
         return 130
 

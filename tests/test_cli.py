@@ -114,7 +114,7 @@ def test_the_renderer_does_not_import_the_fitting_layer():
     assert commands == ["render", "export", "cache"], r.stdout
 
 
-def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_path):
+def test_files_are_written_and_replaced_with_the_umasks_mode(tmp_path):
     from jaxphong._io import atomic_write_text
     old = os.umask(0o027)
     try:
@@ -126,7 +126,8 @@ def test_files_are_written_with_the_umask_and_keep_an_existing_files_mode(tmp_pa
     finally:
         os.umask(old)
     assert os.stat(tmp_path / "new.txt").st_mode & 0o777 == 0o640  # 0666 less the umask, not 0600
-    assert os.stat(existing).st_mode & 0o777 == 0o604 and existing.read_text() == "z"
+    # A replaced file gets the umask's mode too, as README and docs/cli.md say.
+    assert os.stat(existing).st_mode & 0o777 == 0o640 and existing.read_text() == "z"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["new.txt", "old.txt"]  # no temporary left
 
 

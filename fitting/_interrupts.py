@@ -1,0 +1,202 @@
+"""Ctrl-C (SIGINT) and SIGTERM for the `jaxphong` command: a clean end at any moment.
+
+While `stop_signals()` is active, the first SIGINT or SIGTERM raises KeyboardInterrupt in
+the main thread (as Ctrl-C does by default; for SIGTERM, which would otherwise end the
+process at once, too), so that a fit in progress stops and writes its best values so far.
+Signals after the first do not interrupt that writing. A second signal is also seen at
+once by a watcher thread (`signal.set_wakeup_fd`), which ends the process with the first
+signal's code (128 + its number: 130, 143) even while the main thread is inside XLA's
+compiler, where Python's own handlers wait until the compiler returns.
+
+The command ends an interrupted run with `os._exit` (`fitting.cli.console`): XLA's compiler
+threads may still be running then, and the interpreter's teardown under them crashed it
+(a segfault, exit 139, in 3 of 8 tries).
+"""
+
+from __future__ import annotations
+
+import _thread
+import contextlib
+import os
+import signal
+import socket
+import sys
+import threading
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Stop:
+    """What came: `signum`, the first signal's number (None while none has), and `code`,
+    the exit status that stands for it (128 + the number, as a shell reports it)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.deferring = 0  # inside `deferred()`: a signal is recorded, raised after
+        self.redelivered = 0  # the first signal raised again (`swallowed`), not a second one
+        self._again = self._in_hook = False
+
+    @property
+    def code(self) -> int | None:
+        return None if self.signum is None else 128 + self.signum
+
+    @property
+    def what(self) -> str:
+        """How a message says what stopped the run."""
+        return "stopped (SIGTERM)" if self.signum == signal.SIGTERM else "interrupted"
+
+
+_active: list[Stop] = []
+
+
+def flush() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+
+
+@contextlib.contextmanager
+def stop_signals():
+    """Handle SIGINT and SIGTERM as described in the module's docstring, yielding the
+    `Stop` that records which came; the previous handlers are put back after. Nested uses
+    share the outer one's. Outside the main thread (where Python cannot set handlers) it
+    changes nothing."""
+    if _active:
+        yield _active[-1]
+        return
+    stop = Stop()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum, frame):
+        if stop._in_hook:  # (raised in the hook, it would be lost again: asked for once more)
+            watcher.raise_again()
+            return
+        if stop.signum is None or stop._again:
+            stop.signum = stop.signum or signum
+            stop._again = False
+            if not stop.deferring:
+                raise KeyboardInterrupt
+
+    def swallowed(unraisable):
+        """A KeyboardInterrupt raised where Python cannot raise it (a garbage-collector
+        callback, a __del__: "Exception ignored in ...") would be lost, and the run would
+        go on: raised again in the main thread, at its next step."""
+        if stop.signum is not None and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            stop._again, stop._in_hook = True, True
+            try:
+                watcher.raise_again()
+            finally:
+                stop._in_hook = False
+            return
+        previous_hook(unraisable)
+
+    previous = {s: signal.signal(s, handler) for s in SIGNALS}
+    watcher = _Watcher(stop)
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = swallowed
+    _active.append(stop)
+    try:
+        yield stop
+    finally:
+        _active.pop()
+        watcher.close()
+        sys.unraisablehook = previous_hook
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def current() -> Stop:
+    """The active `stop_signals()`'s record (a fresh one, of no signal, outside it)."""
+    return _active[-1] if _active else Stop()
+
+
+@contextlib.contextmanager
+def deferred():
+    """A block a first signal does not cut short (writing a result, a results line): the
+    signal is recorded, and raised as KeyboardInterrupt when the block is done."""
+    if not _active:
+        yield
+        return
+    stop = _active[-1]
+    before = stop.signum
+    stop.deferring += 1
+    try:
+        yield
+    finally:
+        stop.deferring -= 1
+    if before is None and stop.signum is not None:
+        raise KeyboardInterrupt
+
+
+class _Watcher:
+    """A thread that reads the signals' wake-up bytes: on the second signal it ends the
+    process at once (see the module's docstring)."""
+
+    def __init__(self, stop: Stop):
+        self.stop = stop
+        self.read, self.write = socket.socketpair()
+        self.read.setblocking(True)
+        self.write.setblocking(False)
+        try:
+            self.previous_fd = signal.set_wakeup_fd(self.write.fileno(), warn_on_full_buffer=False)
+        except ValueError:  # not the main thread after all
+            self.previous_fd = None
+        self.thread = threading.Thread(target=self._run, name="jaxphong-signals", daemon=True)
+        self.thread.start()
+
+    _AGAIN = 0  # a byte no signal writes: `raise_again`'s request
+
+    def raise_again(self):
+        """Have the first signal raised in the main thread once more, from this thread."""
+        try:
+            self.write.send(bytes([self._AGAIN]))
+        except OSError:
+            pass
+
+    def _run(self):
+        seen = 0
+        while True:
+            try:
+                data = self.read.recv(64)
+            except OSError:
+                return
+            if not data:  # closed
+                return
+            if self._AGAIN in data and self.stop.signum is not None:
+                self.stop.redelivered += 1  # (before the signal's own wake-up byte comes)
+                _thread.interrupt_main(self.stop.signum)
+            seen += sum(1 for b in data if b in SIGNALS)
+            if seen - self.stop.redelivered >= 2:
+                first = self.stop.signum or data[0]
+                print(f"jaxphong: {signal.Signals(first).name} again: stopping now", file=sys.stderr)
+                flush()
+                os._exit(128 + first)
+
+    def close(self):
+        if self.previous_fd is not None:
+            signal.set_wakeup_fd(self.previous_fd)
+        self.write.close()
+        try:
+            self.read.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.thread.join(timeout=1)
+        self.read.close()
+
+
+def exit_at_once(label: str = "jaxphong") -> None:
+    """From now on SIGINT and SIGTERM end the process at once with 128 + the signal's
+    number, and one line on stderr ("LABEL: interrupted"): for the moments before and
+    after a command's own handling, when there is nothing to write."""
+
+    def handler(signum, frame):
+        print(f"{label}: {'stopped (SIGTERM)' if signum == signal.SIGTERM else 'interrupted'}", file=sys.stderr)
+        flush()
+        os._exit(128 + signum)
+
+    for s in SIGNALS:
+        signal.signal(s, handler)
