@@ -807,11 +807,10 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
                              "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
         kind = _file_kind(lib)
         if kind != "file":
-            if kind == "missing":
-                missing.append((line, lib))
-            else:
+            if kind != "missing":
                 warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
                               SceneWarning, stacklevel=4)
+            missing.append((line, lib, kind))
             continue
         try:
             materials, notes = read_mtl(lib)
@@ -831,13 +830,13 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
         base = library.get(group_name)
         if base is None and group_name and name not in overrides:
             where = ", ".join(lib for _, lib in groups.mtllibs) or "no mtllib"
-            why = "its .mtl file is missing" if missing else f"not defined in {where}"
+            why = "its .mtl file is missing or not read" if missing else f"not defined in {where}"
             warnings.warn(f"{obj}:{line}: usemtl {group_name}: {why}; drawn with the default material",
                           SceneWarning, stacklevel=4)
         front, back = r.sides(overrides.get(name, {}), f"{key}.{name}", base or MATERIAL_DEFAULTS)
         out.append((name, front, back, illum.get(group_name)))
-    for line, lib in missing:
-        if any(library.get(g) is None and n not in overrides for g, n in zip(groups.names, names) if g):
+    for line, lib, kind in missing:
+        if kind == "missing" and any(library.get(g) is None and n not in overrides for g, n in zip(groups.names, names) if g):
             warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
                           SceneWarning, stacklevel=4)
     return out
