@@ -402,31 +402,43 @@ def cmd_demo(args) -> int:
 
 def main(argv=None) -> int:
     """The `jaxphong` command: the renderer's commands (render, export, cache) and fit,
-    fit-many, demo. Returns the exit status; Ctrl-C or SIGTERM at any moment is one line
-    on stderr and 130 or 143 (`fitting._interrupts`)."""
-    from ._interrupts import deferred, stop_signals
+    fit-many, demo. Returns the exit status; Ctrl-C or SIGTERM while a command runs is one
+    line on stderr and 130 or 143 (`fitting._interrupts`; before that, in the `jaxphong`
+    process, `console`'s handling ends it at once)."""
+    import contextlib
 
-    with stop_signals() as stop:
-        try:
-            # A signal while JAX loads is handled once it has: a C extension whose set-up
-            # is cut short by a KeyboardInterrupt fails to import ("ImportError:
-            # Encountered an error while initializing the extension").
-            with deferred():
-                from jaxphong import cli
+    from jaxphong import cli
 
-                from . import FitError, ParameterError
-            code = cli.main(argv, more_commands=(add_commands,), input_errors=(FitError, ParameterError),
-                            catch_interrupt=False)
-        except BaseException:
-            if stop.signum is None:
-                raise
-            # Whatever the interrupt broke on its way out (it may come as another error,
-            # raised where it landed) is the interrupt.
-            print(f"jaxphong{_command_name(argv)}: {stop.what}", file=sys.stderr)
-            code = EXIT_INTERRUPTED
-    if code == EXIT_INTERRUPTED and stop.code is not None:
-        code = stop.code  # 143 for SIGTERM
+    from ._interrupts import stop_signals
+
+    stops = []
+
+    @contextlib.contextmanager
+    def running():
+        with stop_signals() as stop:
+            stops.append(stop)
+            yield
+
+    try:
+        code = cli.main(argv, more_commands=(add_commands,), input_errors=_fit_errors, catch_interrupt=False,
+                        running=running)
+    except BaseException:
+        if not stops or stops[-1].signum is None:
+            raise
+        # Whatever the interrupt broke on its way out is the interrupt: it may come as
+        # another error, raised where it landed.
+        print(f"jaxphong{_command_name(argv)}: {stops[-1].what}", file=sys.stderr)
+        code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED and stops and stops[-1].code is not None:
+        code = stops[-1].code  # 143 for SIGTERM
     return code
+
+
+def _fit_errors() -> tuple:
+    """fitting's exceptions that mean bad input (imported when an error comes)."""
+    from . import FitError, ParameterError
+
+    return (FitError, ParameterError)
 
 
 def _command_name(argv) -> str:
@@ -453,11 +465,6 @@ def console():
     from ._interrupts import exit_at_once, flush
 
     exit_at_once(f"jaxphong{_command_name(None)}")
-    # Loaded here, where a signal ends the process at once, rather than in `main`, where it
-    # would wait for them.
-    import jaxphong.cli  # noqa: F401
-
-    from . import FitError  # noqa: F401  (and the solvers: optimistix, equinox)
     code = main()
     flush()
     if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):

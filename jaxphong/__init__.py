@@ -1,24 +1,64 @@
-"""jaxphong: OpenGL's fixed-function lighting, as a differentiable JAX renderer."""
+"""jaxphong: OpenGL's fixed-function lighting, as a differentiable JAX renderer.
 
-from ._camera import Camera as Camera
-from ._lighting import Terms as Terms, lighting as lighting, needed_terms as needed_terms
-from ._lights import Light as Light, LightModel as LightModel, Material as Material
-from ._mesh import Mesh as Mesh, MeshError as MeshError, load_obj as load_obj
-from ._mesh import smooth_normals as smooth_normals
-from ._raster import Fragments as Fragments, rasterize as rasterize
-from ._render import rasterize_scene as rasterize_scene, render as render
-from ._render import scene_surface as scene_surface, shade_scene as shade_scene
-from ._render import shade_scene_both as shade_scene_both
-from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
-from ._scene import load_scene as load_scene, save_scene as save_scene, simplify as simplify
-from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
-from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface
-from ._shading import shade_surface_both as shade_surface_both
-from ._shading import select_pixels as select_pixels, surface as surface
-from ._examples import example_path as example_path
-from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
-from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
-from ._jit import compiled_with as compiled_with, compiler_options as compiler_options
-from ._jit import filter_jit as filter_jit, jit as jit
+The names below are imported when first used (`jp.render`, `from jaxphong import Scene`),
+so that `import jaxphong`, and the `jaxphong` command's start-up and --help, do not wait
+for JAX to load.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
+
+TYPE_CHECKING = False  # (typing's, without importing typing)
+if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
+    from ._camera import Camera as Camera
+    from ._lighting import Terms as Terms, lighting as lighting, needed_terms as needed_terms
+    from ._lights import Light as Light, LightModel as LightModel, Material as Material
+    from ._mesh import Mesh as Mesh, MeshError as MeshError, load_obj as load_obj
+    from ._mesh import smooth_normals as smooth_normals
+    from ._raster import Fragments as Fragments, rasterize as rasterize
+    from ._render import rasterize_scene as rasterize_scene, render as render
+    from ._render import scene_surface as scene_surface, shade_scene as shade_scene
+    from ._render import shade_scene_both as shade_scene_both
+    from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
+    from ._scene import load_scene as load_scene, save_scene as save_scene, simplify as simplify
+    from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
+    from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface
+    from ._shading import shade_surface_both as shade_surface_both
+    from ._shading import select_pixels as select_pixels, surface as surface
+    from ._examples import example_path as example_path
+    from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
+    from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
+    from ._jit import compiled_with as compiled_with, compiler_options as compiler_options
+    from ._jit import filter_jit as filter_jit, jit as jit
+
+# public name -> the module that defines it
+_WHERE = {
+    "Camera": "._camera", "Terms": "._lighting", "lighting": "._lighting", "needed_terms": "._lighting",
+    "Light": "._lights", "LightModel": "._lights", "Material": "._lights", "Mesh": "._mesh",
+    "MeshError": "._mesh", "load_obj": "._mesh", "smooth_normals": "._mesh", "Fragments": "._raster",
+    "rasterize": "._raster", "rasterize_scene": "._render", "render": "._render", "scene_surface": "._render",
+    "shade_scene": "._render", "shade_scene_both": "._render", "Scene": "._scene", "SceneError": "._scene",
+    "SceneWarning": "._scene", "load_scene": "._scene", "save_scene": "._scene", "simplify": "._scene",
+    "scene_from_dict": "._scene", "scene_to_dict": "._scene", "Surface": "._shading", "shade": "._shading",
+    "shade_surface": "._shading", "shade_surface_both": "._shading", "select_pixels": "._shading",
+    "surface": "._shading", "example_path": "._examples", "bucket_size": "._buckets", "pad_mesh": "._buckets",
+    "pad_scene": "._buckets", "cache_info": "._cache", "clear_cache": "._cache", "enable_cache": "._cache",
+    "compiled_with": "._jit", "compiler_options": "._jit", "filter_jit": "._jit", "jit": "._jit",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'jaxphong' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_WHERE[name], __name__), name)
+    globals()[name] = value  # once: later look-ups are plain attribute reads
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

@@ -13,6 +13,7 @@ JAXPHONG_CACHE=off turns that off. Errors in the input are one readable line on 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -240,15 +241,17 @@ def _warnings_as_lines(command: str) -> None:
     warnings.showwarning = show
 
 
-def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = True) -> int:
+def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = True,
+         running=contextlib.nullcontext) -> int:
     """Run a command line. `more_commands`: see `build_parser`; `input_errors`: further
-    exception types that mean bad input (one line on stderr, exit 2); `catch_interrupt`:
-    Ctrl-C is one line and 130 here (False: it propagates, for a caller that handles it).
-    The `jaxphong` command is `fitting.cli.main`, which adds fitting's commands and
-    errors, and its own handling of signals: the renderer does not know the layer above it."""
-    import jaxphong as jp
-    from jaxphong._mesh import MeshError
-
+    exception types that mean bad input (one line on stderr, exit 2), or a function that
+    returns them (imported only when an error comes); `catch_interrupt`: Ctrl-C is one
+    line and 130 here (False: it propagates, for a caller that handles it); `running`:
+    a context the command itself runs in (once JAX is loaded). The `jaxphong` command is
+    `fitting.cli.main`, which adds fitting's commands and errors, and its own handling of
+    signals: the renderer does not know the layer above it. Nothing that imports JAX
+    runs before the arguments are read: `--help`, `--version` and a usage error answer
+    at once."""
     parser = build_parser(more_commands)
     # argparse's own usage errors exit 2 with its message; that is one readable line too.
     args = parser.parse_args(argv)
@@ -256,21 +259,36 @@ def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = T
         parser.print_help()
         return 0
     args.argv = argv
-    _warnings_as_lines(args.command)
-    if args.command != "cache" and not args.no_cache:
-        from jaxphong._cache import disabled_by_environment, enable_cache
-        if not disabled_by_environment():
-            enable_cache()  # on failure: one line on stderr, and the run goes on
     try:
-        return args.func(args)
-    except (CliError, jp.SceneError, MeshError) + tuple(input_errors) as e:
-        print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        # JAX and its C extension are loaded here, before `running`: a KeyboardInterrupt
+        # raised inside a C extension's set-up can crash the process.
+        import jax  # noqa: F401
+
+        _warnings_as_lines(args.command)
+        if args.command != "cache" and not args.no_cache:
+            from jaxphong._cache import disabled_by_environment, enable_cache
+            if not disabled_by_environment():
+                enable_cache()  # on failure: one line on stderr, and the run goes on
+        with running():
+            return args.func(args)
     except KeyboardInterrupt:
         if not catch_interrupt:
             raise
         print(f"jaxphong {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        if not isinstance(e, _bad_input_errors(input_errors)):
+            raise
+        print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _bad_input_errors(more) -> tuple:
+    """The exception types that mean bad input: the renderer's and `more` (see `main`)."""
+    from ._mesh import MeshError
+    from ._scene import SceneError
+
+    return (CliError, SceneError, MeshError) + tuple(more() if callable(more) else more)
 
 
 if __name__ == "__main__":

@@ -77,8 +77,11 @@ def test_links_of_readme_and_docs_resolve():
 
 
 def _public(module) -> set[str]:
-    return {name for name, value in vars(module).items()
-            if not name.startswith("_") and not type(value).__name__ == "module"}
+    """The names a package serves (imported when first used: `__all__`), each of which
+    resolves."""
+    for name in module.__all__:
+        getattr(module, name)
+    return set(module.__all__)
 
 
 def test_api_reference_lists_every_public_name():
