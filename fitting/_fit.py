@@ -28,6 +28,7 @@ import jaxphong as jp
 from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
+from ._interrupts import keep
 from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
@@ -827,7 +828,8 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
             if bool(done):
                 status, message = "converged", "converged"
                 break
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        keep(e)  # (see `fitting._interrupts.keep`)
         status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
     seconds = parts.lap()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import _thread
 import contextlib
+import gc
 import os
 import signal
 import socket
@@ -35,6 +36,8 @@ class Stop:
         self.deferring = 0  # inside `deferred()`: a signal is recorded, raised after
         self.redelivered = 0  # the first signal raised again (`swallowed`), not a second one
         self._again = self._in_hook = False
+        self.kept: list = []  # see `keep`
+        self._collecting = None  # whether the garbage collector ran before the signal
 
     @property
     def code(self) -> int | None:
@@ -76,6 +79,11 @@ def stop_signals():
             watcher.raise_again()
             return
         if stop.signum is None or stop._again:
+            if stop.signum is None:
+                # No collection (and no XLA callback of it) from here to the end: nothing
+                # of a cut-short compilation is freed under XLA's threads (see `keep`).
+                stop._collecting = gc.isenabled()
+                gc.disable()
             stop.signum = stop.signum or signum
             stop._again = False
             if not stop.deferring:
@@ -107,6 +115,17 @@ def stop_signals():
         sys.unraisablehook = previous_hook
         for s, h in previous.items():
             signal.signal(s, h)
+        if stop._collecting:
+            gc.enable()
+
+
+def keep(exc: BaseException) -> None:
+    """Keep what an interrupt unwound alive until the process ends: code that catches the
+    KeyboardInterrupt and goes on (a fit returning its best values so far) calls this.
+    Freed, the frames it went through free JAX's objects of a compilation the signal cut
+    short, which XLA's threads may still use (a crash, exit -11, in 2 of 60 tries)."""
+    if _active:
+        _active[-1].kept.append(exc)
 
 
 def current() -> Stop:

@@ -27,7 +27,7 @@ import time
 
 from jaxphong._errors import CliError
 
-from ._interrupts import deferred, stop_signals
+from ._interrupts import deferred, keep, stop_signals
 from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_TERMINATED, exit_code
 from .cli import read_inputs, result_json
 
@@ -454,7 +454,8 @@ def run(job: Job) -> int:
     with stop_signals() as stop:  # (the command's own, when run from it)
         try:
             _run_problems(job, todo, writer, done, len(mine))
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
+            keep(e)  # (see `fitting._interrupts.keep`)
             interrupted = stop.code or EXIT_INTERRUPTED
             print(f"jaxphong fit-many: {stop.what}; the problems in flight are not written, a re-run fits them",
                   file=sys.stderr)

@@ -35,6 +35,7 @@ from jaxphong._kept import kept_call
 from ._fit import (FitError, FitResult, Problem, _assemble, _init_parts, _initial, _natural, _Parts,
                    _problem, _result, _run, _step_parts, check_noise, check_starts, identifiability,
                    make_solver)
+from ._interrupts import keep
 from ._params import MAX_SHININESS, ParameterError, resolve, to_unconstrained
 
 # Compaction moves the running rows of a batch of at least this many into one of half
@@ -376,7 +377,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
                   lambda n, before=done: bar.update(before + n))
             done += len(members)
             bar.update(done, force=True)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        keep(e)  # (see `fitting._interrupts.keep`)
         for case in cases:
             if case.result is None:
                 case.error = "interrupted before its fit started"
@@ -511,6 +513,7 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
                 rows, real = len(owner), active.copy()
     except KeyboardInterrupt as e:
         interrupted = e
+        keep(e)
         for r in np.flatnonzero(active):
             host.interrupt(owner[r])
     host.finish()

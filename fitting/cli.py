@@ -422,9 +422,10 @@ def main(argv=None) -> int:
     try:
         code = cli.main(argv, more_commands=(add_commands,), input_errors=_fit_errors, catch_interrupt=False,
                         running=running)
-    except BaseException:
+    except BaseException as e:
         if not stops or stops[-1].signum is None:
             raise
+        stops[-1].kept.append(e)  # (see `fitting._interrupts.keep`)
         # Whatever the interrupt broke on its way out is the interrupt: it may come as
         # another error, raised where it landed.
         print(f"jaxphong{_command_name(argv)}: {stops[-1].what}", file=sys.stderr)
