@@ -190,7 +190,8 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
                                 description="Render meshes with OpenGL's fixed-function lighting, and fit "
                                             "materials and lights to images.",
                                 epilog="exit status: 0 success; 2 bad input (one line on stderr, nothing "
-                                       "written); 130 interrupted; `jaxphong fit --help` lists the fit's")
+                                       "written); 130 interrupted (143 by SIGTERM). `jaxphong COMMAND --help` "
+                                       "lists a command's options and the exit statuses of its own.")
     p.add_argument("--version", action="version", version=_version())
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
