@@ -17,6 +17,14 @@ def _umask_mode() -> int:
     return 0o666 & ~umask
 
 
+class OutputError(OSError):
+    """An output that could not be written (a full disk, a file-size limit), naming it;
+    nothing of it was written (the old file, if any, is kept whole)."""
+
+    def __str__(self):
+        return self.args[0] if self.args else "cannot write"
+
+
 def _atomic(path, write) -> None:
     """Write `path` through a temporary file beside it, renamed over it when complete: a
     failure (or Ctrl-C) leaves the old file, or none, never a part of the new one."""
@@ -25,15 +33,20 @@ def _atomic(path, write) -> None:
         raise IsADirectoryError(f"{path}: is a directory")
     directory = os.path.dirname(os.path.abspath(path))
     mode = _umask_mode()
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write ({e.strerror or e})") from None
     try:
         os.fchmod(fd, mode)  # mkstemp makes it 0600 whatever the umask
         with os.fdopen(fd, "wb") as fh:
             write(fh)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, OutputError):
+            raise OutputError(f"{path}: cannot write ({e.strerror or e}); the file is as it was") from None
         raise
 
 

@@ -286,10 +286,11 @@ def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = T
 
 def _bad_input_errors(more) -> tuple:
     """The exception types that mean bad input: the renderer's and `more` (see `main`)."""
+    from ._io import OutputError
     from ._mesh import MeshError
     from ._scene import SceneError
 
-    return (CliError, SceneError, MeshError) + tuple(more() if callable(more) else more)
+    return (CliError, SceneError, MeshError, OutputError) + tuple(more() if callable(more) else more)
 
 
 if __name__ == "__main__":

@@ -240,3 +240,16 @@ def test_a_repeated_id_is_bad_input_counted_and_never_replaces_the_first(problem
         assert r.stderr.count("ids must be unique") == 2, r.stderr
         written = [json.loads(x) for x in out.read_text().splitlines()]
         assert [(w["id"], w["line"], w["outcome"]) for w in written] == [("a", 1, "ok"), ("2", 2, "ok")]
+
+
+def test_an_output_the_disk_cannot_hold_is_one_line_and_the_old_file_kept(problem, tmp_path):
+    # Files of at most 8 KB (a write past that fails as on a full disk): the image is 16 KB.
+    out = tmp_path / "image.npy"
+    out.write_bytes(b"the old file")
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192)); "
+            "import fitting.cli; sys.argv[0] = 'jaxphong'; fitting.cli.console()")
+    p = subprocess.run([sys.executable, "-c", code, "--no-cache", "render", "--size", "32x32", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, env=_env(os.environ["JAXPHONG_CACHE_DIR"]))
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and "cannot write" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert out.read_bytes() == b"the old file" and sorted(x.name for x in tmp_path.iterdir()) == ["image.npy"]
