@@ -10,3 +10,4 @@ from ._params import Param as Param, ParameterError as ParameterError, resolve a
 from ._select import select_model as select_model
 from ._many import fit_many as fit_many
 from ._many import fit_multistart as fit_multistart
+from ._photo import Encoding as Encoding, TargetImage as TargetImage, read_target as read_target

@@ -455,6 +455,13 @@ class FitResult:
     setup_error: with `fitting.fit_many`, why a problem could not be set up (its inputs:
         an empty mask, a target of the wrong size...; status "failed", no step taken);
         None for every result of a solve.
+    sources: per target read from a file (`fitting.read_target`, or a path given to
+        `fit`), how it was read: path, format, bits, encoding and why that encoding;
+        empty for a fit of arrays.
+    tone_curve: the tone-curve check after the fit (`fitting._photo.tone_curve`): the
+        exponent p of target ~ fit^p that explains the residual best, the sums of squares
+        without and with it, and whether that is flagged (with a warning naming the
+        encoding that fits); None where it could not be run.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -487,6 +494,8 @@ class FitResult:
     start_status: list = dataclasses.field(default_factory=list)
     best_start: int = 0
     setup_error: str | None = None
+    sources: list = dataclasses.field(default_factory=list)
+    tone_curve: dict | None = None
 
     @property
     def converged(self) -> bool:
@@ -685,13 +694,16 @@ def _value_and_jacobian(f, u):
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
-        buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0) -> FitResult:
+        buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0,
+        encoding="auto") -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
         scenes: a `Scene` or a list of them, one per target; their values of the free
             parameters are the initial guess (taken from the first scene, and shared).
-        targets: (H, W, 3|4) arrays in [0, 1], one per scene (linear framebuffer values).
+        targets: one per scene: (H, W, 3|4) arrays in [0, 1] (linear framebuffer values
+            unless `encoding` says otherwise), image file paths, or `TargetImage`s
+            (`fitting.read_target`); a file's target brings its noise (see `noise`).
         free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...), or "auto"
             for the smallest model the images support (`fitting.select_model`).
         solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
@@ -701,8 +713,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             the loss, in the unconstrained form).
         learning_rate: Adam's learning rate (only "adam").
         noise: the images' noise standard deviation, if known (linear units); default
-            NOISE_FLOOR, half an 8-bit step. A residual RMSE above MAX_RMSE_OVER_NOISE
-            times it is reported in `warnings`.
+            NOISE_FLOOR, half an 8-bit step; for targets read from files, the RMS over the
+            fitted pixels of the noise their quantisation leaves (`TargetImage.noise_map`).
+            A residual RMSE above MAX_RMSE_OVER_NOISE times it (at least NOISE_FLOOR) is
+            reported in `warnings`.
         simplify: compile only the lighting terms the scenes use or the free parameters
             can reach (`jaxphong.simplify`); False compiles the whole equation.
         buckets: pad mesh, pixel and vertex counts to `jaxphong.bucket_size` (default),
@@ -722,6 +736,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             free="auto", every model the selection tries is fitted from `starts`
             points. Not with coarse_to_fine or a callback.
         seed: the spread starts' seed (only with starts > 1).
+        encoding: how the targets' values map to linear light: "auto" (files: as
+            `fitting.read_target` decides; arrays: linear), "linear", "srgb" or a gamma
+            (2.2). Applies to paths and arrays; a `TargetImage` was decoded when read.
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
@@ -731,6 +748,14 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         FitError: on inputs that cannot work (see `make_target`), or starts < 1.
     """
     noise = check_noise(noise)
+    from . import _photo
+    prepared = _photo.prepare(scenes, targets, encoding, masks, noise)
+    if prepared is not None:  # targets read from files or decoded: fitted as linear arrays
+        result = fit(scenes, prepared.targets, free, solver=solver, max_steps=max_steps, masks=prepared.masks,
+                     weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate, noise=prepared.noise,
+                     coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
+                     starts=starts, seed=seed)
+        return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
     if starts > 1 and (coarse_to_fine or callback):
         raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
@@ -869,13 +894,16 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values) for s in scenes]
+    from . import _photo  # checks a photograph needs: a tone curve, values no material has
+    tone, tone_warnings = _photo.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
+    warnings += tone_warnings + _photo.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
     return FitResult(
         compile_seconds=compile_before + parts.compile, trace_seconds=trace_before + parts.trace,
         rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
-        warnings=warnings, scenes=fitted, report_seconds=report_seconds,
+        warnings=warnings, scenes=fitted, report_seconds=report_seconds, tone_curve=tone,
         free=[p.name for p in problem.params], **fields)
 
 

@@ -173,6 +173,8 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
         "starts": result.starts,
         "starts_agreeing": result.starts_agreeing,
         "best_start": result.best_start,
+        "targets_read": result.sources,
+        "tone_curve": result.tone_curve,
         "start_status": result.start_status,
         "free": result.free,
         "solver": result.solver,

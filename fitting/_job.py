@@ -42,7 +42,7 @@ OUTCOMES = {EXIT_OK: "ok", EXIT_FLAGGED: "flagged", EXIT_NOT_CONVERGED: "not con
 BAD_INPUT = "bad-input"  # the status of a line that could not be fitted
 
 KEYS = ("id", "scene", "scenes", "target", "targets", "mask", "masks", "free", "solver", "max_steps", "noise",
-        "srgb")
+        "srgb", "encoding")
 
 
 @dataclasses.dataclass
@@ -61,6 +61,7 @@ class Problem:
     max_steps: int = 100
     noise: float | None = None
     srgb: bool = False
+    encoding: str = "auto"
     error: str | None = None
 
     def options(self) -> tuple:
@@ -71,7 +72,9 @@ class Problem:
         """The inputs and options as resolved: a stored result is for this problem only if
         its spec is equal."""
         return {"scenes": self.scenes, "targets": self.targets, "masks": self.masks, "free": self.free,
-                "solver": self.solver, "max_steps": self.max_steps, "noise": self.noise, "srgb": self.srgb}
+                "solver": self.solver, "max_steps": self.max_steps, "noise": self.noise, "srgb": self.srgb,
+                # a stored result of the same files read another way is not this one's
+                **({"encoding": self.encoding} if self.encoding not in ("auto", "srgb") else {})}
 
 # ---------------------------------------------------------------------------------------
 # The manifest
@@ -84,7 +87,7 @@ def read_manifest(path: str, defaults: dict) -> list[Problem]:
     A line: {"id": optional string (default: the line number), "scene": path or "scenes":
     [paths], "target": path or "targets": [paths], "mask": path or "masks": [paths]
     (optional: one for all targets or one per target), and optional "free", "solver",
-    "max_steps", "noise", "srgb" in place of the command's options}. One scene serves every
+    "max_steps", "noise", "encoding" (or "srgb": true) in place of the command's options}. One scene serves every
     target, or give one per target. Relative paths are taken from the manifest's folder.
 
     Raises:
@@ -188,9 +191,14 @@ def _options(p: Problem, entry: dict, defaults: dict) -> None:
                                 or not (math.isfinite(p.noise) and p.noise > 0)):
         raise ValueError(f"noise: expected a positive finite number or null, got {json.dumps(p.noise)[:40]}")
     p.noise = None if p.noise is None else float(p.noise)
-    p.srgb = entry.get("srgb", defaults["srgb"])
+    p.srgb = entry.get("srgb", False)
     if not isinstance(p.srgb, bool):
         raise ValueError(f"srgb: expected true or false, got {json.dumps(p.srgb)[:40]}")
+    if p.srgb and "encoding" in entry:
+        raise ValueError("srgb and encoding: give one of them (\"srgb\": true is \"encoding\": \"srgb\")")
+    from ._photo import parse_encoding
+    p.encoding = str(parse_encoding("srgb" if p.srgb else entry.get("encoding", defaults.get("encoding", "auto"))))
+    p.srgb = p.encoding == "srgb"
 
 
 def input_files(problems) -> list[str]:
@@ -562,7 +570,8 @@ def _read(p: Problem, job: Job):
     """(scenes, targets, masks) of a problem; also refuses a scene whose mesh is --out."""
     from jaxphong.cli import check_not_an_input, mesh_files
 
-    scenes, targets, masks = read_inputs(p.scenes, p.targets, p.masks, srgb=p.srgb, free=p.free, free_label="free")
+    scenes, targets, masks = read_inputs(p.scenes, p.targets, p.masks, encoding=p.encoding, free=p.free,
+                                         free_label="free")
     meshes = [m for s, path in zip(scenes, p.scenes) for m in mesh_files(s, path)]
     for path in (job.out, part_path(job.out, job.process)):
         check_not_an_input(path, "--out", meshes)
@@ -582,7 +591,7 @@ def result_line(p: Problem, result, job: Job) -> dict:
     """A fit's result line: which problem, its outcome, then what RESULT.json holds."""
     code = exit_code(result)
     body = result_json(result, command=job.command, scene_paths=p.scenes, target_paths=p.targets,
-                       mask_paths=p.masks, srgb=p.srgb, free_given=p.free)
+                       mask_paths=p.masks, encoding=p.encoding, free_given=p.free)
     body["inputs"]["manifest"] = os.path.abspath(job.manifest)
     return {"id": p.id, "line": p.line, "outcome": OUTCOMES[code], "exit_code": code, **body,
             "problem": p.spec()}

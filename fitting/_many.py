@@ -217,6 +217,20 @@ class _Case:
     error: str | None = None
     setup_seconds: float = 0.0
     result: FitResult | None = None
+    prepared: object = None  # targets from files (`fitting._photo.prepare`): their noise, how read
+
+
+def _case_options(case: _Case, options: dict) -> dict:
+    """`options` for one case: a stated noise, else its files' own."""
+    if case.prepared is None or options["noise"] is not None:
+        return options
+    return {**options, "noise": case.prepared.noise}
+
+
+def _finish(case: _Case) -> None:
+    if case.prepared is not None and case.result is not None:
+        from ._photo import finish
+        case.result = finish(case.result, case.prepared, case.weights)
 
 
 def _cases(scenes, targets, masks, weights) -> list[_Case]:
@@ -234,7 +248,10 @@ def _cases(scenes, targets, masks, weights) -> list[_Case]:
         w = None if weights is None else weights[i]
         m_list = None if m is None else (list(m) if isinstance(m, (list, tuple)) else [m])
         w_list = None if w is None else (list(w) if isinstance(w, (list, tuple)) else [w])
-        out.append(_Case(s_list, t_list, m_list, w_list))
+        from ._photo import prepare
+        prepared = prepare(s_list, t_list, "auto", m_list, None)  # `TargetImage`s: linear, and their noise
+        out.append(_Case(s_list, t_list if prepared is None else prepared.targets,
+                         m_list if prepared is None else prepared.masks, w_list, prepared=prepared))
     return out
 
 
@@ -575,7 +592,9 @@ def _solve_cases(opt, batch: list[_Case], noise, max_steps, options, devices, co
             raise
         outcomes, interrupted = e.args[0], e
     for case, outcome in zip(batch, outcomes):
-        case.result = _report(case.problem, case.fitted_scenes, outcome, noise, case.setup_seconds, options)
+        more = _case_options(case, options)
+        case.result = _report(case.problem, case.fitted_scenes, outcome, more["noise"], case.setup_seconds, more)
+        _finish(case)
     if interrupted is not None:
         raise KeyboardInterrupt()
 
@@ -591,7 +610,8 @@ def _loop_cases(opt, group: list[_Case], noise, max_steps, options, devices, com
         u0 = _initial(case.problem)
         run = _run(opt, case.problem, u0, max_steps, parts)
         case.result = _result(opt, case.problem, case.fitted_scenes, run, parts,
-                              case.setup_seconds + parts.lap(), **options)
+                              case.setup_seconds + parts.lap(), **_case_options(case, options))
+        _finish(case)
         on_stop(k + 1)
         if run.interrupted:
             raise KeyboardInterrupt()

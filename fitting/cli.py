@@ -39,16 +39,18 @@ def add_commands(sub, formatter=None) -> None:
                            "interrupted. RESULT.json is written in cases 0, 3, 4 and 130."))
     f.add_argument("--scene", action="append", required=True, help="scene JSON (repeat, one per target)")
     f.add_argument("--target", action="append", required=True,
-                   help="target image: RGB(A) PNG, 8 or 16 bit, or float .npy (H x W x 3|4), linear values in [0, 1]")
+                   help="target image: RGB(A) PNG (8 or 16 bit), JPEG, or float .npy (H x W x 3|4) in [0, 1]; "
+                        "decoded to linear by --encoding")
     f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...; or 'auto' for the "
                    "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC; "
                    "terms not chosen keep the scene's values)")
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
     f.add_argument("--max-steps", type=int, default=100, help="solver step limit")
     f.add_argument("--mask", action="append", help="mask image (one for all targets, or one per target)")
-    f.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
+    _add_encoding(f)
     f.add_argument("--noise", type=float, default=None,
-                   help="the targets' noise standard deviation, linear units (default: half an 8-bit step)")
+                   help="the targets' noise standard deviation, linear units (default: the files' quantisation, "
+                        "half a step of their bit depth after decoding, more for JPEG)")
     f.add_argument("--starts", type=int, default=1,
                    help="fit from this many starting points (the scenes' guess and spread ones) and keep the best; "
                         "RESULT.json records how many reached it")
@@ -69,7 +71,7 @@ def _add_fit_many(sub, formatter) -> None:
                            "manifest: one JSON object a line, {\"id\": optional (default: the line number), "
                            "\"scene\": S.json, \"target\": T.png (or \"scenes\" / \"targets\": lists, one scene "
                            "for all targets or one each), \"mask\": optional, and optional \"free\", \"solver\", "
-                           "\"max_steps\", \"noise\", \"srgb\" in place of the options}; relative paths from "
+                           "\"max_steps\", \"noise\", \"encoding\" (or \"srgb\": true) in place of the options}; relative paths from "
                            "the manifest's folder. Results: one JSON line a problem appended to --out, RESULT.json's "
                            "fields with the id, line and outcome; a re-run skips the ids it holds (bad-input lines "
                            "are tried again). "
@@ -86,8 +88,9 @@ def _add_fit_many(sub, formatter) -> None:
     m.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
     m.add_argument("--max-steps", type=int, default=100, help="solver step limit")
     m.add_argument("--noise", type=float, default=None,
-                   help="the targets' noise standard deviation, linear units (default: half an 8-bit step)")
-    m.add_argument("--srgb", action="store_true", help="targets are sRGB-encoded (photographs)")
+                   help="the targets' noise standard deviation, linear units (default: the files' quantisation, "
+                        "as for fit)")
+    _add_encoding(m)
     m.add_argument("--chunk", type=int, default=32,
                    help="problems solved together; results are written after each chunk")
     m.add_argument("--coordinator", metavar="HOST:PORT",
@@ -95,6 +98,29 @@ def _add_fit_many(sub, formatter) -> None:
     m.add_argument("--num-processes", type=int, help="several processes: how many")
     m.add_argument("--process-id", type=int, help="several processes: this one's, 0 to N-1")
     m.set_defaults(func=cmd_fit_many)
+
+
+def _add_encoding(parser) -> None:
+    """--encoding, and --srgb as its alias (fit and fit-many)."""
+    parser.add_argument("--encoding", default="auto",
+                        help="how the targets' values map to linear light: auto | linear | srgb | GAMMA (e.g. 2.2). "
+                             "auto: a PNG's sRGB, iCCP or gAMA chunk and any JPEG mean sRGB (or the gamma stated); "
+                             "a PNG without them and .npy are linear, as `jaxphong render` writes them")
+    parser.add_argument("--srgb", dest="encoding", action="store_const", const="srgb",
+                        help="the same as --encoding srgb")
+
+
+def _check_encoding(args) -> None:
+    """--encoding as `fitting.read_target` reads it (CliError naming the option)."""
+    from jaxphong._errors import CliError
+
+    from ._fit import FitError
+    from ._photo import parse_encoding
+
+    try:
+        parse_encoding(args.encoding, "--encoding")
+    except FitError as e:
+        raise CliError(str(e)) from None
 
 
 def _check_solver_options(args) -> None:
@@ -119,11 +145,12 @@ def cmd_fit_many(args) -> int:
     from . import _job
 
     _check_solver_options(args)
+    _check_encoding(args)
     if args.chunk < 1:
         raise CliError(f"--chunk: must be at least 1, got {args.chunk}")
     process, processes = _distributed(args)
     defaults = {"free": args.free, "solver": args.solver, "max_steps": args.max_steps, "noise": args.noise,
-                "srgb": args.srgb}
+                "encoding": args.encoding}
     return _job.run(_job.Job(args.manifest, args.out, defaults, chunk=args.chunk, command=_command(args),
                              process=process, processes=processes))
 
@@ -149,19 +176,22 @@ def _distributed(args) -> tuple[int, int]:
     return jax.process_index(), jax.process_count()
 
 
-def read_inputs(scene_paths, target_paths, mask_paths, *, srgb: bool, free: str, free_label: str = "--free"):
+def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label: str = "--free",
+                encoding="auto", srgb: bool = False):
     """(scenes, targets, masks) of one fit, every file read and checked before any work:
     bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
-    `free_label` names where `free` came from in a message."""
+    `free_label` names where `free` came from in a message. Targets are
+    `fitting.TargetImage`s, read with `encoding` ("srgb" where `srgb` is set)."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
-    from ._io import load_image, load_mask
+    from ._io import load_mask
+    from ._photo import read_target
 
     scenes = [jp.load_scene(p) for p in scene_paths]
     masks = list(mask_paths or [])
     try:
-        targets = [load_image(p, srgb=srgb) for p in target_paths]
+        targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
         mask_images = [load_mask(m) for m in masks]
         for path, scene, target in zip(target_paths, scenes, targets):
             if target.shape[:2] != (scene.height, scene.width):
@@ -182,14 +212,15 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, srgb: bool, free: str,
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,
-                free_given: str) -> dict:
+                free_given: str, encoding="auto") -> dict:
     """What RESULT.json holds for one fit (`fitting._io.result_to_dict`): the outcome, the
     values, and the inputs that repeat it, the scenes naming their meshes by full path."""
     from ._io import result_to_dict
 
     record = {"command": list(command), "scenes": [os.path.abspath(p) for p in scene_paths],
               "targets": [os.path.abspath(p) for p in target_paths],
-              "masks": [os.path.abspath(p) for p in mask_paths], "srgb": srgb, "free_given": free_given}
+              "masks": [os.path.abspath(p) for p in mask_paths], "encoding": "srgb" if srgb else str(encoding),
+              "free_given": free_given}
     return result_to_dict(result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in scene_paths],
                           inputs=record)
 
@@ -212,6 +243,7 @@ def cmd_fit(args) -> int:
         raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
                        "(give one --scene per --target)")
     _check_solver_options(args)
+    _check_encoding(args)
     if args.starts < 1:
         raise CliError(f"--starts: must be at least 1, got {args.starts}")
     masks = args.mask or []
@@ -225,7 +257,7 @@ def cmd_fit(args) -> int:
     if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
     try:
-        scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, srgb=args.srgb, free=args.free)
+        scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, encoding=args.encoding, free=args.free)
         for flag, path in outputs:  # the scenes' meshes are inputs too
             check_not_an_input(path, flag, [m for s, p in zip(scenes, args.scene) for m in mesh_files(s, p)])
     except FitError as e:
@@ -245,7 +277,7 @@ def cmd_fit(args) -> int:
     except FitError as e:
         raise CliError(str(e)) from None
     record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
-                         mask_paths=masks, srgb=args.srgb, free_given=args.free)
+                         mask_paths=masks, encoding=args.encoding, free_given=args.free)
     atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0])
@@ -266,8 +298,13 @@ def _report(result) -> None:
     head = {EXIT_OK: "ok: converged", EXIT_FLAGGED: "flagged: converged, but not to be trusted",
             EXIT_NOT_CONVERGED: f"not converged: {result.status}{detail}",
             EXIT_INTERRUPTED: f"interrupted{detail}"}[code]
-    level = f", stated noise {result.noise:.3g}" if result.noise is not None else ""
+    level = f", noise {result.noise:.3g}" if result.noise is not None else ""
     print(f"{head}; {result.steps} steps, rmse {result.initial_rmse:.3g} -> {result.rmse:.3g}{level}")
+    for source in result.sources:  # how each target file was decoded, and why
+        if source.get("path"):
+            bits = f", {source['bits']}-bit" if source.get("bits") else ""
+            print(f"  target {os.path.basename(source['path'])}: {source['format']}{bits}, read as "
+                  f"{source['encoding']} ({source['why']})")
     width = max((len(n) for n in result.params), default=0)
     fmt = lambda xs: " ".join(f"{x:.6g}" if np.isfinite(x) else "unknown" for x in xs)
     for name, value in result.params.items():

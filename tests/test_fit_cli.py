@@ -40,7 +40,10 @@ def test_fit_png_writes_result_and_mtl(files):
     result = json.loads((d / "result.json").read_text())
     # what is needed to repeat it
     assert result["ok"] is True and result["free"] == ["material.diffuse", "material.specular", "material.shininess"]
-    assert result["solver"] == "lm" and result["max_steps"] == 100 and result["noise"] is None
+    assert result["solver"] == "lm" and result["max_steps"] == 100
+    # the default noise is the file's: half a step of its 8 bits (a PNG without colour chunks: linear)
+    assert result["noise"] == pytest.approx(0.5 / 255)
+    assert [(t["encoding"], t["format"], t["bits"]) for t in result["targets_read"]] == [("linear", "png", 8)]
     assert result["inputs"]["targets"] == [str(d / "target.png")] and result["inputs"]["scenes"] == [guess]
     assert result["inputs"]["command"][:2] == ["jaxphong", "fit"] and result["versions"]["jax"]
     for key in ("status", "steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds", "rmse", "params", "stderr", "unidentified", "scenes"):

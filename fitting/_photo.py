@@ -1,0 +1,727 @@
+"""Targets from image files: colour encodings (linear, sRGB, a gamma), PNG 8/16 bit, JPEG and
+.npy, EXIF orientation, the noise a file's quantisation implies, and the checks a photograph
+needs after a fit (a tone curve the encoding missed, values no real material has)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import struct
+
+import numpy as np
+
+from ._fit import FitError, check_target
+
+_PNG = b"\x89PNG\r\n\x1a\n"
+_NPY = b"\x93NUMPY"
+_JPEG = b"\xff\xd8\xff"
+# Other formats a user may hand us by mistake, by their first bytes, for the message.
+_OTHER_FORMATS = ((b"GIF8", "GIF"), (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"BM", "BMP"),
+                  (b"RIFF", "WebP"), (b"\x00\x00\x00\x0cjP", "JPEG 2000"))
+FORMATS = "PNG (8 or 16 bit), JPEG or NumPy .npy"
+
+
+# -- encodings ---------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Encoding:
+    """How a file's values map to linear light: "linear", "srgb" (IEC 61966-2-1) or
+    "gamma" (linear = value ** gamma). `str()` is the name `parse_encoding` reads back."""
+
+    name: str
+    gamma: float | None = None
+
+    def __str__(self) -> str:
+        return f"{self.gamma:g}" if self.name == "gamma" else self.name
+
+    def decode(self, v: np.ndarray) -> np.ndarray:
+        """Encoded values in [0, 1] -> linear values in [0, 1] (float64)."""
+        v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+        if self.name == "srgb":
+            return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+        if self.name == "gamma":
+            return v ** self.gamma
+        return v
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        """Linear values in [0, 1] -> encoded values in [0, 1] (float64): `decode`'s inverse."""
+        x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
+        if self.name == "srgb":
+            return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+        if self.name == "gamma":
+            return x ** (1 / self.gamma)
+        return x
+
+
+LINEAR, SRGB = Encoding("linear"), Encoding("srgb")
+# Gammas accepted: wider than any real display or camera curve (1.0 to 2.8), narrow enough
+# that decoding an 8-bit file does not collapse it to a few levels.
+GAMMA_RANGE = (0.2, 5.0)
+
+
+def parse_encoding(value, where: str = "encoding"):
+    """"auto", or an `Encoding`, from "auto", "linear", "srgb", a gamma ("2.2", 2.2) or an
+    `Encoding`; else a FitError naming `where` and the value."""
+    if isinstance(value, Encoding):
+        return value
+    expected = "auto, linear, srgb or a gamma (a positive number such as 2.2)"
+    if isinstance(value, bool) or value is None:
+        raise FitError(f"{where}: expected {expected}, got {value!r}")
+    if isinstance(value, str):
+        text = value.strip().lower()
+        if text in ("auto", "linear", "srgb"):
+            return "auto" if text == "auto" else Encoding(text)
+        if text.startswith("gamma"):
+            text = text[5:].strip(" =")
+        try:
+            gamma = float(text)
+        except ValueError:
+            raise FitError(f"{where}: expected {expected}, got {value[:40]!r}") from None
+    elif isinstance(value, (int, float, np.integer, np.floating)):
+        gamma = float(value)
+    else:
+        raise FitError(f"{where}: expected {expected}, got {type(value).__name__}")
+    if not math.isfinite(gamma) or gamma <= 0:
+        raise FitError(f"{where}: a gamma must be a positive finite number, got {value!r}")
+    if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
+        raise FitError(f"{where}: a gamma from {GAMMA_RANGE[0]:g} to {GAMMA_RANGE[1]:g} is expected "
+                       f"(2.2 is usual), got {value!r}")
+    return LINEAR if gamma == 1.0 else Encoding("gamma", gamma)
+
+
+# -- reading files -----------------------------------------------------------------------
+
+@dataclasses.dataclass
+class TargetImage:
+    """A target read from a file (`read_target`): linear values, and how they were read.
+
+    Fields:
+        image: (H, W, 3|4) float64 linear colours in [0, 1] (alpha, if any, as stored).
+        encoding: the `Encoding` the colour channels were decoded with.
+        why: where that encoding came from, for a person ("the PNG's sRGB chunk", ...).
+        noise_map: (H, W, 3) float64, per pixel and channel the standard deviation the
+            file's quantisation leaves in linear units: half a step of its bit depth after
+            decoding (for JPEG, with its blocks' quantisation added); see `noise_of`.
+        path, format ("png", "jpeg", "npy"), bits (bits a sample; None for .npy),
+        orientation: the EXIF orientation applied (1: none); quantum: half a step of the
+            file's values in encoded units (0.5 / 255 for 8 bits; for JPEG with its DCT
+            rounding added as a standard deviation), what `noise_map` is made of.
+
+    `np.asarray(t)` is `t.image`; `fitting.fit` takes a `TargetImage` as a target and
+    then defaults its noise to the file's (`noise_map` over the fitted pixels).
+    """
+
+    image: np.ndarray
+    encoding: Encoding
+    why: str
+    noise_map: np.ndarray
+    path: str = ""
+    format: str = ""
+    bits: int | None = None
+    orientation: int = 1
+    quantum: float = 0.5 / 255
+
+    def __array__(self, dtype=None, copy=None):
+        return self.image if dtype is None else self.image.astype(dtype)
+
+    @property
+    def shape(self):
+        return self.image.shape
+
+    def record(self, noise: float | None = None) -> dict:
+        """What RESULT.json says about how this target was read."""
+        out = {"path": os.path.abspath(self.path) if self.path else None, "format": self.format,
+               "bits": self.bits, "encoding": str(self.encoding), "why": self.why,
+               "orientation": self.orientation}
+        if noise is not None:
+            out["noise"] = noise
+        return out
+
+
+def file_kind(path: str) -> str:
+    """"png", "jpeg" or "npy", from the file's first bytes (not its name); else a FitError."""
+    if os.path.isdir(path):
+        raise FitError(f"{path}: is a directory, not an image file")
+    if not os.path.lexists(path):
+        raise FitError(f"{path}: file not found")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+    except OSError as e:
+        raise FitError(f"{path}: cannot open ({e.strerror or e})") from None
+    if head.startswith(_PNG):
+        return "png"
+    if head.startswith(_NPY):
+        return "npy"
+    if head.startswith(_JPEG):
+        return "jpeg"
+    kind = next((name for magic, name in _OTHER_FORMATS if head.startswith(magic)), None)
+    what = f"a {kind} file" if kind else ("an empty file" if not head else f"not a {FORMATS} file")
+    raise FitError(f"{path}: {what}; images are read from {FORMATS} files")
+
+
+def png_colour_chunks(path: str) -> dict:
+    """The PNG's colour chunks before its image data: {"sRGB": intent, "gAMA": file gamma
+    (the encoding exponent, 0.45455 for 1/2.2), "iCCP": profile name}, those present."""
+    found = {}
+    with open(path, "rb") as fh:
+        fh.read(8)
+        while True:
+            head = fh.read(8)
+            if len(head) < 8:
+                break
+            length, kind = struct.unpack(">I4s", head)
+            if kind in (b"IDAT", b"IEND"):
+                break
+            data = fh.read(length) if kind in (b"sRGB", b"gAMA", b"iCCP") else fh.seek(length, 1) and b""
+            fh.read(4)  # CRC (pypng checks it when the image is read)
+            if kind == b"sRGB" and len(data) == 1:
+                found["sRGB"] = data[0]
+            elif kind == b"gAMA" and len(data) == 4:
+                found["gAMA"] = struct.unpack(">I", data)[0] / 100000
+            elif kind == b"iCCP":
+                found["iCCP"] = data.split(b"\0", 1)[0].decode("latin-1", "replace")
+    return found
+
+
+def _png_encoding(path: str) -> tuple[Encoding, str]:
+    """The encoding a PNG's chunks state, PNG's rule of precedence (sRGB, iCCP, gAMA)."""
+    chunks = png_colour_chunks(path)
+    if "sRGB" in chunks:
+        return SRGB, "the PNG's sRGB chunk"
+    if "iCCP" in chunks:
+        return SRGB, (f"the PNG's ICC profile ({chunks['iCCP'] or 'unnamed'}), read with the sRGB curve "
+                      "(a profile's own curve is not applied)")
+    if "gAMA" in chunks and chunks["gAMA"] > 0:
+        g = 1 / chunks["gAMA"]
+        if abs(g - 1) < 1e-3:
+            return LINEAR, "the PNG's gAMA chunk (gamma 1: linear)"
+        if not GAMMA_RANGE[0] <= g <= GAMMA_RANGE[1]:
+            raise FitError(f"{path}: the PNG's gAMA chunk states gamma {g:.4g}; expected "
+                           f"{GAMMA_RANGE[0]:g} to {GAMMA_RANGE[1]:g} (pass an encoding)")
+        return Encoding("gamma", round(g, 4)), f"the PNG's gAMA chunk (file gamma {chunks['gAMA']:.5g})"
+    return LINEAR, "a PNG without colour chunks (sRGB, gAMA, iCCP): linear, as jaxphong render writes"
+
+
+def _read_png(path: str) -> tuple[np.ndarray, bool, int]:
+    """(samples scaled to [0, 1] as float64 (H, W, C), whether greyscale, bits a sample).
+
+    16-bit files are decoded by pypng: Pillow cuts them to 8 bits (by truncation, so
+    biased low). Palette files come out as RGB(A), their palette's depth 8 bits."""
+    import png
+
+    reader = png.Reader(filename=path)
+    width, height, rows, info = reader.asDirect()  # palettes expanded; tRNS made alpha
+    planes, depth = info["planes"], info["bitdepth"]
+    data = np.vstack([np.asarray(row, np.uint32) for row in rows]) if height else np.zeros((0, 0))
+    image = data.reshape(height, width, planes).astype(np.float64) / (2 ** depth - 1)
+    return image, bool(info["greyscale"]), int(depth)
+
+
+def _read_jpeg(path: str) -> tuple[np.ndarray, str, float]:
+    """(8-bit samples scaled to [0, 1] as float64 (H, W, 3), Pillow's mode as stored, the
+    standard deviation the file's DCT quantisation leaves in 8-bit codes)."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        mode = im.mode
+        tables = getattr(im, "quantization", None) or {}
+        image = None if mode in ("L", "CMYK", "I;16") else np.asarray(im.convert("RGB"), np.float64) / 255
+    return image, mode, jpeg_code_noise(tables)
+
+
+def jpeg_code_noise(tables: dict) -> float:
+    """The RMS colour error, in 8-bit codes, that a JPEG's DCT quantisation leaves.
+
+    Each coefficient is rounded to a multiple of its table entry q: an error uniform over
+    q (standard deviation q / sqrt(12)) for a coefficient much larger than q, the whole
+    coefficient (less) for a smaller one. The DCT is orthonormal, so the error's
+    variance a pixel is the mean over the 64 coefficients; with half of that (most of a
+    smooth image's high frequencies are zero and cost less) as the estimate. Chroma
+    errors reach R, G and B through the YCbCr matrix (1.91 of a chroma variance on the
+    average channel)."""
+    if not tables:
+        return 0.0
+    luma = float(np.mean(np.square(np.asarray(tables.get(0, [0]), np.float64)))) / 12
+    chroma = float(np.mean(np.square(np.asarray(tables.get(1, tables.get(0, [0])), np.float64)))) / 12
+    return math.sqrt(0.5 * (luma + 1.911 * chroma))
+
+
+def exif_orientation(path: str) -> int:
+    """The EXIF orientation tag (1 to 8) of a JPEG or PNG (eXIf chunk); 1 without one."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            value = int(im.getexif().get(0x0112, 1))
+    except Exception:  # an unreadable EXIF block: the image itself is read, upright
+        return 1
+    return value if 1 <= value <= 8 else 1
+
+
+def orient(image: np.ndarray, orientation: int) -> np.ndarray:
+    """(H, W, ...) as stored -> as it is to be seen, by the EXIF orientation 1 to 8 (what
+    `PIL.ImageOps.exif_transpose` does, for arrays of any depth)."""
+    ops = {1: lambda a: a, 2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+           5: lambda a: np.swapaxes(a, 0, 1), 6: lambda a: np.rot90(a, -1),
+           7: lambda a: np.rot90(a, 2).swapaxes(0, 1), 8: lambda a: np.rot90(a, 1)}
+    return np.ascontiguousarray(ops[orientation](image))
+
+
+def _read_raw(path: str, what: str):
+    """(kind, array, greyscale or None, bits or None, JPEG code noise) of the file."""
+    kind = file_kind(path)
+    try:
+        if kind == "npy":
+            return kind, np.load(path, allow_pickle=False), None, None, 0.0
+        if kind == "png":
+            image, grey, bits = _read_png(path)
+            return kind, image, grey, bits, 0.0
+        image, mode, code_noise = _read_jpeg(path)
+        if image is None:
+            what_mode = {"L": "a greyscale JPEG", "CMYK": "a CMYK JPEG"}.get(mode, f"a {mode} JPEG")
+            raise FitError(f"{path}: {what_mode}; a target needs colour (RGB). Convert it to RGB")
+        return kind, image, False, 8, code_noise
+    except FitError:
+        raise
+    except MemoryError:
+        raise FitError(f"{path}: too large to read") from None
+    except Exception as e:  # pypng / Pillow / numpy raise many kinds on a damaged file
+        text = " ".join(str(e).split()) or type(e).__name__
+        raise FitError(f"{path}: cannot read {what}, damaged {kind} file? ({type(e).__name__}: {text})") from None
+
+
+def read_target(path, encoding="auto") -> TargetImage:
+    """Read a target image file and decode it to linear values.
+
+    Args:
+        path: a PNG (RGB or RGBA or palette, 8 or 16 bits a sample), a JPEG (RGB, 8
+            bits), or a NumPy .npy float array (H, W, 3|4) of values in [0, 1]; which of
+            them is read from the file's first bytes. A JPEG's or PNG's EXIF orientation
+            is applied (the array is as the picture is seen).
+        encoding: "linear", "srgb", a gamma (2.2 or "2.2": linear = value ** 2.2), or
+            "auto": a PNG's sRGB or iCCP chunk means sRGB and its gAMA chunk the gamma it
+            states; any JPEG is sRGB; a PNG without such a chunk, and a .npy file, are
+            linear (as `jaxphong render` writes them). Alpha is never decoded.
+
+    Returns:
+        `TargetImage`: the linear image and how it was read (`encoding`, `why`), with the
+        noise its quantisation implies (`noise_map`).
+
+    Raises:
+        FitError: one line naming the file: missing, unreadable, damaged, of another
+            format, greyscale (a colour target is needed), not float (.npy), of the wrong
+            shape, with values that are not finite or outside [0, 1]; or the encoding is
+            not one of those above.
+    """
+    path = os.fspath(path)
+    given = parse_encoding(encoding)
+    kind, image, grey, bits, code_noise = _read_raw(path, "image")
+    if grey:
+        raise FitError(f"{path}: a greyscale PNG; a target needs colour (RGB or RGBA). "
+                       "Convert it to RGB if the object really is grey")
+    image = check_target(image, name=path)
+    orientation = 1 if kind == "npy" else exif_orientation(path)
+    image = orient(image, orientation)
+    if given != "auto":
+        enc, why = given, "given"
+    elif kind == "jpeg":
+        enc, why = SRGB, "a JPEG: sRGB, as cameras write them"
+    elif kind == "png":
+        enc, why = _png_encoding(path)
+    else:
+        enc, why = LINEAR, "a .npy array: linear, as jaxphong render writes"
+    if kind == "npy":
+        # Float values: the quantisation is the float's own, half a step at 1.
+        quantum = 0.5 * float(np.finfo(np.load(path, mmap_mode="r").dtype).eps)
+    else:
+        # Half a code step, with JPEG's DCT rounding added (in codes, as a standard deviation).
+        quantum = (math.hypot(0.5, code_noise) if kind == "jpeg" else 0.5) / (2 ** bits - 1)
+    noise_map = _noise_map(enc, image[..., :3], quantum)
+    linear = image.copy()
+    linear[..., :3] = enc.decode(image[..., :3])
+    return TargetImage(linear, enc, why, noise_map, path=path, format=kind, bits=bits, orientation=orientation,
+                       quantum=quantum)
+
+
+def _noise_map(enc: Encoding, encoded: np.ndarray, half: float) -> np.ndarray:
+    """Per value, half the span of linear values `half` either side of the encoded value
+    reaches: the quantisation's linear noise (the secant, finite at sRGB's toe and at a
+    gamma curve's zero slope)."""
+    lo, hi = np.clip(encoded - half, 0, 1), np.clip(encoded + half, 0, 1)
+    return (enc.decode(hi) - enc.decode(lo)) / np.maximum(hi - lo, 1e-300) * half
+
+
+def decode_array(image, encoding) -> tuple[np.ndarray, Encoding]:
+    """A float array of encoded values (H, W, 3|4) in [0, 1] -> linear (alpha as it is)."""
+    enc = parse_encoding(encoding)
+    image = check_target(image)
+    if enc == "auto":
+        return image, LINEAR
+    out = image.copy()
+    out[..., :3] = enc.decode(image[..., :3])
+    return out, enc
+
+
+def is_file(target) -> bool:
+    return isinstance(target, (str, os.PathLike))
+
+
+# -- a fit of targets read from files --------------------------------------------------------
+
+@dataclasses.dataclass
+class Prepared:
+    """Targets as `fit` takes them (linear arrays), the noise they imply, and how each was read."""
+
+    targets: list
+    noise: float | None
+    sources: list          # per target: a TargetImage, or None for an array
+    encodings: list        # per target: the Encoding its values are in (linear for arrays)
+    masks: list | None     # the masks to fit with: the given ones, JPEG's silhouette band left out
+    notes: list = dataclasses.field(default_factory=list)  # per target: what was left out, or ""
+
+
+def prepare(scenes, targets, encoding, masks, noise) -> Prepared | None:
+    """`fit`'s targets read (paths), decoded (arrays with an encoding given) and their
+    default noise found; None when there is nothing to do (linear arrays, "auto")."""
+    import jaxphong as jp
+
+    single = isinstance(scenes, jp.Scene)
+    listed = [targets] if single or is_file(targets) or isinstance(targets, TargetImage) else list(targets)
+    enc = parse_encoding(encoding)
+    if enc == "auto" and not any(is_file(t) or isinstance(t, TargetImage) for t in listed):
+        return None
+    arrays, sources, encodings = [], [], []
+    for t in listed:
+        if is_file(t):
+            t = read_target(t, enc)
+        if isinstance(t, TargetImage):
+            if enc != "auto" and t.encoding != enc:
+                raise FitError(f"encoding: {t.path or 'a target'} was read as {t.encoding} ({t.why}); "
+                               f"read it again with encoding {enc}, or pass its path")
+            arrays.append(t.image)
+            sources.append(t)
+            encodings.append(t.encoding)
+        else:
+            image, e = decode_array(t, enc)
+            arrays.append(image)
+            sources.append(None)
+            encodings.append(e)
+    scene_list = [scenes] if single else list(scenes)
+    mask_list = None if masks is None else ([masks] if single else list(masks))
+    mask_list, notes = _jpeg_masks(scene_list, sources, mask_list)
+    if noise is None and any(s is not None for s in sources):
+        noise = fitted_noise(scene_list, sources, mask_list)
+    if mask_list is not None and single:
+        mask_list = mask_list[0]
+    return Prepared(arrays[0] if single else arrays, noise, sources, encodings, mask_list, notes)
+
+
+# JPEG subsamples colour (2x2 pixels) and rings at sharp edges within its 8x8 blocks: along
+# an object's silhouette its colours mix with the background's (measured: a 64x64 render at
+# quality 95, channel means off by 1 code of 255 at the edge, unbiased 3 pixels in).
+JPEG_BAND = 3
+
+
+def _jpeg_masks(scenes, sources, masks):
+    """(The masks with a JPEG target's pixels within JPEG_BAND of its render's silhouette
+    left out, where that leaves at least half of them (None where nothing changes); per
+    target a note saying so, or "")."""
+    from ._fit import _visibility
+
+    notes = [""] * len(sources)
+    if not any(s is not None and s.format == "jpeg" for s in sources):
+        return masks, notes
+    out = list(masks) if masks is not None else [None] * len(sources)
+    for i, (scene, source) in enumerate(zip(scenes, sources)):
+        if source is None or source.format != "jpeg" or source.image.shape[:2] != (scene.height, scene.width):
+            continue
+        covered = np.asarray(_visibility(scene)[2], bool)
+        inner = covered.copy()
+        for _ in range(JPEG_BAND):  # erosion by the 4-neighbourhood, the image's edge counting as outside
+            p = np.pad(inner, 1, constant_values=False)
+            inner = p[1:-1, 1:-1] & p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
+        given = out[i]
+        keep = inner if given is None or np.shape(given) != inner.shape else inner & (np.asarray(given) > 0)
+        whole = covered if given is None or np.shape(given) != covered.shape else covered & (np.asarray(given) > 0)
+        if keep.sum() >= 0.5 * whole.sum():
+            out[i] = keep
+            notes[i] = f"; pixels within {JPEG_BAND} of the silhouette left out (JPEG's colour bleeds there)"
+    return out, notes
+
+
+def fitted_noise(scenes, sources, masks) -> float | None:
+    """The RMS of the targets' `noise_map` over the pixels a fit uses (the mesh covers
+    them, the target's alpha and the mask keep them); None without a file's target."""
+    from ._fit import _visibility
+
+    masks = list(masks) if masks is not None else [None] * len(sources)
+    total, count = 0.0, 0
+    for scene, source, mask in zip(scenes, sources, masks):
+        if source is None or source.image.shape[:2] != (scene.height, scene.width):
+            continue  # an array target, or one `fit` will refuse for its size
+        keep = np.asarray(_visibility(scene)[2], bool)
+        if source.image.shape[2] == 4:
+            keep = keep & (source.image[..., 3] > 0)
+        if mask is not None and np.shape(mask) == keep.shape:
+            keep = keep & (np.asarray(mask) > 0)
+        values = source.noise_map[keep]
+        total += float(np.sum(values ** 2))
+        count += values.size
+    return math.sqrt(total / count) if count else None
+
+
+def finish(result, prepared: Prepared, weights=None):
+    """The result of a fit of `prepared` targets, with how each was read and the encoding
+    check (`encoding_check`) in place of the power-law one."""
+    result.sources = [dict(s.record(), why=s.why + note) if s is not None else {"path": None, "format": "array", "bits": None,
+                                                        "encoding": str(e), "why": "an array" if e == LINEAR
+                                                        else "given"}
+                      for s, e, note in zip(prepared.sources, prepared.encodings,
+                                            prepared.notes or [""] * len(prepared.sources))]
+    if not result.scenes or result.setup_error is not None or not result.free:
+        return result
+    targets = prepared.targets if isinstance(prepared.targets, list) else [prepared.targets]
+    masks = prepared.masks if isinstance(prepared.masks, list) or prepared.masks is None else [prepared.masks]
+    weights = weights if isinstance(weights, list) or weights is None else [weights]
+    check = encoding_check(result.scenes, targets, result.free, masks, weights, prepared, result.noise)
+    result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
+    if check is not None:
+        result.tone_curve = check
+        if check["flagged"]:
+            result.warnings.append(check["warning"])
+    return result
+
+
+# A noise floor for the encoding check (linear units): model and float differences too
+# small to matter, where a file's quantisation is finer (16 bit, float).
+CHECK_FLOOR = 1e-4
+
+
+def encoding_check(scenes, targets, free, masks, weights, prepared: Prepared, noise) -> dict | None:
+    """Would the targets be explained significantly better read with another encoding?
+
+    For each candidate (linear, srgb, gammas 1.0 to 3.0 by 0.1) the targets' values are
+    re-decoded from the encoded values they were read from, and the fit is moved to them
+    by one Gauss-Newton step from its result (the Jacobian there): its chi-square, the
+    residual over each value's quantisation noise in that encoding, is compared with the
+    assumed encoding's. A drop of more than TONE_CHI2 and TONE_SHARE of the chi-square
+    flags the fit, naming the encoding that fits best.
+
+    Returns:
+        {"assumed", "fits" (the best candidate), "chi2_assumed", "chi2_fits", "channels",
+        "flagged", "warning"}; None where there is nothing to compare.
+    """
+    from jaxphong._kept import kept_call
+
+    from ._fit import _jacobian, _problem
+
+    try:
+        problem, _ = _problem(scenes, targets, free, masks, weights)
+    except Exception:  # noqa: BLE001  (what `fit` accepted is accepted here; a doubt skips the check)
+        return None
+    values = [np.asarray(p.get(problem.targets[0].scene), np.float64) for p in problem.params]
+    flat = np.concatenate([v.ravel() for v in values])
+    sizes = tuple(int(v.size) for v in values)
+    J = np.asarray(_jacobian(problem, flat.astype(np.asarray(problem.targets[0].colour).dtype), sizes), np.float64)
+    r = np.asarray(kept_call("fit-residuals", _residuals_parts, problem,
+                             tuple(np.asarray(v, J.dtype) for v in values))[0], np.float64)
+    rows, encoded, assumed, quanta, start = [], [], [], [], 0
+    for t, source, enc in zip(problem.targets, prepared.sources, prepared.encodings):
+        T = np.asarray(t.colour, np.float64).reshape(-1, 3)
+        w = np.asarray(t.weight, np.float64).reshape(-1)
+        n = T.shape[0]
+        keep = ((w[:, None] > 0) & (T > 0) & (T < 1)).ravel()
+        idx = start + np.flatnonzero(keep)
+        rows.append(idx)
+        encoded.append(enc.encode(T.ravel()[keep]))
+        assumed.append((T.ravel()[keep], np.repeat(np.sqrt(w), 3)[keep], enc))
+        quanta.append(source.quantum if source is not None else 0.5 / 255)
+        start += 3 * n
+    idx = np.concatenate(rows)
+    if idx.size <= J.shape[1] + 10:
+        return None
+    Jk, rk = J[idx], r[idx]
+
+    def chi2(candidate):
+        parts_delta, parts_sigma = [], []
+        for v, (T, sw, enc), q in zip(encoded, assumed, quanta):
+            c = enc if candidate is None else candidate
+            parts_delta.append((c.decode(v) - T) * sw)
+            parts_sigma.append(np.hypot(_noise_map(c, v, q), CHECK_FLOOR) * sw)
+        delta, sigma = np.concatenate(parts_delta), np.concatenate(parts_sigma)
+        a = Jk / sigma[:, None]
+        b = (rk - delta) / sigma
+        ata = a.T @ a
+        step = np.linalg.lstsq(ata + 1e-12 * np.trace(ata) * np.eye(len(ata)), a.T @ b, rcond=None)[0]
+        return float(np.sum((b - a @ step) ** 2))
+
+    base = chi2(None)
+    best, best_chi2 = None, base
+    for c in _candidates():
+        value = chi2(c)
+        if value < best_chi2:
+            best, best_chi2 = c, value
+    names = sorted({str(e) for e in prepared.encodings})
+    assumed_name = names[0] if len(names) == 1 else " / ".join(names)
+    drop = base - best_chi2
+    flagged = best is not None and drop > TONE_CHI2 and drop > TONE_SHARE * base
+    out = {"assumed": assumed_name, "fits": str(best) if best is not None else assumed_name,
+           "chi2_assumed": base, "chi2_fits": best_chi2, "channels": int(idx.size), "flagged": bool(flagged)}
+    if flagged:
+        out["warning"] = (f"{TONE_PREFIX} the targets are explained far better read as {best} than as "
+                          f"{assumed_name} (chi-square {base:.4g} -> {best_chi2:.4g} over {idx.size} channels, "
+                          f"after one refit step): read them with encoding {best}; a wrong encoding is absorbed "
+                          "into the material and looks like one")
+    return out
+
+
+# -- after a fit: a tone curve, implausible values ----------------------------------------
+
+TONE_PREFIX = "tone curve:"
+# The tone-curve check flags a fit when a power law on the fitted colours lowers the sum
+# of squares by more than this many noise variances (a chi-square of one degree of
+# freedom: 30 is 5.5 sigma) and by at least TONE_SHARE of it (a curve that explains a
+# sliver of a large misfit is not the misfit's cause).
+TONE_CHI2 = 30.0
+TONE_SHARE = 0.2
+_EXPONENTS = np.exp(np.linspace(math.log(0.4), math.log(2.5), 81))
+
+
+def _residuals_parts(problem, values):
+    return (problem.residuals_natural(list(values)),)
+
+
+def tone_curve(problem, values, noise: float) -> dict | None:
+    """Whether a monotone tone curve explains the residual of a fit better than the noise
+    allows: the fitted colours R and target colours T (the fitted pixels, uncensored
+    channels) are compared as T ~ a R^p, a per target and channel, p one exponent over a
+    range of 0.4 to 2.5. p = 1 is the fit itself (a gain aside); a significantly better p
+    means the targets' encoding is not the one assumed (`name_encoding` names the one
+    that fits).
+
+    Returns:
+        {"exponent": p, "ssr": the fit's sum of squares (per-channel gains refitted),
+        "ssr_curve": with the curve, "chi2": their difference over noise^2, "flagged":
+        bool}, or None where too few channels are usable.
+    """
+    from jaxphong._kept import kept_call
+
+    r = np.asarray(kept_call("fit-residuals", _residuals_parts, problem, tuple(values))[0], np.float64)
+    T_all, R_all, w_all, g_all, start = [], [], [], [], 0
+    for i, t in enumerate(problem.targets):
+        T = np.asarray(t.colour, np.float64).reshape(-1, 3)
+        w = np.asarray(t.weight, np.float64).reshape(-1)
+        n = T.shape[0]
+        res = r[start:start + 3 * n].reshape(n, 3)
+        start += 3 * n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            R = T + res / np.sqrt(np.where(w > 0, w, 1))[:, None]
+        keep = (w[:, None] > 0) & (T > 0) & (T < 1) & (R > 1e-6)
+        for c in range(3):
+            k = keep[:, c]
+            T_all.append(T[k, c]); R_all.append(R[k, c]); w_all.append(w[k]); g_all.append(np.full(k.sum(), 3 * i + c))
+    T, R, w, g = (np.concatenate(x) for x in (T_all, R_all, w_all, g_all))
+    if T.size < 10:
+        return None
+    groups = int(g.max()) + 1
+    logR = np.log(R)
+    tt = np.bincount(g, w * T * T, groups)
+
+    def ssr(p):
+        x = np.exp(p * logR)
+        tx, xx = np.bincount(g, w * T * x, groups), np.bincount(g, w * x * x, groups)
+        return float(np.sum(tt - np.where(xx > 0, tx * tx / np.where(xx > 0, xx, 1), 0)))
+
+    base = ssr(1.0)
+    curve = [ssr(p) for p in _EXPONENTS]
+    i = int(np.argmin(curve))
+    # Golden-section refinement between the grid's neighbours of the best exponent.
+    a, b = math.log(_EXPONENTS[max(i - 1, 0)]), math.log(_EXPONENTS[min(i + 1, len(_EXPONENTS) - 1)])
+    phi = (math.sqrt(5) - 1) / 2
+    for _ in range(30):
+        c, d = b - phi * (b - a), a + phi * (b - a)
+        if ssr(math.exp(c)) < ssr(math.exp(d)):
+            b = d
+        else:
+            a = c
+    p = math.exp((a + b) / 2)
+    best = min(ssr(p), curve[i])
+    drop = max(base - best, 0.0)
+    chi2 = drop / noise ** 2
+    flagged = chi2 > TONE_CHI2 and drop > TONE_SHARE * base and abs(math.log(p)) > 0.01
+    return {"exponent": p, "ssr": base, "ssr_curve": best, "chi2": chi2, "flagged": bool(flagged)}
+
+
+def _candidates():
+    yield LINEAR
+    yield SRGB
+    for g in np.round(np.arange(1.0, 3.01, 0.1), 2):
+        if g == 1.0:
+            continue
+        yield Encoding("gamma", float(g))
+
+
+def name_encoding(p: float, assumed: Encoding, targets) -> str:
+    """The encoding that makes the targets' values T^(1/p) (the linear light a tone curve
+    T ~ R^p means), of linear, srgb and gammas 1.2 to 3.0, over their colour values."""
+    values = np.concatenate([np.asarray(t, np.float64)[..., :3].ravel() for t in targets])
+    values = values[(values > 0) & (values < 1)]
+    if values.size > 20000:
+        values = np.quantile(values, np.linspace(0, 1, 20000))
+    v = assumed.encode(values)
+    z = values ** (1 / p)
+    best, best_err = assumed, math.inf
+    for c in _candidates():
+        y = c.decode(v)
+        k = float(np.dot(y, z) / max(np.dot(z, z), 1e-300))
+        err = float(np.sum((y - k * z) ** 2) / max(np.sum(y * y), 1e-300))
+        if err < best_err:
+            best, best_err = c, err
+    return str(best)
+
+
+def _tone_text(tone: dict) -> str:
+    assumed, fits = tone.get("assumed", "linear"), tone.get("fits")
+    what = (f"the targets look encoded as {fits}, not {assumed} (read them with encoding {fits})"
+            if fits and fits != assumed else
+            f"the targets' tone curve is not the {assumed} one assumed (no standard encoding matches)")
+    return (f"{TONE_PREFIX} the residual is explained by a tone curve, target ~ fit^{tone['exponent']:.3g} "
+            f"(sum of squares {tone['ssr']:.3g} -> {tone['ssr_curve']:.3g}, {tone['chi2']:.3g} noise variances): "
+            f"{what}; a wrong encoding is absorbed into the material")
+
+
+def tone_warning(problem, values, noise: float) -> tuple[dict | None, list[str]]:
+    """(`tone_curve`'s finding, with its warning if it flags the fit)."""
+    tone = tone_curve(problem, values, noise)
+    if tone is None or not tone["flagged"]:
+        return tone, []
+    tone["assumed"], tone["fits"] = "linear", name_encoding(tone["exponent"], LINEAR,
+                                                             [np.asarray(t.colour) for t in problem.targets])
+    return tone, [_tone_text(tone)]
+
+
+def implausible(problem, values, scene) -> list[str]:
+    """Warnings for fitted values no real material has: a reflectance (a material's
+    ambient, diffuse or specular colour) above 1 in a channel, and an ambient light
+    brighter than every light's diffuse intensity."""
+    out = []
+    lights_diffuse = np.asarray(scene.lights.diffuse, np.float64)[..., :3] if scene.lights is not None else None
+    brightest = float(lights_diffuse.max()) if lights_diffuse is not None and lights_diffuse.size else 0.0
+    for p, v in zip(problem.params, values):
+        v = np.asarray(v, np.float64).ravel()
+        if p.transform != "softplus" or v.size != 3:
+            continue
+        if p.owner != "light_model" and not p.owner.startswith("light") and p.field in ("ambient", "diffuse", "specular"):
+            if v.max() > 1 + 1e-3:
+                out.append(f"{p.name} = {_rgb(v)}: a reflectance above 1 in a channel reflects more light than "
+                           "falls on it (a wrong encoding or exposure, a light too dim, or a term the model lacks)")
+        elif p.field == "ambient" and brightest > 0 and v.max() > brightest:
+            out.append(f"{p.name} = {_rgb(v)}: ambient light brighter than every light ({brightest:.3g}) is not "
+                       "a plausible scene (a wrong encoding, or light the model does not have: interreflection)")
+    return out
+
+
+def _rgb(v) -> str:
+    return "(" + ", ".join(f"{x:.3g}" for x in v) + ")"
