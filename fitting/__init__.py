@@ -11,3 +11,4 @@ from ._select import select_model as select_model
 from ._many import fit_many as fit_many
 from ._many import fit_multistart as fit_multistart
 from ._photo import Encoding as Encoding, TargetImage as TargetImage, read_target as read_target
+from ._plot import plot_fit as plot_fit

@@ -462,6 +462,9 @@ class FitResult:
         exponent p of target ~ fit^p that explains the residual best, the sums of squares
         without and with it, and whether that is flagged (with a warning naming the
         encoding that fits); None where it could not be run.
+    losses: the sum of squared residuals at the start and after each solver step (what
+        `fitting.plot_fit` draws); empty where the steps were not kept (`fit_many`'s
+        batches, several starts).
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -496,6 +499,7 @@ class FitResult:
     setup_error: str | None = None
     sources: list = dataclasses.field(default_factory=list)
     tone_curve: dict | None = None
+    losses: list = dataclasses.field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -809,6 +813,7 @@ class _Run:
     state: tuple
     seconds: float
     interrupted: bool = False
+    losses: list = dataclasses.field(default_factory=list)  # the sum of squares at the start, then each step
 
 
 def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None) -> _Run:
@@ -824,6 +829,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     n_res = problem.n_residuals
     rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
+    losses = [loss0]
     last_u = None  # the u the current state was returned with
     interrupted = False
     try:
@@ -834,6 +840,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
             # One transfer for the step's scalars (each float() or bool() waits on its own).
             done, result, succeeded, loss, kept = jax.device_get((done, result, succeeded, loss, kept))
             loss, succeeded = float(loss), bool(succeeded)
+            losses.append(loss)
             rejected = rejected + 1 if bool(kept) else 0
             if rejected >= 2 and best_loss <= rounding_floor and succeeded:
                 status, message = "converged", "converged (to float rounding: further steps are rejected)"
@@ -857,7 +864,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     seconds = parts.lap()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
-    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted)
+    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted, losses)
 
 
 def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", setup_seconds: float, *,
@@ -880,7 +887,8 @@ def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", set
                                      n_res, noise)
     return _assemble(problem, scenes, values, report, parts, status=run.status, message=run.message,
                      steps=run.steps, seconds=run.seconds, best_loss=run.best_loss, loss0=run.loss0,
-                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps)
+                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps,
+                     losses=run.losses)
 
 
 def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts: "_Parts", *, best_loss: float,

@@ -12,90 +12,34 @@ import jaxphong as jp
 from jaxphong._io import atomic_write_text
 from jaxphong._versions import package_versions
 
-from ._fit import FitError, FitResult, check_target
-
-_PNG = b"\x89PNG\r\n\x1a\n"
-_NPY = b"\x93NUMPY"
-# Other formats a user may hand us by mistake, by their first bytes, for the message.
-_OTHER_FORMATS = ((b"\xff\xd8\xff", "JPEG"), (b"GIF8", "GIF"), (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"),
-                  (b"BM", "BMP"), (b"RIFF", "WebP"), (b"\x00\x00\x00\x0cjP", "JPEG 2000"))
-
+from ._fit import FitError, FitResult
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _file_kind(path: str) -> str:
-    """"png" or "npy", from the file's first bytes (not its name)."""
-    if os.path.isdir(path):
-        raise FitError(f"{path}: is a directory, not an image file")
-    if not os.path.lexists(path):
-        raise FitError(f"{path}: file not found")
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(12)
-    except OSError as e:
-        raise FitError(f"{path}: cannot open ({e.strerror or e})") from None
-    if head.startswith(_PNG):
-        return "png"
-    if head.startswith(_NPY):
-        return "npy"
-    kind = next((name for magic, name in _OTHER_FORMATS if head.startswith(magic)), None)
-    what = f"a {kind} file" if kind else ("an empty file" if not head else "not a PNG or .npy file")
-    raise FitError(f"{path}: {what}; images are read from PNG (8 or 16 bit) or NumPy .npy files")
-
-
-def _read_png(path: str) -> tuple[np.ndarray, bool]:
-    """(samples scaled to [0, 1] as float64, (H, W, C) with C in 1..4; whether greyscale).
-
-    16-bit files are decoded by pypng: Pillow, which imageio uses, cuts them to 8 bits
-    (by truncation, so biased low). Palette files come out as RGB(A)."""
-    import png
-
-    reader = png.Reader(filename=path)
-    width, height, rows, info = reader.asDirect()  # palettes expanded; tRNS made alpha
-    planes, depth = info["planes"], info["bitdepth"]
-    data = np.vstack([np.asarray(row, np.uint32) for row in rows]) if height else np.zeros((0, 0))
-    image = data.reshape(height, width, planes).astype(np.float64) / (2 ** depth - 1)
-    return image, bool(info["greyscale"])
+    from ._photo import SRGB
+    return SRGB.decode(c)
 
 
 def _read(path: str, what: str):
-    """(array, greyscale: bool or None for .npy) of the file, any error one FitError line."""
-    kind = _file_kind(path)
-    try:
-        if kind == "npy":
-            return np.load(path, allow_pickle=False), None
-        return _read_png(path)
-    except MemoryError:
-        raise FitError(f"{path}: too large to read") from None
-    except Exception as e:  # pypng / numpy raise many kinds on a damaged file
-        text = " ".join(str(e).split()) or type(e).__name__
-        raise FitError(f"{path}: cannot read {what}, damaged {kind} file? ({type(e).__name__}: {text})") from None
+    """(array, greyscale: bool or None for .npy) of a PNG or .npy file (a mask's), any
+    error one FitError line."""
+    from ._photo import _read_raw
+
+    kind, array, grey, _, _ = _read_raw(path, what)
+    if kind == "jpeg":
+        raise FitError(f"{path}: a JPEG {what}; a mask is read from a PNG or .npy file (JPEG blurs its edges)")
+    return array, grey
 
 
 def load_image(path: str, *, srgb: bool = False) -> np.ndarray:
-    """A target image as float64 (H, W, 3|4) in [0, 1].
-
-    PNG: RGB or RGBA (or palette), 8 or 16 bits a sample, scaled by the bit depth.
-    `.npy`: a float array (H, W, 3|4) of linear values in [0, 1], as `jaxphong render`
-    writes. Which of the two is read from the file's first bytes. With `srgb`, colour
-    channels are decoded from sRGB to linear.
+    """A target image as float64 (H, W, 3|4) linear values in [0, 1]: `fitting.read_target`'s
+    image, read with encoding "srgb" if `srgb`, else "auto".
 
     Raises:
-        FitError: naming the file, if it is missing, unreadable, damaged, greyscale (a
-            colour target is needed), not float (.npy), of the wrong shape, or has values
-            that are not finite or outside [0, 1].
+        FitError: naming the file (see `fitting.read_target`).
     """
-    image, grey = _read(path, "image")
-    if grey:
-        raise FitError(f"{path}: a greyscale PNG; a target needs colour (RGB or RGBA). "
-                       "Convert it to RGB if the object really is grey")
-    image = check_target(image, name=path)
-    if srgb:
-        image[..., :3] = srgb_to_linear(image[..., :3])
-    return image
+    from ._photo import read_target
+
+    return read_target(path, "srgb" if srgb else "auto").image
 
 
 def load_mask(path: str) -> np.ndarray:
@@ -175,6 +119,7 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
         "best_start": result.best_start,
         "targets_read": result.sources,
         "tone_curve": result.tone_curve,
+        "losses": result.losses,
         "start_status": result.start_status,
         "free": result.free,
         "solver": result.solver,

@@ -38,14 +38,16 @@ def colormap(t: np.ndarray) -> np.ndarray:
     return _VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f
 
 
-def error_map(fitted: np.ndarray, target: np.ndarray) -> np.ndarray:
+def error_map(fitted: np.ndarray, target: np.ndarray, decades=ERROR_DECADES, covered=None) -> np.ndarray:
     """(H, W, 3) heat map of max over RGBA |fitted - target|, on a log scale over
-    ERROR_DECADES (below it the lowest colour), light grey where neither image is covered."""
+    `decades` (log10; below it the lowest colour), light grey where neither image is
+    covered (or outside `covered`, (H, W) bool, where given)."""
     err = np.max(np.abs(np.asarray(fitted, np.float64) - np.asarray(target, np.float64)), axis=-1)
-    lo, hi = ERROR_DECADES
+    lo, hi = decades
     t = (np.log10(np.maximum(err, 10.0 ** (lo - 1))) - lo) / (hi - lo)
     rgb = colormap(t)
-    covered = (np.asarray(fitted)[..., 3] > 0) | (np.asarray(target)[..., 3] > 0)
+    if covered is None:
+        covered = (np.asarray(fitted)[..., 3] > 0) | (np.asarray(target)[..., 3] > 0)
     rgb[~covered] = ERROR_BACKGROUND
     return rgb
 
@@ -121,31 +123,55 @@ def _plot(draw, box, curves, font, small):
 
 
 def demo_picture(rows, curves) -> "PIL.Image.Image":  # noqa: F821 (Pillow, imported inside)
-    """The demo's picture.
+    """The demo's picture: `fit_picture` with the initial guess beside target and fit.
 
     Args:
         rows: [(label, target, initial, fitted)], each image (H, W, 4) RGBA in [0, 1], all
             of one size: one row of panels (target, initial guess, fit, error) each.
         curves: [(label, steps, values)] for the convergence plot (log scale), at most two.
+    """
+    caption = ("k_d, k_s, shininess and the lamp's linear and quadratic attenuation, fitted to both "
+               "images at once")
+    return fit_picture([(label, [target, initial, fitted], fitted, target) for label, target, initial, fitted in rows],
+                       curves, columns=("target", "initial guess", "fit"), caption=caption)
+
+
+def fit_picture(rows, curves, *, columns=("target", "fit"), caption: str = "", decades=ERROR_DECADES,
+                shown=None, covered=None) -> "PIL.Image.Image":  # noqa: F821 (Pillow, imported inside)
+    """A picture of a fit: per target a row of panels and its error heat map (colour bar
+    under it), the convergence plot beside them.
+
+    Args:
+        rows: [(label, panels, fitted, target)]: `panels` the images shown before the error
+            map, titled by `columns`; the error is |fitted - target|. Images (H, W, 4) RGBA
+            in [0, 1] (linear values), all of one size.
+        curves: [(label, steps, values)] for the convergence plot (log scale), at most two.
+        caption: a line under the panels. decades: the error map's log10 range.
+        shown: a function of an (H, W, 3) linear image giving the values to display (an
+            encoding: a photograph is shown as it looks); default as they are.
+        covered: per row an (H, W) bool, where the error map counts (default: where either
+            image is covered).
 
     Returns:
         An RGB `PIL.Image`.
     """
     from PIL import Image, ImageDraw
 
-    h, w = np.asarray(rows[0][1]).shape[:2]
+    h, w = np.asarray(rows[0][2]).shape[:2]
+    n = len(columns) + 1
     font, small = _font(16), _font(13)
-    gap, left, top, bottom, plot_w = GAP, LEFT, TOP, 74, 470
-    grid_w, grid_h = 4 * w + 3 * gap, len(rows) * h + (len(rows) - 1) * gap
-    width, height = left + grid_w + 24 + plot_w, top + grid_h + bottom
+    gap, left, top, bottom, plot_w = GAP, LEFT, TOP, 74 + (22 if caption else 0), 470
+    grid_w, grid_h = n * w + (n - 1) * gap, len(rows) * h + (len(rows) - 1) * gap
+    width, height = left + max(grid_w, 2 * w + 300) + 24 + plot_w, top + grid_h + bottom
     picture = Image.new("RGB", (width, height), _WHITE)
     draw = ImageDraw.Draw(picture)
-    columns = ("target", "initial guess", "fit", "|fit - target|")
-    for c, title in enumerate(columns):
+    for c, title in enumerate((*columns, "|fit - target|")):
         _centred(draw, left + c * (w + gap) + w / 2, 6, title, font)
-    for r, (label, target, initial, fitted) in enumerate(rows):
+    view = (lambda rgb: rgb) if shown is None else shown
+    for r, (label, images, fitted, target) in enumerate(rows):
         y = top + r * (h + gap)
-        panels = (on_grey(target), on_grey(initial), on_grey(fitted), error_map(fitted, target))
+        panels = [view(on_grey(image)) for image in images]
+        panels.append(error_map(fitted, target, decades, None if covered is None else covered[r]))
         for c, panel in enumerate(panels):
             picture.paste(Image.fromarray(_u8(panel)), (left + c * (w + gap), y))
         tw, th = _text_size(draw, label, font)
@@ -154,22 +180,20 @@ def demo_picture(rows, curves) -> "PIL.Image.Image":  # noqa: F821 (Pillow, impo
         tag = tag.rotate(90, expand=True)
         picture.paste(tag, (left - tag.width - 6, int(y + h / 2 - tag.height / 2)))
     # The colour bar, under the error column.
-    bx0, by0 = left + 3 * (w + gap), top + grid_h + 10
+    bx0, by0 = left + (n - 1) * (w + gap), top + grid_h + 10
     bar_w, bar_h = w, 12
     ramp = colormap(np.linspace(0, 1, bar_w))[None].repeat(bar_h, axis=0)
     picture.paste(Image.fromarray(_u8(ramp)), (bx0, by0))
     draw.rectangle([bx0 - 1, by0 - 1, bx0 + bar_w, by0 + bar_h], outline=_INK, width=1)
-    lo, hi = ERROR_DECADES
+    lo, hi = decades
     for e in range(lo, hi + 1):
         x = bx0 + (bar_w - 1) * (e - lo) / (hi - lo)
         draw.line([(x, by0 + bar_h), (x, by0 + bar_h + 4)], fill=_INK, width=1)
-        if (e - lo) % 2 == 0:
+        if (e - lo) % (2 if hi - lo > 4 else 1) == 0:
             _centred(draw, min(max(x, bx0 + 14), bx0 + bar_w - 10), by0 + bar_h + 6, _decade(e), small)
     _centred(draw, bx0 + bar_w / 2, by0 + bar_h + 26,
-             f"max over RGBA, log scale ({_decade(lo)} and below: darkest)", small)
-    caption = ("k_d, k_s, shininess and the lamp's linear and quadratic attenuation, fitted to both "
-               "images at once")
-    draw.text((left, top + grid_h + 12), caption, font=small, fill=_INK)
-    px0 = left + grid_w + 24
+             f"max over RGBA, linear units, log scale ({_decade(lo)} and below: darkest)", small)
+    draw.text((left, top + grid_h + 70), caption, font=small, fill=_INK)
+    px0 = left + max(grid_w, 2 * w + 300) + 24
     _plot(draw, (px0, 0, px0 + plot_w, height - 8), curves, font, small)
     return picture

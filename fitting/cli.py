@@ -56,7 +56,11 @@ def add_commands(sub, formatter=None) -> None:
                         "RESULT.json records how many reached it")
     f.add_argument("--out", required=True, help="RESULT.json")
     f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
+    f.add_argument("--picture", metavar="FIT.png",
+                   help="also draw the fit: per target the target, the fit and the error heat map, and the loss "
+                        "at every step (`fitting.plot_fit`)")
     f.set_defaults(func=cmd_fit)
+    _render_results(sub)
     _add_fit_many(sub, formatter)
     d = sub.add_parser("demo", help="render a target, fit kd, ks, shininess and attenuation, report",
                        formatter_class=formatter)
@@ -251,11 +255,13 @@ def cmd_fit(args) -> int:
         raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
     inputs = [*args.scene, *args.target, *masks]
     outputs = [("--out", args.out)] + ([("--mtl", args.mtl)] if args.mtl else [])
+    outputs += [("--picture", args.picture)] if args.picture else []
     for flag, path in outputs:
         check_out_dir(path, flag)
         check_not_an_input(path, flag, inputs)
     if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
+    _check_picture(args)
     try:
         scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, encoding=args.encoding, free=args.free)
         for flag, path in outputs:  # the scenes' meshes are inputs too
@@ -281,11 +287,48 @@ def cmd_fit(args) -> int:
     atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
     if args.mtl:
         write_mtl(args.mtl, result.scenes[0])
+    if args.picture:
+        from ._plot import plot_fit
+        plot_fit(result, targets, masks=mask_images or None, path=args.picture)
     _report(result)
-    written = args.out + (f" and {args.mtl}" if args.mtl else "")
+    written = ", ".join([args.out] + [p for p in (args.mtl, args.picture) if p])
     print(f"solve {result.seconds:.3f} s (+{result.compile_seconds:.1f} s compile, "
           f"{result.trace_seconds:.1f} s trace); wrote {written}")
     return exit_code(result)
+
+
+def _check_picture(args) -> None:
+    """--picture: a .png, not one of the other outputs (CliError)."""
+    from jaxphong._errors import CliError
+    from jaxphong.cli import same_file
+
+    if not args.picture:
+        return
+    if not args.picture.lower().endswith(".png"):
+        raise CliError(f"--picture: {args.picture}: must end in .png")
+    for flag, other in (("--out", args.out), ("--mtl", args.mtl)):
+        if other and same_file(args.picture, other):
+            raise CliError(f"--picture: {args.picture} is also {flag}; give them different names")
+
+
+def _render_results(sub) -> None:
+    """`jaxphong render RESULT.json [--target-index K]`: the renderer's command, which reads
+    a scene file, also renders the fitted scene of a fit's result (the renderer knows no
+    results: fitting hands it the scene)."""
+    render = sub.choices.get("render")
+    if render is None:
+        return
+    render.add_argument("--target-index", type=int, metavar="K",
+                        help="with a RESULT.json of `jaxphong fit`: render the fitted scene of target K (default 0)")
+    render.set_defaults(func=cmd_render)
+
+
+def cmd_render(args) -> int:
+    """The renderer's `render`, its scene taken from a RESULT.json where one is given."""
+    from jaxphong import cli
+
+    from ._result_scene import load_scene_or_result
+    return cli.cmd_render(args, load_scene=lambda path: load_scene_or_result(path, args.target_index))
 
 
 def _report(result) -> None:

@@ -76,7 +76,9 @@ def check_not_an_input(path: str, flag: str, inputs) -> None:
                            "outputs never replace inputs, give another name")
 
 
-def cmd_render(args) -> int:
+def cmd_render(args, load_scene=None) -> int:
+    """`jaxphong render`; `load_scene(path)` reads the scene (default `jaxphong.load_scene`:
+    the layer above passes its own, for files it knows)."""
     import jaxphong as jp
     from jaxphong._io import write_image
     from jaxphong._shading import SHADINGS
@@ -87,7 +89,7 @@ def cmd_render(args) -> int:
     check_out_dir(out, "--out")
     scene_path = args.scene or jp.example_path("spot.json")
     check_not_an_input(out, "--out", [scene_path])
-    scene = jp.load_scene(scene_path)
+    scene = (load_scene or jp.load_scene)(scene_path)
     check_not_an_input(out, "--out", mesh_files(scene, scene_path))
     changes = {}
     if args.shading:

@@ -195,7 +195,7 @@ def test_16_bit_png_targets_keep_their_16_bits(tmp_path):
 def test_damaged_or_wrong_kind_of_target_file_is_one_line(tmp_path):
     import imageio.v3 as iio
     grey = _png(tmp_path / "grey.png", np.zeros((4, 4), np.uint8), 8, greyscale=True)
-    iio.imwrite(tmp_path / "photo.png.jpg", np.zeros((8, 8, 3), np.uint8), extension=".jpg")
+    (tmp_path / "photo.png.gif").write_bytes(b"GIF89a" + bytes(20))  # JPEG is read (tests/test_photo.py)
     good = tmp_path / "good.png"
     iio.imwrite(good, np.zeros((16, 16, 3), np.uint8))
     (tmp_path / "cut.png").write_bytes(good.read_bytes()[:60])
@@ -203,7 +203,7 @@ def test_damaged_or_wrong_kind_of_target_file_is_one_line(tmp_path):
     np.save(tmp_path / "flat.npy", np.zeros((4, 4)))
     np.save(tmp_path / "ints.npy", np.zeros((4, 4, 3), np.int64))
     (tmp_path / "dir.png").mkdir()
-    cases = {grey: "greyscale PNG", str(tmp_path / "photo.png.jpg"): "a JPEG file",
+    cases = {grey: "greyscale PNG", str(tmp_path / "photo.png.gif"): "a GIF file",
              str(tmp_path / "cut.png"): "cannot read image", str(tmp_path / "empty.png"): "an empty file",
              str(tmp_path / "flat.npy"): "shape (H, W, 3) or (H, W, 4)", str(tmp_path / "ints.npy"): "int64 values",
              str(tmp_path / "dir.png"): "is a directory", str(tmp_path / "none.png"): "file not found"}

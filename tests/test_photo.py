@@ -262,3 +262,53 @@ def test_fit_many_lines_take_an_encoding(mesa_files, tmp_path):
     assert results["b"]["outcome"] == "flagged" and results["b"]["tone_curve"]["fits"] == "2.2"
     assert results["c"]["outcome"] == "bad input" and "encoding: expected" in results["c"]["message"]
     assert r.returncode == 5
+
+
+# -- a picture of every fit; rendering a result ------------------------------------------------
+
+def test_picture_and_render_of_a_result(mesa_files, tmp_path):
+    d, _ = mesa_files
+    out, picture = tmp_path / "r.json", tmp_path / "fit.png"
+    r = run("fit", "--scene", str(d / "guess.json"), "--target", str(d / "photo.jpg"), "--free", "kd",
+            "--out", str(out), "--picture", str(picture))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"wrote {out}, {picture}" in r.stdout and "read as srgb (a JPEG" in r.stdout
+    image = np.asarray(Image.open(picture).convert("RGB"))
+    assert image.shape[0] >= 192 + 60 and image.shape[1] > 3 * 192
+    # the target panel is the photograph as it looks (sRGB), drawn 3x: a 64x64 fit is legible
+    photo = np.asarray(Image.open(d / "photo.jpg").convert("RGB")).astype(int)
+    panel = image[30:30 + 192:3, 30:30 + 192:3].astype(int)
+    assert np.abs(panel - photo).mean() < 2
+    result = json.loads(out.read_text())
+    assert len(result["losses"]) == result["steps"] + 1 and result["losses"][-1] < result["losses"][0]
+    # the fitted scene rendered as fitted, from the result itself
+    rendered = tmp_path / "fitted.npy"
+    r = run("render", str(out), "--out", str(rendered))
+    assert r.returncode == 0, r.stderr
+    fitted = jp.scene_from_dict(result["scenes"][0], base_dir=str(tmp_path))
+    np.testing.assert_allclose(np.load(rendered), np.asarray(jp.render(jp.simplify(fitted))), atol=1e-6)
+    r = run("render", str(out), "--out", str(rendered), "--target-index", "1")
+    assert r.returncode == 2 and "--target-index: " in r.stderr and "1 fitted scene (0 to 0), got 1" in r.stderr
+
+
+@pytest.mark.parametrize("picture, message", [
+    ("photo.jpg", "is an input of this command"), ("out.json", "must end in .png"), ("fit.gif", "must end in .png")])
+def test_picture_refuses_bad_paths_and_writes_nothing(mesa_files, tmp_path, picture, message):
+    d, _ = mesa_files
+    out = tmp_path / "out.json"
+    path = d / picture if picture == "photo.jpg" else tmp_path / picture
+    before = (d / "photo.jpg").read_bytes()
+    r = run("fit", "--scene", str(d / "guess.json"), "--target", str(d / "photo.jpg"), "--free", "kd",
+            "--out", str(out), "--picture", str(path))
+    assert r.returncode == 2 and f"--picture: {path}" in r.stderr and message in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and not out.exists() and (d / "photo.jpg").read_bytes() == before
+
+
+def test_plot_fit_of_arrays_needs_the_targets(mesa_files):
+    d, guess = mesa_files
+    target = fitting.read_target(d / "srgb.png")
+    r = fitting.fit(guess, target.image, "kd", encoding="linear")
+    with pytest.raises(fitting.FitError, match="give the targets"):
+        fitting.plot_fit(r)
+    picture = fitting.plot_fit(r, target.image)
+    assert picture.size[0] > 3 * 192
