@@ -755,8 +755,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     from . import _photo
     prepared = _photo.prepare(scenes, targets, encoding, masks, noise)
     if prepared is not None:  # targets read from files or decoded: fitted as linear arrays
-        result = fit(scenes, prepared.targets, free, solver=solver, max_steps=max_steps, masks=prepared.masks,
-                     weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate, noise=prepared.noise,
+        if isinstance(scenes, jp.Scene) and weights is not None:
+            weights = [weights]
+        result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
+                     masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate, noise=prepared.noise,
                      coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
                      starts=starts, seed=seed)
         return _photo.finish(result, prepared, weights)

@@ -380,6 +380,7 @@ class Prepared:
     encodings: list        # per target: the Encoding its values are in (linear for arrays)
     masks: list | None     # the masks to fit with: the given ones, JPEG's silhouette band left out
     notes: list = dataclasses.field(default_factory=list)  # per target: what was left out, or ""
+    scenes: list = dataclasses.field(default_factory=list)  # the scenes, as a list (one a target)
 
 
 def prepare(scenes, targets, encoding, masks, noise) -> Prepared | None:
@@ -413,9 +414,7 @@ def prepare(scenes, targets, encoding, masks, noise) -> Prepared | None:
     mask_list, notes = _jpeg_masks(scene_list, sources, mask_list)
     if noise is None and any(s is not None for s in sources):
         noise = fitted_noise(scene_list, sources, mask_list)
-    if mask_list is not None and single:
-        mask_list = mask_list[0]
-    return Prepared(arrays[0] if single else arrays, noise, sources, encodings, mask_list, notes)
+    return Prepared(arrays, noise, sources, encodings, mask_list, notes, scene_list)
 
 
 # JPEG subsamples colour (2x2 pixels) and rings at sharp edges within its 8x8 blocks: along
@@ -482,9 +481,8 @@ def finish(result, prepared: Prepared, weights=None):
                                             prepared.notes or [""] * len(prepared.sources))]
     if not result.scenes or result.setup_error is not None or not result.free:
         return result
-    targets = prepared.targets if isinstance(prepared.targets, list) else [prepared.targets]
-    masks = prepared.masks if isinstance(prepared.masks, list) or prepared.masks is None else [prepared.masks]
-    weights = weights if isinstance(weights, list) or weights is None else [weights]
+    targets, masks = prepared.targets, prepared.masks
+    weights = weights if isinstance(weights, (list, tuple)) or weights is None else [weights]
     check = encoding_check(result.scenes, targets, result.free, masks, weights, prepared, result.noise)
     result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
     if check is not None:
