@@ -630,7 +630,7 @@ def tone_curve(problem, values, noise: float) -> dict | None:
     def ssr(p):
         x = np.exp(p * logR)
         tx, xx = np.bincount(g, w * T * x, groups), np.bincount(g, w * x * x, groups)
-        return float(np.sum(tt - np.where(xx > 0, tx * tx / np.where(xx > 0, xx, 1), 0)))
+        return max(float(np.sum(tt - np.where(xx > 0, tx * tx / np.where(xx > 0, xx, 1), 0))), 0.0)
 
     base = ssr(1.0)
     curve = [ssr(p) for p in _EXPONENTS]
