@@ -28,7 +28,7 @@ import jaxphong as jp
 from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
-from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
+from ._params import MAX_SHININESS, exposures, from_unconstrained, resolve, terms_for, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -363,16 +363,18 @@ class Problem(eqx.Module):
             start += n
         return out
 
-    def scene_with(self, scene: jp.Scene, values: Sequence[jax.Array]) -> jp.Scene:
-        """`scene` with the free parameters set to `values` (scene units)."""
+    def scene_with(self, scene: jp.Scene, values: Sequence[jax.Array], index: int | None = None) -> jp.Scene:
+        """`scene` with the free parameters set to `values` (scene units); a per-target
+        parameter (an exposure) only in the scene of target `index`."""
         for p, v in zip(self.params, values):
-            scene = p.set(scene, v)
+            if p.target is None or p.target == index:
+                scene = p.set(scene, v)
         return scene
 
     def residuals_natural(self, values) -> jax.Array:
         parts = []
-        for t in self.targets:
-            scene = self.scene_with(t.scene, values)
+        for i, t in enumerate(self.targets):
+            scene = self.scene_with(t.scene, values, i)
             # Both images from one lighting evaluation: in gouraud shading OpenGL clamps
             # each vertex's colour before interpolating, so where a vertex saturates
             # clip(unclamped) is not the image.
@@ -903,7 +905,7 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     n_res = problem.n_residuals
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
-    fitted = [problem.scene_with(s, values) for s in scenes]
+    fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
     from . import _photo  # checks a photograph needs: a tone curve, values no material has
     tone, tone_warnings = _photo.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
     warnings += tone_warnings + _photo.implausible(problem, values, fitted[0])
@@ -976,6 +978,8 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
     params = tuple(resolve(free, scenes[0]))
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
+    if any(p.owner == "exposure" for p in params):  # a gain per target after the first, applied last
+        params = tuple(p for p in params if p.owner != "exposure") + tuple(exposures(len(scenes)))
     # Compile only the lighting terms the scenes use or the free parameters can reach.
     keep = terms_for(params)
     fitted = [jp.simplify(s, keep=keep) if simplify else s.replace(terms=jp.Terms()) for s in scenes]

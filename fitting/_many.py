@@ -641,6 +641,8 @@ def _start_range(p, guess: np.ndarray):
     if p.transform == "identity":
         reach = max(0.5 * float(np.linalg.norm(guess)), 0.5)
         return guess - reach, guess + reach, False
+    if p.owner == "exposure":  # a camera's exposure: two stops either side of the guess
+        return np.full(k, 0.25), np.full(k, 4.0), True
     if p.field.endswith("attenuation") or p.field == "spot_exponent":
         g = np.maximum(guess, 1e-2)
         return g / 10, g * 10, True

@@ -52,6 +52,8 @@ class Param:
         materials (stacked `Material`, see `Scene.material_names`); else None.
     index: which entries are free (RGB of a colour, xyz of a position); () for a scalar.
     transform: "softplus", "logit128" or "identity".
+    target: for a per-target parameter (owner "exposure": target `target`'s gain, its
+        field "gain"), the target it belongs to; None for one shared by every target.
     """
 
     name: str
@@ -60,18 +62,23 @@ class Param:
     row: int | None
     index: tuple | slice
     transform: str
+    target: int | None = None
 
     def _where(self, scene):
         obj = getattr(scene, self.owner)
         return getattr(obj, self.field)
 
     def get(self, scene) -> jax.Array:
+        if self.owner == "exposure":
+            return jnp.ones(1, scene.material.diffuse.dtype)  # a scene is its own exposure
         value = self._where(scene)
         if self.row is not None:
             value = value[self.row]
         return jnp.atleast_1d(value[self.index])
 
     def set(self, scene, value) -> "jp.Scene":
+        if self.owner == "exposure":
+            return expose(scene, value)
         full = self._where(scene)
         if not is_traced((full, value)):
             # Concrete values (a fit's result): set on the host, compiling nothing.
@@ -100,6 +107,41 @@ class Param:
             return [self.name]
         labels = "rgb" if self.transform == "softplus" and self.field not in ("position",) else "xyz"
         return [f"{self.name}[{labels[i]}]" for i in range(3)]
+
+
+def expose(scene, gain) -> "jp.Scene":
+    """`scene` photographed `gain` times brighter: every light's ambient, diffuse and
+    specular colour, the global ambient and the emission times `gain` (OpenGL's colour
+    is linear in them before its clamp, so the image is `gain` times the light, clipped at
+    1, as a camera's exposure scales the light before its sensor clips)."""
+    traced = is_traced(gain)
+    g = jnp.reshape(gain, ()) if traced else float(np.asarray(gain).reshape(()))
+
+    def scaled(x):
+        if traced:
+            return x.at[..., :3].multiply(g.astype(x.dtype))
+        y = np.array(x)
+        y[..., :3] *= g
+        return jax.device_put(y)
+    lights = scene.lights
+    lights = eqx.tree_at(lambda l: (l.ambient, l.diffuse, l.specular), lights,
+                         (scaled(lights.ambient), scaled(lights.diffuse), scaled(lights.specular)))
+    out = scene.replace(lights=lights)
+    out = eqx.tree_at(lambda s: s.light_model.ambient, out, scaled(scene.light_model.ambient))
+    out = eqx.tree_at(lambda s: s.material.emission, out, scaled(scene.material.emission))
+    if scene.back_material is not None:
+        out = eqx.tree_at(lambda s: s.back_material.emission, out, scaled(scene.back_material.emission))
+    return out
+
+
+def exposures(n_targets: int) -> list[Param]:
+    """The gains of targets 1 to n - 1 (target 0's is 1: a gain common to all is the lights'
+    intensity), named "exposure[i]"."""
+    if n_targets < 2:
+        raise ParameterError("exposure: a gain per target after the first (held at 1); with one target "
+                             "there is none to fit (a gain of all targets is the lights' intensity)")
+    return [Param(f"exposure[{i}]", "exposure", "gain", None, (), "softplus", target=i)
+            for i in range(1, n_targets)]
 
 
 def to_unconstrained(param: Param, value):
@@ -181,9 +223,13 @@ def resolve(names, scene) -> list[Param]:
         if name == "light_model.ambient":
             params.append(Param(name, "light_model", "ambient", None, slice(0, 3), "softplus"))
             continue
+        if name == "exposure":  # one gain a target after the first, made by `fitting.fit` (`exposures`)
+            params.append(Param("exposure", "exposure", "gain", None, (), "softplus"))
+            continue
         raise ParameterError(
             f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
-            "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD or light_model.ambient)")
+            "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD, light_model.ambient "
+            "or exposure)")
     # Two spellings of one value ("kd" and "material.front.diffuse", "attenuation" and
     # "lights[0].linear_attenuation") would be two columns of one Jacobian direction.
     seen = {}

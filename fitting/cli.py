@@ -41,7 +41,8 @@ def add_commands(sub, formatter=None) -> None:
     f.add_argument("--target", action="append", required=True,
                    help="target image: RGB(A) PNG (8 or 16 bit), JPEG, or float .npy (H x W x 3|4) in [0, 1]; "
                         "decoded to linear by --encoding")
-    f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...; or 'auto' for the "
+    f.add_argument("--free", required=True, help="comma-separated names: kd,ks,shininess,attenuation,...; exposure: "
+                   "a gain per target after the first (photographs at several exposures); or 'auto' for the "
                    "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC; "
                    "terms not chosen keep the scene's values)")
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
@@ -209,6 +210,9 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
         if free.strip() != "auto":
             for s in scenes:
                 resolve(free, s)
+            if any(p.owner == "exposure" for p in resolve(free, scenes[0])):
+                from ._params import exposures
+                exposures(len(scenes))  # a gain a target after the first: two targets at least
     except ParameterError as e:
         from jaxphong._errors import CliError
         raise CliError(f"{free_label}: {e}") from None

@@ -18,6 +18,7 @@ from test_cli import run
 MATERIAL = {"ambient": [0.2, 0.2, 0.2, 1], "diffuse": [0.62, 0.41, 0.28, 1], "specular": [0.3, 0.3, 0.3, 1],
             "shininess": 20}
 KD = np.array(MATERIAL["diffuse"][:3])
+DARK = 0.55  # the second photograph's exposure, relative to the first
 
 
 def u8(x):
@@ -170,6 +171,7 @@ def mesa_files(mesa, tmp_path_factory):
     Image.fromarray(u8(SRGB.encode(rgb))).save(d / "photo.jpg", quality=95)
     save_png(d / "srgb.png", u8(SRGB.encode(rgb)), [(b"sRGB", b"\x00")])
     save_png(d / "gamma22.png", u8(Encoding("gamma", 2.2).encode(rgb)))
+    save_png(d / "dark.png", u8(SRGB.encode(rgb * DARK)), [(b"sRGB", b"\x00")])  # another exposure
     guess = truth.replace(material=jp.Material(ambient=[0.2, 0.2, 0.2, 1], diffuse=[0.5, 0.5, 0.5, 1],
                                                specular=[0.3, 0.3, 0.3, 1], shininess=20.0))
     (d / "guess.json").write_text(json.dumps(jp.scene_to_dict(guess, jp.example_path("meshes/spot.obj"))))
@@ -312,3 +314,20 @@ def test_plot_fit_of_arrays_needs_the_targets(mesa_files):
         fitting.plot_fit(r)
     picture = fitting.plot_fit(r, target.image)
     assert picture.size[0] > 3 * 192
+
+
+def test_photographs_at_several_exposures(mesa_files, tmp_path):
+    d, guess = mesa_files
+    paths = [str(d / "srgb.png"), str(d / "dark.png")]
+    r = fitting.fit([guess, guess], paths, "kd,exposure")
+    assert r.ok, r.warnings + r.unidentified
+    assert list(r.params) == ["material.diffuse", "exposure[1]"]
+    assert r.params["exposure[1]"][0] == pytest.approx(DARK, abs=3e-3)
+    assert np.abs(np.array(r.params["material.diffuse"]) - KD).max() <= 3e-3
+    # the second fitted scene is the first photographed darker: its light scaled by the gain
+    np.testing.assert_allclose(np.asarray(r.scenes[1].lights.diffuse)[..., :3],
+                               np.asarray(r.scenes[0].lights.diffuse)[..., :3] * r.params["exposure[1]"][0], rtol=1e-6)
+    # a gain common to all targets is the light's intensity times k_d: the first is held at 1
+    out = tmp_path / "r.json"
+    r = run("fit", "--scene", str(d / "guess.json"), "--target", paths[0], "--free", "kd,exposure", "--out", str(out))
+    assert r.returncode == 2 and "exposure: a gain per target after the first" in r.stderr and not out.exists()
