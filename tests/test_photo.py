@@ -331,3 +331,30 @@ def test_photographs_at_several_exposures(mesa_files, tmp_path):
     out = tmp_path / "r.json"
     r = run("fit", "--scene", str(d / "guess.json"), "--target", paths[0], "--free", "kd,exposure", "--out", str(out))
     assert r.returncode == 2 and "exposure: a gain per target after the first" in r.stderr and not out.exists()
+
+
+def test_values_no_material_has_are_named():
+    from types import SimpleNamespace
+
+    from fitting._photo import implausible
+
+    scene = scenes.make("spot", "directional", "gouraud", size=(32, 32), material=MATERIAL)
+    params = fitting.resolve("kd,ka,light_model.ambient", scene)
+    problem = SimpleNamespace(params=params)
+    ok = implausible(problem, [np.array([0.6, 0.4, 0.3]), np.array([0.2, 0.2, 0.2]), np.array([0.2, 0.2, 0.2])], scene)
+    assert ok == []
+    bad = implausible(problem, [np.array([1.2, 0.4, 0.3]), np.array([0.2, 2.7, 0.2]), np.array([1.5, 1.5, 1.5])], scene)
+    assert len(bad) == 3
+    assert bad[0].startswith("material.diffuse = (1.2, 0.4, 0.3): a reflectance above 1")
+    assert bad[1].startswith("material.ambient = (0.2, 2.7, 0.2): a reflectance above 1")
+    assert bad[2].startswith("light_model.ambient = (1.5, 1.5, 1.5): ambient light brighter than every light (1)")
+
+
+def test_fit_many_refuses_a_bad_encoding_option(mesa_files, tmp_path):
+    d, _ = mesa_files
+    manifest = tmp_path / "m.jsonl"
+    manifest.write_text(json.dumps({"scene": str(d / "guess.json"), "target": str(d / "srgb.png")}) + "\n")
+    out = tmp_path / "r.jsonl"
+    r = run("fit-many", str(manifest), "--free", "kd", "--encoding", "-1", "--out", str(out))
+    assert r.returncode == 2 and "--encoding: a gamma must be a positive finite number" in r.stderr
+    assert r.stderr.count("\n") == 1 and not out.exists()
