@@ -458,12 +458,14 @@ class FitResult:
         an empty mask, a target of the wrong size...; status "failed", no step taken);
         None for every result of a solve.
     sources: per target read from a file (`fitting.read_target`, or a path given to
-        `fit`), how it was read: path, format, bits, encoding and why that encoding;
-        empty for a fit of arrays.
-    tone_curve: the tone-curve check after the fit (`fitting._photo.tone_curve`): the
-        exponent p of target ~ fit^p that explains the residual best, the sums of squares
-        without and with it, and whether that is flagged (with a warning naming the
-        encoding that fits); None where it could not be run.
+        `fit`), how it was read: path, format, bits, encoding, why that encoding, EXIF
+        orientation; empty for a fit of linear arrays.
+    tone_curve: the tone-curve check after the fit. For targets read from files, the
+        candidate encodings compared by a linearised refit: "assumed", "fits" (the best),
+        "chi2_assumed", "chi2_fits", "channels", "flagged" (then a warning names the
+        encoding that fits). For arrays, the power law target ~ fit^p: "exponent", the
+        sums of squares "ssr" (p = 1) and "ssr_curve", "chi2", "flagged". None where it
+        could not be run.
     losses: the sum of squared residuals at the start and after each solver step (what
         `fitting.plot_fit` draws); empty where the steps were not kept (`fit_many`'s
         batches, several starts).
@@ -760,8 +762,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         if isinstance(scenes, jp.Scene) and weights is not None:
             weights = [weights]
         result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
-                     masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate, noise=prepared.noise,
-                     coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
+                     masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
+                     noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
                      starts=starts, seed=seed)
         return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
