@@ -381,6 +381,7 @@ class Prepared:
     masks: list | None     # the masks to fit with: the given ones, JPEG's silhouette band left out
     notes: list = dataclasses.field(default_factory=list)  # per target: what was left out, or ""
     scenes: list = dataclasses.field(default_factory=list)  # the scenes, as a list (one a target)
+    stated: bool = False   # whether `noise` was given (else it is the files' own)
 
 
 def prepare(scenes, targets, encoding, masks, noise) -> Prepared | None:
@@ -409,12 +410,13 @@ def prepare(scenes, targets, encoding, masks, noise) -> Prepared | None:
             arrays.append(image)
             sources.append(None)
             encodings.append(e)
+    stated = noise is not None
     scene_list = [scenes] if single else list(scenes)
     mask_list = None if masks is None else ([masks] if single else list(masks))
     mask_list, notes = _jpeg_masks(scene_list, sources, mask_list)
     if noise is None and any(s is not None for s in sources):
         noise = fitted_noise(scene_list, sources, mask_list)
-    return Prepared(arrays, noise, sources, encodings, mask_list, notes, scene_list)
+    return Prepared(arrays, noise, sources, encodings, mask_list, notes, scene_list, stated)
 
 
 # JPEG subsamples colour (2x2 pixels) and rings at sharp edges within its 8x8 blocks: along
@@ -484,8 +486,8 @@ def finish(result, prepared: Prepared, weights=None):
     targets, masks = prepared.targets, prepared.masks
     weights = weights if isinstance(weights, (list, tuple)) or weights is None else [weights]
     check = encoding_check(result.scenes, targets, result.free, masks, weights, prepared, result.noise)
-    result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
-    if check is not None:
+    if check is not None:  # in place of the power law's finding
+        result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
         result.tone_curve = check
         if check["flagged"]:
             result.warnings.append(check["warning"])
@@ -504,7 +506,8 @@ def encoding_check(scenes, targets, free, masks, weights, prepared: Prepared, no
     re-decoded from the encoded values they were read from, and the fit is moved to them
     by one Gauss-Newton step from its result (the Jacobian there): its chi-square, the
     residual over each value's quantisation noise in that encoding, is compared with the
-    assumed encoding's. A drop of more than TONE_CHI2 and TONE_SHARE of the chi-square
+    assumed encoding's (with a stated `noise` added, taken through each encoding's slope).
+    A drop of more than TONE_CHI2 and TONE_SHARE of the chi-square
     flags the fit, naming the encoding that fits best.
 
     Returns:
@@ -547,7 +550,11 @@ def encoding_check(scenes, targets, free, masks, weights, prepared: Prepared, no
         for v, (T, sw, enc), q in zip(encoded, assumed, quanta):
             c = enc if candidate is None else candidate
             parts_delta.append((c.decode(v) - T) * sw)
-            parts_sigma.append(np.hypot(_noise_map(c, v, q), CHECK_FLOOR) * sw)
+            sigma = np.hypot(_noise_map(c, v, q), CHECK_FLOOR)
+            if prepared.stated and noise:  # the stated noise is in the assumed encoding's linear units
+                ratio = _noise_map(c, v, q) / np.maximum(_noise_map(enc, v, q), 1e-300)
+                sigma = np.hypot(sigma, noise * ratio)
+            parts_sigma.append(sigma * sw)
         delta, sigma = np.concatenate(parts_delta), np.concatenate(parts_sigma)
         a = Jk / sigma[:, None]
         b = (rk - delta) / sigma
