@@ -485,7 +485,10 @@ def finish(result, prepared: Prepared, weights=None):
         return result
     targets, masks = prepared.targets, prepared.masks
     weights = weights if isinstance(weights, (list, tuple)) or weights is None else [weights]
-    check = encoding_check(result.scenes, targets, result.free, masks, weights, prepared, result.noise)
+    # The gains are named one a target ("exposure[1]"); `fit` makes them from "exposure".
+    free = [n for n in result.free if not n.startswith("exposure[")]
+    free += ["exposure"] if len(free) < len(result.free) else []
+    check = encoding_check(result.scenes, targets, free, masks, weights, prepared, result.noise)
     if check is not None:  # in place of the power law's finding
         result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
         result.tone_curve = check

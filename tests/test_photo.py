@@ -324,6 +324,7 @@ def test_photographs_at_several_exposures(mesa_files, tmp_path):
     assert list(r.params) == ["material.diffuse", "exposure[1]"]
     assert r.params["exposure[1]"][0] == pytest.approx(DARK, abs=3e-3)
     assert np.abs(np.array(r.params["material.diffuse"]) - KD).max() <= 3e-3
+    assert r.tone_curve["fits"] == "srgb" and not r.tone_curve["flagged"]  # the encoding check ran
     # the second fitted scene is the first photographed darker: its light scaled by the gain
     np.testing.assert_allclose(np.asarray(r.scenes[1].lights.diffuse)[..., :3],
                                np.asarray(r.scenes[0].lights.diffuse)[..., :3] * r.params["exposure[1]"][0], rtol=1e-6)
@@ -358,3 +359,10 @@ def test_fit_many_refuses_a_bad_encoding_option(mesa_files, tmp_path):
     r = run("fit-many", str(manifest), "--free", "kd", "--encoding", "-1", "--out", str(out))
     assert r.returncode == 2 and "--encoding: a gamma must be a positive finite number" in r.stderr
     assert r.stderr.count("\n") == 1 and not out.exists()
+
+
+def test_a_target_read_one_way_is_not_fitted_as_another(mesa_files):
+    d, guess = mesa_files
+    target = fitting.read_target(d / "srgb.png")
+    with pytest.raises(fitting.FitError, match=r"encoding: .*srgb.png was read as srgb \(the PNG's sRGB chunk\)"):
+        fitting.fit(guess, target, "kd", encoding="2.2")
