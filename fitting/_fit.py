@@ -771,6 +771,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
     if isinstance(free, str) and free.strip() == "auto":
         from ._select import select_model
+        if isinstance(scenes, jp.Scene):  # one scene: its mask and weight as select_model's lists
+            scenes, targets = [scenes], [targets]
+            masks = None if masks is None else [masks]
+            weights = None if weights is None else [weights]
         more = {"starts": starts, "seed": seed} if starts > 1 else {}
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
                             weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
