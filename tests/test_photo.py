@@ -366,3 +366,16 @@ def test_a_target_read_one_way_is_not_fitted_as_another(mesa_files):
     target = fitting.read_target(d / "srgb.png")
     with pytest.raises(fitting.FitError, match=r"encoding: .*srgb.png was read as srgb \(the PNG's sRGB chunk\)"):
         fitting.fit(guess, target, "kd", encoding="2.2")
+
+
+def test_auto_model_of_one_scene_with_a_mask(mesa_files):
+    """free='auto' with one scene and its mask (an array, not a list of them); the photo's
+    selection says ok only where nothing is implausible."""
+    d, guess = mesa_files
+    mask = np.ones((64, 64), bool)
+    mask[:, :8] = False
+    r = fitting.fit(guess, str(d / "srgb.png"), "auto", masks=mask)
+    assert r.selection and "material.diffuse" in r.free
+    assert np.abs(np.array(r.params["material.diffuse"]) - KD).max() <= 1e-2
+    assert r.ok == (not r.warnings and not r.unidentified)
+    assert not any("reflectance above 1" in w for w in r.warnings)
