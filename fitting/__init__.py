@@ -20,6 +20,8 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._select import select_model as select_model
     from ._many import fit_many as fit_many
     from ._many import fit_multistart as fit_multistart
+    from ._photo import Encoding as Encoding, TargetImage as TargetImage, read_target as read_target
+    from ._plot import plot_fit as plot_fit
 
 # public name -> the module that defines it
 _WHERE = {
@@ -28,6 +30,8 @@ _WHERE = {
     "Param": "._params", "ParameterError": "._params", "resolve": "._params",
     "select_model": "._select",
     "fit_many": "._many", "fit_multistart": "._many",
+    "Encoding": "._photo", "TargetImage": "._photo", "read_target": "._photo",
+    "plot_fit": "._plot",
 }
 
 __all__ = sorted(_WHERE)

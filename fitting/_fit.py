@@ -29,7 +29,7 @@ from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
 from ._interrupts import keep
-from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
+from ._params import MAX_SHININESS, exposures, from_unconstrained, resolve, terms_for, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -364,16 +364,18 @@ class Problem(eqx.Module):
             start += n
         return out
 
-    def scene_with(self, scene: jp.Scene, values: Sequence[jax.Array]) -> jp.Scene:
-        """`scene` with the free parameters set to `values` (scene units)."""
+    def scene_with(self, scene: jp.Scene, values: Sequence[jax.Array], index: int | None = None) -> jp.Scene:
+        """`scene` with the free parameters set to `values` (scene units); a per-target
+        parameter (an exposure) only in the scene of target `index`."""
         for p, v in zip(self.params, values):
-            scene = p.set(scene, v)
+            if p.target is None or p.target == index:
+                scene = p.set(scene, v)
         return scene
 
     def residuals_natural(self, values) -> jax.Array:
         parts = []
-        for t in self.targets:
-            scene = self.scene_with(t.scene, values)
+        for i, t in enumerate(self.targets):
+            scene = self.scene_with(t.scene, values, i)
             # Both images from one lighting evaluation: in gouraud shading OpenGL clamps
             # each vertex's colour before interpolating, so where a vertex saturates
             # clip(unclamped) is not the image.
@@ -456,6 +458,18 @@ class FitResult:
     setup_error: with `fitting.fit_many`, why a problem could not be set up (its inputs:
         an empty mask, a target of the wrong size...; status "failed", no step taken);
         None for every result of a solve.
+    sources: per target read from a file (`fitting.read_target`, or a path given to
+        `fit`), how it was read: path, format, bits, encoding, why that encoding, EXIF
+        orientation; empty for a fit of linear arrays.
+    tone_curve: the tone-curve check after the fit. For targets read from files, the
+        candidate encodings compared by a linearised refit: "assumed", "fits" (the best),
+        "chi2_assumed", "chi2_fits", "channels", "flagged" (then a warning names the
+        encoding that fits). For arrays, the power law target ~ fit^p: "exponent", the
+        sums of squares "ssr" (p = 1) and "ssr_curve", "chi2", "flagged". None where it
+        could not be run.
+    losses: the sum of squared residuals at the start and after each solver step (what
+        `fitting.plot_fit` draws); empty where the steps were not kept (`fit_many`'s
+        batches, several starts).
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -488,6 +502,9 @@ class FitResult:
     start_status: list = dataclasses.field(default_factory=list)
     best_start: int = 0
     setup_error: str | None = None
+    sources: list = dataclasses.field(default_factory=list)
+    tone_curve: dict | None = None
+    losses: list = dataclasses.field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -686,13 +703,16 @@ def _value_and_jacobian(f, u):
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
-        buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0) -> FitResult:
+        buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0,
+        encoding="auto") -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
         scenes: a `Scene` or a list of them, one per target; their values of the free
             parameters are the initial guess (taken from the first scene, and shared).
-        targets: (H, W, 3|4) arrays in [0, 1], one per scene (linear framebuffer values).
+        targets: one per scene: (H, W, 3|4) arrays in [0, 1] (linear framebuffer values
+            unless `encoding` says otherwise), image file paths, or `TargetImage`s
+            (`fitting.read_target`); a file's target brings its noise (see `noise`).
         free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...), or "auto"
             for the smallest model the images support (`fitting.select_model`).
         solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
@@ -702,8 +722,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             the loss, in the unconstrained form).
         learning_rate: Adam's learning rate (only "adam").
         noise: the images' noise standard deviation, if known (linear units); default
-            NOISE_FLOOR, half an 8-bit step. A residual RMSE above MAX_RMSE_OVER_NOISE
-            times it is reported in `warnings`.
+            NOISE_FLOOR, half an 8-bit step; for targets read from files, the RMS over the
+            fitted pixels of the noise their quantisation leaves (`TargetImage.noise_map`).
+            A residual RMSE above MAX_RMSE_OVER_NOISE times it (at least NOISE_FLOOR) is
+            reported in `warnings`.
         simplify: compile only the lighting terms the scenes use or the free parameters
             can reach (`jaxphong.simplify`); False compiles the whole equation.
         buckets: pad mesh, pixel and vertex counts to `jaxphong.bucket_size` (default),
@@ -723,6 +745,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             free="auto", every model the selection tries is fitted from `starts`
             points. Not with coarse_to_fine or a callback.
         seed: the spread starts' seed (only with starts > 1).
+        encoding: how the targets' values map to linear light: "auto" (files: as
+            `fitting.read_target` decides; arrays: linear), "linear", "srgb" or a gamma
+            (2.2). Applies to paths and arrays; a `TargetImage` was decoded when read.
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
@@ -732,11 +757,25 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         FitError: on inputs that cannot work (see `make_target`), or starts < 1.
     """
     noise = check_noise(noise)
+    from . import _photo
+    prepared = _photo.prepare(scenes, targets, encoding, masks, noise)
+    if prepared is not None:  # targets read from files or decoded: fitted as linear arrays
+        if isinstance(scenes, jp.Scene) and weights is not None:
+            weights = [weights]
+        result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
+                     masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
+                     noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
+                     starts=starts, seed=seed)
+        return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
     if starts > 1 and (coarse_to_fine or callback):
         raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
     if isinstance(free, str) and free.strip() == "auto":
         from ._select import select_model
+        if isinstance(scenes, jp.Scene):  # one scene: its mask and weight as select_model's lists
+            scenes, targets = [scenes], [targets]
+            masks = None if masks is None else [masks]
+            weights = None if weights is None else [weights]
         more = {"starts": starts, "seed": seed} if starts > 1 else {}
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
                             weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
@@ -785,6 +824,7 @@ class _Run:
     state: tuple
     seconds: float
     interrupted: bool = False
+    losses: list = dataclasses.field(default_factory=list)  # the sum of squares at the start, then each step
 
 
 def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None) -> _Run:
@@ -800,6 +840,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     n_res = problem.n_residuals
     rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
     rejected = 0
+    losses = [loss0]
     last_u = None  # the u the current state was returned with
     interrupted = False
     try:
@@ -810,6 +851,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
             # One transfer for the step's scalars (each float() or bool() waits on its own).
             done, result, succeeded, loss, kept = jax.device_get((done, result, succeeded, loss, kept))
             loss, succeeded = float(loss), bool(succeeded)
+            losses.append(loss)
             rejected = rejected + 1 if bool(kept) else 0
             if rejected >= 2 and best_loss <= rounding_floor and succeeded:
                 status, message = "converged", "converged (to float rounding: further steps are rejected)"
@@ -834,7 +876,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     seconds = parts.lap()
     if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
         status, message = "diverged", "the loss never went below its starting value"
-    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted)
+    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted, losses)
 
 
 def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", setup_seconds: float, *,
@@ -857,7 +899,8 @@ def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", set
                                      n_res, noise)
     return _assemble(problem, scenes, values, report, parts, status=run.status, message=run.message,
                      steps=run.steps, seconds=run.seconds, best_loss=run.best_loss, loss0=run.loss0,
-                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps)
+                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps,
+                     losses=run.losses)
 
 
 def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts: "_Parts", *, best_loss: float,
@@ -870,14 +913,17 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     n_res = problem.n_residuals
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
-    fitted = [problem.scene_with(s, values) for s in scenes]
+    fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
+    from . import _photo  # checks a photograph needs: a tone curve, values no material has
+    tone, tone_warnings = _photo.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
+    warnings += tone_warnings + _photo.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
     return FitResult(
         compile_seconds=compile_before + parts.compile, trace_seconds=trace_before + parts.trace,
         rmse=rmse, n_residuals=n_res, initial_rmse=float(np.sqrt(loss0 / n_res)),
         params=_named(problem, values), stderr=report["stderr"],
         singular_values=report["singular_values"], unidentified=report["unidentified"],
-        warnings=warnings, scenes=fitted, report_seconds=report_seconds,
+        warnings=warnings, scenes=fitted, report_seconds=report_seconds, tone_curve=tone,
         free=[p.name for p in problem.params], **fields)
 
 
@@ -940,6 +986,8 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
     params = tuple(resolve(free, scenes[0]))
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
+    if any(p.owner == "exposure" for p in params):  # a gain per target after the first, applied last
+        params = tuple(p for p in params if p.owner != "exposure") + tuple(exposures(len(scenes)))
     # Compile only the lighting terms the scenes use or the free parameters can reach.
     keep = terms_for(params)
     fitted = [jp.simplify(s, keep=keep) if simplify else s.replace(terms=jp.Terms()) for s in scenes]
