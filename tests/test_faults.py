@@ -50,9 +50,10 @@ def _signalled(argv, delay: float, sig, cache: str, cwd):
     return p.returncode, out, err
 
 
-# Start-up (Python importing JAX), reading, tracing and compiling: a first run, every
-# moment of which is spent before the solver starts.
-@pytest.mark.parametrize("delay", [0.3, 1.0, 2.5, 5.0])
+# Start-up (importing JAX), reading, tracing and compiling: a first run, every moment
+# of which is spent before the solver starts (from 1 s on: Python's own start-up, before any
+# of jaxphong's code runs, took up to 0.3 s on the loaded CI machine).
+@pytest.mark.parametrize("delay", [1.0, 2.0, 3.5, 6.0])
 def test_ctrl_c_in_a_first_fit_exits_130_with_one_line(problem, tmp_path, delay):
     out = tmp_path / "r.json"
     code, stdout, stderr = _signalled(["fit", "--scene", "guess.json", "--target", "target.npy", "--free",
