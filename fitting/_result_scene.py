@@ -28,7 +28,7 @@ def load_scene_or_result(path: str, index: int | None = None, **options):
     try:
         with open(path, "rb") as fh:
             data = json.loads(fh.read().decode("utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         pass  # the scene loader says what is wrong with the file
     if not is_result(data):
         if index is not None:

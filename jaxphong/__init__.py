@@ -16,15 +16,17 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._camera import Camera as Camera
     from ._lighting import Terms as Terms, lighting as lighting, needed_terms as needed_terms
     from ._lights import Light as Light, LightModel as LightModel, Material as Material
-    from ._mesh import Mesh as Mesh, MeshError as MeshError, load_obj as load_obj
+    from ._mesh import Mesh as Mesh, MeshError as MeshError
+    from ._obj import load_obj as load_obj
     from ._mesh import smooth_normals as smooth_normals
     from ._raster import Fragments as Fragments, rasterize as rasterize
     from ._render import rasterize_scene as rasterize_scene, render as render
     from ._render import scene_surface as scene_surface, shade_scene as shade_scene
     from ._render import shade_scene_both as shade_scene_both
     from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
-    from ._scene import load_scene as load_scene, save_scene as save_scene, simplify as simplify
-    from ._scene import scene_from_dict as scene_from_dict, scene_to_dict as scene_to_dict
+    from ._scene import simplify as simplify
+    from ._scene_file import load_scene as load_scene, scene_from_dict as scene_from_dict
+    from ._scene_save import save_scene as save_scene, scene_to_dict as scene_to_dict
     from ._shading import Surface as Surface, shade as shade, shade_surface as shade_surface
     from ._shading import shade_surface_both as shade_surface_both
     from ._shading import select_pixels as select_pixels, surface as surface
@@ -38,11 +40,11 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
 _WHERE = {
     "Camera": "._camera", "Terms": "._lighting", "lighting": "._lighting", "needed_terms": "._lighting",
     "Light": "._lights", "LightModel": "._lights", "Material": "._lights", "Mesh": "._mesh",
-    "MeshError": "._mesh", "load_obj": "._mesh", "smooth_normals": "._mesh", "Fragments": "._raster",
+    "MeshError": "._mesh", "load_obj": "._obj", "smooth_normals": "._mesh", "Fragments": "._raster",
     "rasterize": "._raster", "rasterize_scene": "._render", "render": "._render", "scene_surface": "._render",
     "shade_scene": "._render", "shade_scene_both": "._render", "Scene": "._scene", "SceneError": "._scene",
-    "SceneWarning": "._scene", "load_scene": "._scene", "save_scene": "._scene", "simplify": "._scene",
-    "scene_from_dict": "._scene", "scene_to_dict": "._scene", "Surface": "._shading", "shade": "._shading",
+    "SceneWarning": "._scene", "load_scene": "._scene_file", "save_scene": "._scene_save", "simplify": "._scene",
+    "scene_from_dict": "._scene_file", "scene_to_dict": "._scene_save", "Surface": "._shading", "shade": "._shading",
     "shade_surface": "._shading", "shade_surface_both": "._shading", "select_pixels": "._shading",
     "surface": "._shading", "example_path": "._examples", "bucket_size": "._buckets", "pad_mesh": "._buckets",
     "pad_scene": "._buckets", "cache_info": "._cache", "clear_cache": "._cache", "enable_cache": "._cache",

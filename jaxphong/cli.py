@@ -72,7 +72,7 @@ def mesh_files(scene, scene_path: str) -> list[str]:
 def scene_inputs(scene, scene_path: str) -> list[str]:
     """Every file a scene read from `scene_path` comes from: the scene file, its meshes,
     and the material libraries they name (read or not): what no output may replace."""
-    from ._mesh import mtllib_paths
+    from ._obj import mtllib_paths
 
     meshes = mesh_files(scene, scene_path)
     return [scene_path, *meshes, *(lib for m in meshes for lib in mtllib_paths(m))]
@@ -126,7 +126,7 @@ def cmd_export(args) -> int:
 
     import jaxphong as jp
     from jaxphong._io import atomic_write_text
-    from jaxphong._mesh import obj_text
+    from jaxphong._obj import obj_text
     from jaxphong._mtl import mtl_text, scene_materials
     from jaxphong._scene import SceneWarning
 

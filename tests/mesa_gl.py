@@ -109,7 +109,7 @@ def scene_objects(data: dict, base_dir: str, scene) -> list[dict]:
     file gives it, and where its triangles are in `scene.mesh` (their materials, and the
     triangle numbers `triangle_ids` reports)."""
     import jaxphong as jp
-    from jaxphong._mesh import load_obj_groups
+    from jaxphong._obj import load_obj_groups
 
     out = []
     for spec, obj in zip(data["meshes"], scene.origin.objects):

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import jaxphong as jp
-from jaxphong import _mesh
+from jaxphong import _obj
 
 
 def test_quads_and_polygons_are_fans_in_file_order(tmp_path):
@@ -184,7 +184,7 @@ def test_bad_files_raise_one_line_mesh_errors(tmp_path, text, message):
 
 
 def test_more_vertices_than_int32_indices_address(tmp_path, monkeypatch):
-    monkeypatch.setattr(_mesh, "_MAX_VERTICES", 3)
+    monkeypatch.setattr(_obj, "_MAX_VERTICES", 3)
     load(tmp_path, TRI + "f 1 2 3\n")
     refused(tmp_path, TRI + "v 1 1 0\nf 1 2 3\n", r": 4 vertices, more than int32 face indices can address")
     # Splitting a vertex where normals differ also counts.
@@ -207,14 +207,14 @@ def test_comments_continuations_line_ends_and_ignored_statements(tmp_path):
     mesh = load(tmp_path, text)
     assert faces(mesh) == [[0, 1, 2], [0, 2, 3], [0, 1, 2]]
     np.testing.assert_array_equal(np.asarray(mesh.vertices), [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
-    data = _mesh._read_obj(tmp_path / "m.obj")
+    data = _obj._read_obj(tmp_path / "m.obj")
     assert data.group_names == ("red#1",) and data.face_groups.tolist() == [0, 0, 0]
 
 
 def test_usemtl_groups_are_recorded_per_triangle(tmp_path):
     text = SQUARE + "f 1 2 3\nusemtl a\nf 1 2 3 4\nusemtl b\nf 2 6 3\nusemtl a\nf 1 2 3 4 5\n"
     load(tmp_path, text)
-    data = _mesh._read_obj(tmp_path / "m.obj")
+    data = _obj._read_obj(tmp_path / "m.obj")
     assert data.group_names == ("a", "b")
     assert data.face_groups.tolist() == [-1, 0, 0, 1, 0, 0, 0]
 
@@ -271,7 +271,7 @@ SHIPPED = {  # name: sha256 of the vertices (float64) and faces (int32), two sum
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_meshes_read_as_before(name):
     vertices_hash, faces_hash, normal_sum, weighted_sum = SHIPPED[name]
-    data = _mesh._read_obj(jp.example_path(f"meshes/{name}"))
+    data = _obj._read_obj(jp.example_path(f"meshes/{name}"))
     digest = lambda a: hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]
     assert digest(data.vertices.astype(np.float64)) == vertices_hash
     assert digest(data.faces.astype(np.int32)) == faces_hash
@@ -390,7 +390,7 @@ def test_valid_files_read_back_exactly(tmp_path_factory, case):
     text, vertices, expected = case
     path = tmp_path_factory.mktemp("valid") / "v.obj"
     path.write_text(text)
-    data = _mesh._read_obj(path)
+    data = _obj._read_obj(path)
     assert data.faces.tolist() == expected
     np.testing.assert_array_equal(data.vertices, vertices)
     if data.normals is not None:  # every corner wrote '//1' or '/1/1': the one normal, +z

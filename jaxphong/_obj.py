@@ -1,0 +1,591 @@
+"""Wavefront OBJ files: reading them into a `Mesh` (with their `usemtl` groups), and
+writing one. The renderer's pipeline never imports this module: file formats are read at
+the boundary, and the rasteriser sees only arrays."""
+
+from __future__ import annotations
+
+import os
+import re
+import stat
+from typing import Iterator, NamedTuple, NoReturn
+
+import numpy as np
+
+from ._mesh import Mesh, MeshError, smooth_normals
+
+# --- Reading OBJ files -------------------------------------------------------------------
+#
+# Our own parser rather than trimesh's (see `load_obj`): polygon meshes need only the
+# v/vt/vn/f statements, and trimesh returned all-quad files untriangulated, split quads as
+# (0,1,2),(2,3,0) instead of a fan, counted negative indices back from the end of the file
+# instead of from the face's line, read index 0 as the last vertex, and averaged normal
+# *indices* where faces disagree about a vertex's normal. Importing it also took ~0.5 s.
+
+_MAX_VERTICES = int(np.iinfo(np.int32).max)  # Mesh.faces is int32
+_MAX_COORDINATE = float(np.finfo(np.float32).max)  # vertices reach the device as float32
+_IGNORED = frozenset({
+    "o", "g", "s", "mg", "l", "p", "vp", "lod", "maplib", "usemap", "bevel",
+    "c_interp", "d_interp", "shadow_obj", "trace_obj", "ctech", "stech",
+})  # names, groups, smoothing groups, points and lines: nothing a triangle mesh is made of
+_FREE_FORM = frozenset({
+    "cstype", "deg", "bmat", "step", "curv", "curv2", "surf", "parm", "trim", "hole", "scrv",
+    "sp", "end", "con",
+})  # curves and surfaces: dropping them silently would render a different model
+_COMMENT = re.compile(r"(?:^|(?<=\s))#")  # a '#' that starts a word; 'usemtl mat#1' keeps its name
+
+
+class _ObjData(NamedTuple):
+    """What an OBJ file holds, triangulated; all indices 0-based.
+
+    Fields:
+        vertices: (V, 3) float64 positions: the file's `v` in order, then copies of those whose
+            corners give different normals (see `_split_by_normal`).
+        faces: (F, 3) int64 fans (0,1,2),(0,2,3),... of the file's polygons, in file order.
+        normals: (V, 3) float64 unit-or-zero normals from the file's `vn`, or None unless
+            every face corner gives one.
+        face_groups: (F,) int64 index into `group_names` of the `usemtl` in force at each
+            triangle's face; -1 before the first `usemtl`.
+        group_names: the `usemtl` names, in order of first use.
+        mtllibs: (line, file name) of each `mtllib` library named, in order.
+        group_lines: the line of each group name's first `usemtl`.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None
+    face_groups: np.ndarray
+    group_names: tuple[str, ...]
+    mtllibs: tuple[tuple[int, str], ...] = ()
+    group_lines: tuple[int, ...] = ()
+
+
+def _fail(path: str, line: int | None, problem: str) -> NoReturn:
+    where = path if line is None else f"{path}:{line}"
+    raise MeshError(f"{where}: {problem}")
+
+
+def _show(token: str, limit: int = 40) -> str:
+    """`token` quoted for a one-line message, cut to `limit` characters: control characters
+    escaped as repr does, and bytes that were not UTF-8 (kept as surrogates) shown as \\xNN."""
+    shown = "".join(
+        f"\\x{ord(c) - 0xDC00:02x}" if "\udc80" <= c <= "\udcff" else repr(c)[1:-1] for c in token[:limit]
+    )
+    return f"'{shown}{'...' if len(token) > limit else ''}'"
+
+
+def _read_text(path: str) -> str:
+    """The text of the file at `path`, or MeshError saying why there is none.
+
+    Bytes that are not UTF-8 are kept as surrogates (they can only matter in names and
+    comments: in a number they make it "not a number").
+    """
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            _fail(path, None, "mesh file not found (a symbolic link to a missing file)")
+        _fail(path, None, "mesh file not found")
+    except (OSError, ValueError) as e:  # a symlink loop, a file used as a folder, a NUL byte
+        _fail(path, None, f"cannot open mesh file ({getattr(e, 'strerror', None) or e})")
+    if stat.S_ISDIR(info.st_mode):
+        _fail(path, None, "is a directory, not a mesh file")
+    if not stat.S_ISREG(info.st_mode):  # a pipe or a device could block or never end
+        _fail(path, None, "is not a regular file")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        _fail(path, None, f"cannot read mesh file ({e.strerror or e})")
+    text = data.decode("utf-8", errors="surrogateescape")
+    if text.startswith("\ufeff"):  # a byte-order mark, as some Windows tools write
+        text = text[1:]
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
+
+
+def _cut_comment(line: str) -> str:
+    m = _COMMENT.search(line)
+    return line if m is None else line[: m.start()]
+
+
+def _statements(text: str) -> Iterator[tuple[int, str]]:
+    """(line number, text) of each statement of OBJ `text`, blank ones included.
+
+    Comments are cut first, so a comment ending in `\\` continues nothing; then a line
+    ending in `\\` continues on the next, and the statement takes its first line's number.
+    """
+    lines = text.split("\n")
+    cut, join = "#" in text, "\\" in text
+    i, n = 0, len(lines)
+    while i < n:
+        start, line = i + 1, lines[i]
+        i += 1
+        if cut and "#" in line:
+            line = _cut_comment(line)
+        while join and line.rstrip().endswith("\\"):
+            line = line.rstrip()[:-1]
+            if i < n:  # a '\' on the last line continues onto nothing: dropped
+                following = lines[i]
+                i += 1
+                line += " " + (_cut_comment(following) if cut and "#" in following else following)
+        yield start, line
+
+
+class _Tokens:
+    """Number tokens of many statements, to be converted at once; each one's line is kept
+    for the error message."""
+
+    __slots__ = ("tokens", "lines", "counts")
+
+    def __init__(self):
+        self.tokens: list[str] = []
+        self.lines: list[int] = []  # per statement
+        self.counts: list[int] = []  # tokens per statement
+
+    def add(self, line: int, tokens: list[str]) -> None:
+        self.tokens.extend(tokens)
+        self.lines.append(line)
+        self.counts.append(len(tokens))
+
+    def token_lines(self) -> np.ndarray:
+        """(N,) the line of each token."""
+        return np.repeat(np.asarray(self.lines, dtype=np.int64), self.counts)
+
+
+def _number(token: str, kind: type):
+    """`kind(token)` (int or float) for a plain ASCII number, else None. Python also takes
+    '1_000' and non-ASCII digits, which no OBJ reader would."""
+    if not token.isascii() or "_" in token:
+        return None
+    try:
+        return kind(token)
+    except ValueError:
+        return None
+
+
+def _convert(tokens: list[str], dtype) -> np.ndarray | None:
+    """(N,) `tokens` as `dtype` in one pass, or None if some token is not a plain number."""
+    joined = " ".join(tokens)
+    if not joined.isascii() or "_" in joined:
+        return None
+    try:
+        return np.array(tokens, dtype=dtype)
+    except (ValueError, OverflowError):
+        return None
+
+
+def _floats(path: str, pool: _Tokens, what: str, limit: float = np.inf) -> np.ndarray:
+    """(N,) float64 values of `pool`'s tokens, each finite and at most `limit` in magnitude.
+
+    Raises:
+        MeshError: at the line of the first token that is not such a number.
+    """
+    values = _convert(pool.tokens, np.float64)
+    if values is not None and np.all(np.isfinite(values)) and np.all(np.abs(values) <= limit):
+        return values
+    # Something is wrong: find the first bad token, slowly, to name it and its line.
+    for i, token in enumerate(pool.tokens):
+        value = _number(token, float)
+        if value is None:
+            problem = "is not a number"
+        elif not np.isfinite(value):
+            problem = "is not a finite number"
+        elif abs(value) > limit:
+            problem = f"is too large (float32 holds at most {limit:.3g})"
+        else:
+            continue
+        _fail(path, int(pool.token_lines()[i]), f"{what} {_show(token)} {problem}")
+    _fail(path, None, f"cannot read the {what}s")  # not reached: one of the tokens is bad
+
+
+def _indices(path, tokens, lines, defined, total, what, plural) -> np.ndarray:
+    """(N,) 0-based indices of OBJ index tokens: 1-based, or negative (counted back from the
+    latest element defined before the token's line).
+
+    Args:
+        tokens: N index tokens.
+        lines: (N,) the line of each token.
+        defined: (N,) how many elements were defined before each token's line.
+        total: how many elements the file defines (a positive index may point forward).
+        what, plural: names for the messages ("face", "vertices").
+
+    Raises:
+        MeshError: at the line of the first token that is not an integer, is 0, or is out
+            of range.
+    """
+    raw = _convert(tokens, np.int64)
+    if raw is None:
+        for i, token in enumerate(tokens):
+            if _number(token, int) is None:
+                _fail(path, int(lines[i]), f"{what} index {_show(token)} is not an integer")
+        # Every token is an integer but one overflows int64: it is out of range.
+        raw = np.array([max(min(int(t), 2**62), -(2**62)) for t in tokens], dtype=np.int64)
+    raw = np.clip(raw, -(2**62), 2**62)  # so that the arithmetic below cannot wrap
+    index = np.where(raw > 0, raw - 1, defined + raw)
+    bad = (raw == 0) | (index < 0) | (index >= total)
+    if not bad.any():
+        return index
+    i = int(np.argmax(bad))
+    if raw[i] == 0:
+        problem = f"{what} index 0 is not valid (OBJ indices count from 1, or back from -1)"
+    elif raw[i] < 0:
+        problem = f"{what} index out of range: {tokens[i]} ({defined[i]} {plural} before this line)"
+    else:
+        problem = f"{what} index out of range: {tokens[i]} (the file has {total} {plural})"
+    _fail(path, int(lines[i]), problem)
+
+
+def _fan(arity: np.ndarray) -> np.ndarray:
+    """Corner ids (T, 3) of the fans of polygons with `arity` (P,) corners each, numbered
+    consecutively in file order: (0,1,2),(0,2,3),(0,3,4)... per polygon, as GL_POLYGON
+    draws them. The order matters for flat shading, which takes the last vertex's colour."""
+    arity = np.asarray(arity, dtype=np.int64)
+    first = np.cumsum(arity) - arity  # (P,) each polygon's first corner
+    count = arity - 2  # (P,) its triangles
+    polygon = np.repeat(np.arange(len(arity)), count)  # (T,)
+    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1  # 1..a-2
+    base = first[polygon]
+    return np.stack([base, base + k, base + k + 1], axis=1)
+
+
+def _unit(n: np.ndarray) -> np.ndarray:
+    """Rows of `n` (N, 3) at unit length; zero rows stay zero."""
+    with np.errstate(over="ignore", under="ignore"):  # handled below
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
+    # A row whose length over- or underflowed (components like 1e300 or 1e-300) still has
+    # a direction: scale it to its largest component first.
+    odd = ~np.isfinite(length[:, 0]) | ((length[:, 0] <= 1e-12) & np.any(n != 0, axis=1))
+    if odd.any():
+        scaled = n[odd] / np.abs(n[odd]).max(axis=1, keepdims=True)
+        out[odd] = scaled / np.linalg.norm(scaled, axis=1, keepdims=True)
+    return out
+
+
+def _split_vertices(corner_v, corner_key, n_vertices: int):
+    """Number the distinct (vertex, key) pairs of face corners as vertices: a vertex keeps
+    its index for its first key in corner order, each further key makes a copy numbered
+    after the V vertices, in order of first use (as OpenGL draws a vertex once per normal,
+    or once per material group).
+
+    Args:
+        corner_v: (C,) vertex index of each face corner.
+        corner_key: (C, K) what must be the same at every corner of one vertex.
+        n_vertices: V, the vertex count (copies are numbered from it).
+
+    Returns:
+        corner_new: (C,) each corner's vertex in the new numbering;
+        pair_new, pair_corner: (P,) each distinct pair's vertex and its first corner;
+        copies: (P - distinct vertices,) the original vertex of each copy, in new order.
+    """
+    key = np.column_stack([corner_v.astype(np.float64), corner_key])
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # the distinct (vertex, key) pairs, in file order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    pair_corner = first[order]
+    pair_v = corner_v[pair_corner]
+    is_first = np.zeros(len(pair_v), dtype=bool)
+    is_first[np.unique(pair_v, return_index=True)[1]] = True
+    pair_new = np.where(is_first, pair_v, 0)
+    pair_new[~is_first] = n_vertices + np.arange(np.count_nonzero(~is_first))
+    return pair_new[rank[inverse.reshape(-1)]], pair_new, pair_corner, pair_v[~is_first]
+
+
+def _split_by_normal(vertices, corner_v, corner_n):
+    """Per-vertex normals from per-corner ones, copying a vertex whose corners disagree
+    (`_split_vertices`). A vertex no face uses gets the zero normal.
+
+    Args:
+        vertices: (V, 3) positions.
+        corner_v: (C,) vertex index of each face corner.
+        corner_n: (C, 3) unit-or-zero normal of each face corner.
+
+    Returns:
+        vertices (V', 3), corner_v (C,) into them, normals (V', 3).
+    """
+    corner_new, pair_new, pair_corner, copies = _split_vertices(corner_v, corner_n, len(vertices))
+    vertices = np.concatenate([vertices, vertices[copies]])
+    normals = np.zeros_like(vertices)
+    normals[pair_new] = corner_n[pair_corner]
+    return vertices, corner_new, normals
+
+
+class _ObjReader:
+    """Collects one OBJ file's statements as text tokens; `finish` converts and checks them."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.v, self.v_extra = _Tokens(), _Tokens()  # x y z; w or r g b (checked, unused)
+        self.vn, self.vt = _Tokens(), _Tokens()
+        self.corners = _Tokens()  # the v of each face corner, one statement per face
+        self.corner_vt: list[str] = []  # the vt given at some corners ...
+        self.vt_at: list[int] = []  # ... and which corners (index into corners.tokens)
+        self.corner_vn: list[str] = []
+        self.vn_at: list[int] = []
+        self.usemtl_lines: list[int] = []
+        self.usemtl_groups: list[int] = []  # index into group_names
+        self.group_names: dict[str, int] = {}
+        self.group_lines: list[int] = []
+        self.mtllibs: list[tuple[int, str]] = []
+
+    def read(self, statements: Iterator[tuple[int, str]]) -> None:
+        for line, text in statements:
+            words = text.split()
+            if not words:
+                continue
+            key = words[0]
+            if key == "v":
+                self._vertex(line, words)
+            elif key == "f" or key == "fo":  # 'fo' is the spec's old spelling of 'f'
+                self._face(line, text, words)
+            elif key == "vn":
+                self._coordinates(line, words, self.vn, (3,), "normal with", "nx ny nz")
+            elif key == "vt":
+                self._coordinates(line, words, self.vt, (1, 2, 3), "texture coordinate with", "u [v [w]]")
+            elif key == "usemtl":
+                self._usemtl(line, text, words)
+            elif key == "mtllib":
+                # Names are separated by spaces (the spec); one with spaces is read whole
+                # when the line names no other.
+                names = words[1:]
+                if not names:
+                    _fail(self.path, line, "mtllib without a file name")
+                self.mtllibs += [(line, n) for n in names]
+            elif key in _IGNORED:
+                pass
+            elif key in _FREE_FORM:
+                _fail(self.path, line, f"free-form geometry ({key}) is not supported, only polygons")
+            else:
+                _fail(self.path, line, f"unknown statement {_show(key)} (is this an OBJ file?)")
+
+    def _vertex(self, line: int, words: list[str]) -> None:
+        n = len(words) - 1
+        if n != 3 and n != 4 and n != 6:
+            _fail(self.path, line, f"vertex with {n} numbers (expected x y z, x y z w or x y z r g b)")
+        self.v.add(line, words[1:4])
+        if n > 3:
+            self.v_extra.add(line, words[4:])
+
+    def _coordinates(self, line, words, pool, counts, what, expected) -> None:
+        if len(words) - 1 not in counts:
+            _fail(self.path, line, f"{what} {len(words) - 1} numbers (expected {expected})")
+        pool.add(line, words[1:])
+
+    def _face(self, line: int, text: str, words: list[str]) -> None:
+        refs = words[1:]
+        if len(refs) < 3:
+            _fail(self.path, line, f"face with {len(refs)} vertices (a face needs at least 3)")
+        if "/" in text:
+            refs = self._split_corners(line, refs)
+        self.corners.add(line, refs)
+
+    def _split_corners(self, line: int, refs: list[str]) -> list[str]:
+        """The v of each corner `v`, `v/vt`, `v//vn` or `v/vt/vn`; vt and vn are recorded."""
+        first = len(self.corners.tokens)
+        vs = []
+        for k, ref in enumerate(refs):
+            parts = ref.split("/")
+            if not parts[0] or not parts[-1] or len(parts) > 3:  # '/1', '1/', '1//', '1/2/3/4'
+                _fail(self.path, line, f"bad face vertex {_show(ref)} (expected v, v/vt, v//vn or v/vt/vn)")
+            vs.append(parts[0])
+            if len(parts) > 1 and parts[1]:
+                self.corner_vt.append(parts[1])
+                self.vt_at.append(first + k)
+            if len(parts) == 3:
+                self.corner_vn.append(parts[2])
+                self.vn_at.append(first + k)
+        return vs
+
+    def _usemtl(self, line: int, text: str, words: list[str]) -> None:
+        name = text.split(None, 1)[1].strip() if len(words) > 1 else ""
+        if not name:
+            _fail(self.path, line, "usemtl without a material name")
+        self.usemtl_lines.append(line)
+        if name not in self.group_names:
+            self.group_lines.append(line)
+        self.usemtl_groups.append(self.group_names.setdefault(name, len(self.group_names)))
+
+    def finish(self) -> _ObjData:
+        path = self.path
+        vertices = _floats(path, self.v, "vertex coordinate", _MAX_COORDINATE).reshape(-1, 3)
+        _floats(path, self.v_extra, "vertex coordinate")
+        file_normals = _floats(path, self.vn, "normal component").reshape(-1, 3)
+        _floats(path, self.vt, "texture coordinate")
+        if not self.corners.lines:
+            _fail(path, None, "no faces found (an empty mesh)")
+        if len(vertices) > _MAX_VERTICES:
+            _fail(path, None, f"{len(vertices)} vertices, more than int32 face indices can address")
+        arity = np.asarray(self.corners.counts, dtype=np.int64)
+        lines = self.corners.token_lines()
+        # How many v, vt, vn came before each corner's line, for negative indices. Each
+        # statement has a line of its own, and the pools' lines ascend.
+        defined = np.stack([np.searchsorted(p.lines, lines) for p in (self.v, self.vt, self.vn)], axis=1)
+        corner_v = _indices(path, self.corners.tokens, lines, defined[:, 0], len(vertices),
+                            "face", "vertices")
+        vt_at = np.asarray(self.vt_at, dtype=np.int64)
+        _indices(path, self.corner_vt, lines[vt_at], defined[vt_at, 1], len(self.vt.lines),
+                 "texture coordinate", "texture coordinates")  # checked; not used yet
+        vn_at = np.asarray(self.vn_at, dtype=np.int64)
+        corner_vn = _indices(path, self.corner_vn, lines[vn_at], defined[vn_at, 2],
+                             len(file_normals), "normal", "normals")
+        normals = None
+        if len(vn_at) == len(corner_v):  # every corner has a normal (vn_at is then 0..C-1)
+            corner_n = _unit(file_normals[corner_vn])
+            vertices, corner_v, normals = _split_by_normal(vertices, corner_v, corner_n)
+            if len(vertices) > _MAX_VERTICES:
+                _fail(path, None, f"{len(vertices)} vertices once split where normals differ, "
+                      "more than int32 face indices can address")
+        faces = corner_v[_fan(arity)]
+        return _ObjData(vertices, faces, normals, self._groups(arity), tuple(self.group_names),
+                        tuple(self.mtllibs), tuple(self.group_lines))
+
+    def _groups(self, arity: np.ndarray) -> np.ndarray:
+        """(F,) the group of each triangle: that of the last usemtl before its face, or -1."""
+        latest = np.searchsorted(self.usemtl_lines, self.corners.lines) - 1  # (P,), -1: none yet
+        groups = np.asarray(self.usemtl_groups + [-1], dtype=np.int64)  # so [-1] gives -1
+        return np.repeat(groups[latest], arity - 2)
+
+
+def _read_obj(path: str | os.PathLike) -> _ObjData:
+    """Everything `load_obj` reads from an OBJ file, with the per-face `usemtl` groups."""
+    path = os.fsdecode(path)
+    reader = _ObjReader(path)
+    reader.read(_statements(_read_text(path)))
+    return reader.finish()
+
+
+def load_obj(path: str | os.PathLike) -> Mesh:
+    """Load a Wavefront OBJ polygon mesh into a `Mesh`.
+
+    Reads `v` (x y z, optionally w or r g b, both ignored), `vn`, `vt` and `f` with corners
+    `v`, `v/vt`, `v//vn` or `v/vt/vn`; indices count from 1, or back from -1 (the latest
+    element before the line). Comments, `\\` line continuations, and o/g/s/mtllib/usemtl
+    and point or line statements are allowed and change nothing; all faces form one mesh.
+
+    Polygons are fan-triangulated from their first vertex, in file order: (0,1,2),(0,2,3),...
+    as GL_POLYGON draws them. Normals given in the file (`v//vn`, `v/vt/vn`) are used when
+    every face corner has one (a vertex whose corners give different normals is copied, one
+    copy per normal, as OpenGL would draw them; vertices no face uses get the zero normal);
+    otherwise the smooth normals of `smooth_normals` are computed.
+
+    Raises:
+        MeshError: "path: problem" or "path:LINE: problem", if the file is missing, is not a
+            readable regular file, has no faces, or has anything that is not a valid
+            polygon-mesh statement: a malformed or non-finite number, a face with fewer
+            than 3 vertices, an index that is 0 or out of range, curves or surfaces.
+    """
+    data = _read_obj(path)
+    normals = data.normals
+    if normals is None:
+        normals = smooth_normals(data.vertices, data.faces)
+    return Mesh(data.vertices, data.faces, normals)
+
+
+def _split_by_group(vertices, normals, faces, face_groups):
+    """Copy each vertex used by faces of several groups, one copy per further group
+    (`_split_vertices`).
+
+    OpenGL draws an OBJ's material groups one after another, lighting a shared vertex
+    once per group's material; a renderer that lights each vertex once (gouraud) needs a
+    vertex per (vertex, group).
+
+    Args:
+        vertices, normals: (V, 3) (normals may be None); faces: (F, 3); face_groups: (F,).
+
+    Returns:
+        vertices (V', 3), normals (V', 3) or None, faces (F, 3), vertex_group (V',) (the
+        group of each vertex; -2 for a vertex no face uses).
+    """
+    corner_g = np.repeat(face_groups, 3)
+    corner_new, pair_new, pair_corner, copies = _split_vertices(faces.reshape(-1), corner_g[:, None],
+                                                                len(vertices))
+    vertices = np.concatenate([vertices, vertices[copies]])
+    if normals is not None:
+        normals = np.concatenate([normals, normals[copies]])
+    vertex_group = np.full(len(vertices), -2, dtype=np.int64)
+    vertex_group[pair_new] = corner_g[pair_corner]
+    return vertices, normals, corner_new.reshape(-1, 3), vertex_group
+
+
+class ObjGroups(NamedTuple):
+    """An OBJ file read with its material groups (`load_obj_groups`).
+
+    Fields:
+        mesh: the `Mesh`, its `face_material` the group of each triangle (0..G-1, and G for
+            faces before any `usemtl`, when there are such), or None without `usemtl`.
+        names: the G group names (the `usemtl` names), in order of first use; "" last
+            for the faces before any `usemtl`.
+        mtllibs: (line, path) of each material library the file names, paths resolved
+            against the OBJ's directory.
+        lines: the line of each name's first `usemtl` (0 for "").
+    """
+
+    mesh: Mesh
+    names: tuple
+    mtllibs: tuple
+    lines: tuple
+
+
+def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
+    """`load_obj`, keeping each face's `usemtl` group (for a scene of several materials).
+
+    Vertices shared by faces of different groups are copied (see `_split_by_group`), and
+    smooth normals (when the file gives none) are summed within each group: walls of a
+    box meeting at an edge keep their own normals.
+    """
+    data = _read_obj(path)
+    groups = np.asarray(data.face_groups, np.int64)
+    names = tuple(data.group_names)
+    lines = tuple(data.group_lines)
+    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
+    libs = tuple((line, os.path.join(base, name)) for line, name in data.mtllibs)
+    if not names:
+        normals = data.normals if data.normals is not None else smooth_normals(data.vertices, data.faces)
+        return ObjGroups(Mesh(data.vertices, data.faces, normals), (), libs, ())
+    if np.any(groups < 0):  # faces before the first usemtl: a group of their own, last
+        groups = np.where(groups < 0, len(names), groups)
+        names, lines = names + ("",), lines + (0,)
+    vertices, normals, faces, vertex_group = _split_by_group(data.vertices, data.normals, data.faces, groups)
+    if normals is None:
+        normals = smooth_normals(vertices, faces, vertex_group)
+    return ObjGroups(Mesh(vertices, faces, normals, groups), names, libs, lines)
+
+
+def mtllib_paths(path: str | os.PathLike) -> list[str]:
+    """The material libraries an OBJ file names (`mtllib`), resolved against its folder,
+    as `load_obj_groups` reads them, without reading the rest of the file: the files a
+    command must never write over. Raises MeshError for a file that cannot be read."""
+    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
+    found = []
+    for _, text in _statements(_read_text(os.fsdecode(path))):
+        words = text.split()
+        if words and words[0] == "mtllib":
+            found += [os.path.join(base, name) for name in words[1:]]
+    return found
+
+
+def obj_text(vertices, normals, faces, face_material=None, names=("material",), mtllib: str | None = None,
+             header: str = "written by jaxphong") -> str:
+    """A Wavefront OBJ of a triangle mesh: `v` and `vn` per vertex (one normal index per
+    vertex index), `f v//vn` per triangle in order, and `usemtl NAME` before each run of
+    triangles of one material (`names[face_material]`), `mtllib` naming a material
+    library when given. Numbers are written with 9 significant digits, so that float32
+    values read back exactly.
+
+    Args:
+        vertices, normals: (V, 3); faces: (F, 3) 0-based; face_material: (F,) int or None
+            (every face `names[0]`).
+    """
+    fmt = lambda tag, rows: "\n".join(f"{tag} {a:.9g} {b:.9g} {c:.9g}" for a, b, c in np.asarray(rows, np.float64).tolist())
+    faces = np.asarray(faces, np.int64) + 1
+    face_material = np.zeros(len(faces), np.int64) if face_material is None else np.asarray(face_material)
+    out = [f"# {header}"] + ([f"mtllib {mtllib}"] if mtllib else [])
+    out += [fmt("v", vertices), fmt("vn", normals)]
+    starts = np.flatnonzero(np.r_[True, face_material[1:] != face_material[:-1]]) if len(faces) else []
+    ends = np.r_[starts[1:], len(faces)] if len(faces) else []
+    for a, b in zip(starts, ends):
+        out.append(f"usemtl {names[int(face_material[a])]}")
+        out.append("\n".join(f"f {i}//{i} {j}//{j} {k}//{k}" for i, j, k in faces[a:b].tolist()))
+    return "\n".join(out) + "\n"

@@ -1,0 +1,288 @@
+"""A scene file's meshes and materials: the `mesh` key (one OBJ file, its `usemtl` groups
+and their `.mtl` libraries) and `meshes` (several placed objects), read for
+`jaxphong._scene_file`."""
+
+from __future__ import annotations
+
+import os
+import stat
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+
+from ._lights import Material
+from ._mesh import Mesh, MeshError, transform_mesh
+from ._obj import load_obj, load_obj_groups
+from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneObject,
+                     SceneWarning)
+from ._scene_file import _interval, _Reader, _show
+
+
+class _Geometry(NamedTuple):
+    """A scene's mesh as read (float64 host arrays) and its materials' glMaterial values."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    face_material: np.ndarray | None
+    names: tuple | None  # None: one material
+    fronts: list  # glMaterial dicts, one per material
+    backs: list  # per material a dict, or None where it has no back of its own
+    illum: tuple = ()
+    objects: tuple = ()
+    mesh_path: str | None = None
+
+
+def _material_stack(arr, fronts, backs, stacked: bool):
+    """(material, back_material or None) from glMaterial dicts: stacked (M, ...) for a
+    scene of several materials (on the host: `jnp.stack` of concrete arrays would compile
+    a program); a back material for all when any has one (the others' back is their
+    front, as when glMaterial set GL_FRONT_AND_BACK)."""
+    backs = [f if b is None else b for f, b in zip(fronts, backs)] if any(b is not None for b in backs) else None
+    if not stacked:
+        one = lambda m: Material(**{k: arr(v) for k, v in m.items()})
+        return one(fronts[0]), None if backs is None else one(backs[0])
+    stack = lambda ms: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
+                                   for k in MATERIAL_DEFAULTS})
+    return stack(fronts), None if backs is None else stack(backs)
+
+
+def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool = False) -> None:
+    """Vertices within COORDINATE_LIMIT and finite normals, or SceneError at `key`
+    (`placed`: the vertices an object's transform gave)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.size:
+        bad = ~(np.abs(vertices) <= COORDINATE_LIMIT)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            what = (f"places {path}'s vertex {i + 1} at coordinate" if placed else
+                    f"{path}: vertex {i + 1} has coordinate")
+            r.fail(key, f"{what} {vertices[i, j]:.7g}, out of range {_interval(-COORDINATE_LIMIT, COORDINATE_LIMIT)}")
+    if not np.isfinite(np.asarray(normals, dtype=np.float64)).all():
+        r.fail(key, f"{path}: the mesh has a normal that is not finite")
+
+
+def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geometry:
+    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'."""
+    mat_in = top.get("material", {})
+    front, back = r.sides(mat_in, "material")
+    mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
+    materials_in = top.get("materials")
+    if materials_in is not None and "material" in top:
+        r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
+    groups = None
+    if mesh is None:
+        full = mesh_path if os.path.isabs(mesh_path) else os.path.join(base_dir, mesh_path)
+        try:
+            mesh, groups = _obj_mesh(full, one_material="material" in top)
+        except MeshError as e:
+            r.fail("mesh.path", str(e))
+    elif mesh.face_material is not None:
+        r.fail("mesh", "a mesh of several materials is read from its file, not passed in")
+    if groups is None and materials_in is not None:
+        r.fail("materials", "the mesh has no usemtl groups; give one material as material")
+    _check_mesh(r, mesh.vertices, mesh.normals, "mesh.path", mesh_path)
+    arrays = (np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), np.asarray(mesh.normals, np.float64))
+    if groups is None:
+        return _Geometry(arrays[0], arrays[1], arrays[2], None, None, [front], [back], mesh_path=mesh_path)
+    mats = _group_materials(r, groups, materials_in, full)
+    return _Geometry(arrays[0], arrays[1], arrays[2], np.asarray(mesh.face_material),
+                     tuple(m[0] for m in mats), [m[1] for m in mats], [m[2] for m in mats],
+                     tuple(m[3] for m in mats), mesh_path=mesh_path)
+
+
+class _Stack:
+    """The materials of a scene of several objects, in order of first appearance. The same
+    name from two objects is one material when the values agree (one .mtl's material
+    placed twice), else the later is renamed OBJECT/NAME with a `SceneWarning`."""
+
+    def __init__(self, r: _Reader):
+        self.r = r
+        self.names, self.fronts, self.backs, self.illum, self.owner = [], [], [], [], []
+
+    def add(self, name: str, front: dict, back: dict | None, illum, index: int, obj: str) -> int:
+        if name in self.names:
+            k = self.names.index(name)
+            if self.fronts[k] == front and self.backs[k] == back:
+                return k
+            new = _free_name(f"{obj}/{name}", self.names)
+            first = self.owner[k]
+            warnings.warn(f"{self.r.source}: meshes[{index}]: material {name!r} differs from the one of that name "
+                          f"in meshes[{first}]; named {new!r} here (fit it as materials.{new}.FIELD)",
+                          SceneWarning, stacklevel=3)
+            name = new
+        self.names.append(name)
+        self.fronts.append(front)
+        self.backs.append(back)
+        self.illum.append(illum)
+        self.owner.append(index)
+        return len(self.names) - 1
+
+
+def _object_names(r: _Reader, specs: list) -> list[str]:
+    """Each object's name: its `name`, else its file's name without the extension, made
+    distinct by -2, -3, ... where several objects share a file."""
+    given = {}
+    for i, spec in enumerate(specs):
+        r.path(spec, f"meshes[{i}]")
+        if "name" in spec:
+            name = spec["name"]
+            if not isinstance(name, str) or not name or name != name.strip() or not name.isprintable():
+                r.fail(f"meshes[{i}].name", f"expected a name (printable, no leading or trailing space), got {_show(name)}")
+            if name in given:
+                r.fail(f"meshes[{i}].name", f"{name!r} is already the name of meshes[{given[name]}]")
+            given[name] = i
+    taken, names = set(given), []
+    for spec in specs:
+        if "name" in spec:
+            names.append(spec["name"])
+            continue
+        stem = os.path.splitext(os.path.basename(spec["path"]))[0].strip() or "object"
+        name, k = stem, 2
+        while name in taken:
+            name, k = f"{stem}-{k}", k + 1
+        taken.add(name)
+        names.append(name)
+    return names
+
+
+def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
+    """The `meshes` key: objects drawn in list order, each placed by its transform and
+    concatenated into one mesh, their materials stacked (`_Stack`)."""
+    if not isinstance(entries, list) or not entries:
+        r.fail("meshes", f"expected a non-empty list of objects ({{\"path\": \"file.obj\", ...}}), got {_show(entries)}")
+    specs = [r.table(e, f"meshes[{i}]", "object", label=f"meshes[{i}]") for i, e in enumerate(entries)]
+    names = _object_names(r, specs)
+    stack = _Stack(r)
+    vertices, normals, faces, face_material, objects = [], [], [], [], []
+    n_vertices = n_faces = 0
+    for i, (spec, name) in enumerate(zip(specs, names)):
+        key = f"meshes[{i}]"
+        path = spec["path"]
+        full = os.path.abspath(path if os.path.isabs(path) else os.path.join(base_dir, path))
+        matrix = r.transform(spec["transform"], f"{key}.transform") if "transform" in spec else np.eye(4)
+        if "material" in spec and "materials" in spec:
+            r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
+        groups = None
+        try:
+            mesh, groups = _obj_mesh(full, one_material="material" in spec)
+        except MeshError as e:
+            r.fail(f"{key}.path", str(e))
+        if groups is None:
+            if "materials" in spec:
+                r.fail(f"{key}.materials", "the mesh has no usemtl groups; give one material as material")
+            front, back = r.sides(spec.get("material", {}), f"{key}.material")
+            mapping = ((None, stack.add(name, front, back, None, i, name)),)
+            local = np.zeros(mesh.faces.shape[0], np.int64)
+        else:
+            mats = _group_materials(r, groups, spec.get("materials"), full, key=f"{key}.materials",
+                                    path_key=f"{key}.path")
+            mapping = tuple((m[0], stack.add(*m, i, name)) for m in mats)
+            local = np.asarray(mesh.face_material, np.int64)
+        _check_mesh(r, mesh.vertices, mesh.normals, f"{key}.path", path)
+        v, n, f = transform_mesh(mesh.vertices, mesh.normals, mesh.faces, matrix)
+        _check_mesh(r, v, n, f"{key}.transform", path, placed=True)
+        vertices.append(v)
+        normals.append(n)
+        faces.append(np.asarray(f, np.int64) + n_vertices)
+        face_material.append(np.asarray([k for _, k in mapping], np.int64)[local])
+        objects.append(SceneObject(name, full, tuple(float(x) for x in matrix.reshape(-1)),
+                                   (n_faces, n_faces + len(f)), mapping))
+        n_vertices, n_faces = n_vertices + len(v), n_faces + len(f)
+    if n_vertices > np.iinfo(np.int32).max:
+        r.fail("meshes", f"{n_vertices} vertices in all, more than int32 face indices can address")
+    return _Geometry(np.concatenate(vertices), np.concatenate(faces), np.concatenate(normals),
+                     np.concatenate(face_material), tuple(stack.names), stack.fronts, stack.backs,
+                     tuple(stack.illum), tuple(objects))
+
+
+def _obj_mesh(path: str, one_material: bool):
+    """(the OBJ's mesh, its `ObjGroups` or None): one material for all faces when the scene
+    gives it (the file's usemtl groups are not read), else the file's groups (None when it
+    has none). Raises MeshError."""
+    if one_material:
+        return load_obj(path), None
+    groups = load_obj_groups(path)
+    return groups.mesh, groups if groups.names else None
+
+
+def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materials",
+                     path_key: str = "mesh.path") -> list[tuple]:
+    """(name, front, back, illum) of each of an OBJ's material groups: glMaterial values
+    from its .mtl files, fields overridden by the scene's `materials` (at `key`; a
+    material there may give front and back, each over the .mtl's values); a group neither
+    defines gets glMaterial's defaults, with a `SceneWarning` (as does a missing .mtl file
+    or what `read_mtl` warns about). The faces before any `usemtl` are the material
+    "default". `illum`: the .mtl's illumination model, or None."""
+    from ._mtl import MaterialFileError, read_mtl
+
+    overrides = r.table(overrides if overrides is not None else {}, key, None)
+    library, illum, missing = {}, {}, []
+    for line, lib in groups.mtllibs:
+        if not r.allow_outside and not _inside(lib, os.path.dirname(os.path.abspath(obj))):
+            r.fail(path_key, f"{obj}:{line}: mtllib names a file outside the mesh's folder; material "
+                             "libraries are read from the mesh's folder and below (to read others: "
+                             "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
+        kind = _file_kind(lib)
+        if kind != "file":
+            if kind != "missing":
+                warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
+                              SceneWarning, stacklevel=4)
+            missing.append((line, lib, kind))
+            continue
+        try:
+            materials, notes = read_mtl(lib)
+        except MaterialFileError as e:
+            r.fail(path_key, str(e))
+        for note in notes:
+            warnings.warn(note, SceneWarning, stacklevel=4)
+        for m in materials:
+            library.setdefault(m.name, m.values)
+            illum.setdefault(m.name, m.illum)
+    names = tuple(n if n else _free_name("default", groups.names) for n in groups.names)
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        r.fail(f"{key}.{unknown[0]}", f"no such material in the mesh (its materials: {', '.join(names)})")
+    out = []
+    for name, group_name, line in zip(names, groups.names, groups.lines):
+        base = library.get(group_name)
+        if base is None and group_name and name not in overrides:
+            where = ", ".join(lib for _, lib in groups.mtllibs) or "no mtllib"
+            why = "its .mtl file is missing or not read" if missing else f"not defined in {where}"
+            warnings.warn(f"{obj}:{line}: usemtl {group_name}: {why}; drawn with the default material",
+                          SceneWarning, stacklevel=4)
+        front, back = r.sides(overrides.get(name, {}), f"{key}.{name}", base or MATERIAL_DEFAULTS)
+        out.append((name, front, back, illum.get(group_name)))
+    for line, lib, kind in missing:
+        if kind == "missing" and any(library.get(g) is None and n not in overrides for g, n in zip(groups.names, names) if g):
+            warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
+                          SceneWarning, stacklevel=4)
+    return out
+
+
+def _inside(path: str, folder: str) -> bool:
+    """Whether `path` is in `folder` or below it, links followed."""
+    real, base = os.path.realpath(path), os.path.realpath(folder)
+    return real == base or real.startswith(base.rstrip(os.sep) + os.sep)
+
+
+def _file_kind(path: str) -> str:
+    """"file" for a plain file, "missing", or what else is there ("a directory", ...)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "missing"
+    except (OSError, ValueError) as e:
+        return f"cannot be opened ({getattr(e, 'strerror', None) or e})"
+    if stat.S_ISREG(st.st_mode):
+        return "file"
+    if stat.S_ISDIR(st.st_mode):
+        return "a directory"
+    return "a device or pipe, not a plain file"
+
+
+def _free_name(name: str, taken) -> str:
+    while name in taken:
+        name += "_"
+    return name
