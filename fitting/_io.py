@@ -9,8 +9,8 @@ import os
 import numpy as np
 
 import jaxphong as jp
-from jaxphong._io import atomic_write_text
-from jaxphong._versions import package_versions
+from jaxphong.files import atomic_write_text
+from jaxphong import package_versions
 
 from ._fit import FitError, FitResult
 
@@ -142,7 +142,7 @@ def write_mtl(path: str, scene: jp.Scene, name: str = "fitted") -> None:
     (diffuse alpha), illum (as the scene's .mtl gave it above 2, else 1 without a specular
     colour and 2 with one). A scene of several materials writes each under its name
     (`Scene.material_names`), fitted or not; a scene of one material writes it as `name`."""
-    from jaxphong._mtl import mtl_text, scene_materials
+    from jaxphong.files import mtl_text, scene_materials
 
     materials, illum = scene_materials(scene, name)
     atomic_write_text(path, mtl_text(materials, illum, header="fitted by jaxphong"))

@@ -25,7 +25,7 @@ import os
 import sys
 import time
 
-from jaxphong._errors import CliError
+from jaxphong.cli import CliError
 
 from ._interrupts import deferred, keep, stop_signals
 from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_TERMINATED, exit_code
@@ -306,7 +306,7 @@ def _fsync_dir(path: str) -> None:
 def merge(out: str) -> list[dict]:
     """Fold every part file into `out` (one line an id, a later result replacing an earlier
     one, ordered by manifest line), atomically, and remove the parts. Returns the lines."""
-    from jaxphong._io import atomic_write_text
+    from jaxphong.files import atomic_write_text
 
     parts = part_paths(out)
     lines = read_results(out, repair=False) + [r for p in parts for r in read_results(p, repair=False)]
@@ -563,7 +563,7 @@ def _read(p: Problem, job: Job):
 def _bad_input_errors() -> tuple:
     """What makes a problem's files bad input (imported here: not needed until one is)."""
     import jaxphong as jp
-    from jaxphong._mesh import MeshError
+    from jaxphong import MeshError
 
     from . import FitError, ParameterError
     return (CliError, jp.SceneError, MeshError, FitError, ParameterError, OSError)

@@ -88,7 +88,7 @@ def plot_fit(result, targets=None, *, masks=None, path=None) -> "PIL.Image.Image
     if path is not None:
         import io
 
-        from jaxphong._io import atomic_write_bytes
+        from jaxphong.files import atomic_write_bytes
 
         buffer = io.BytesIO()
         picture.save(buffer, format="PNG")

@@ -22,7 +22,7 @@ def load_scene_or_result(path: str, index: int | None = None, **options):
             without fitted scenes. A scene's own errors are `jaxphong.SceneError`s.
     """
     import jaxphong as jp
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
 
     data = None
     try:

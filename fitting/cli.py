@@ -117,7 +117,7 @@ def _add_encoding(parser) -> None:
 
 def _check_encoding(args) -> None:
     """--encoding as `fitting.read_target` reads it (CliError naming the option)."""
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
 
     from ._fit import FitError
     from ._photo import parse_encoding
@@ -130,7 +130,7 @@ def _check_encoding(args) -> None:
 
 def _check_solver_options(args) -> None:
     """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError)."""
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
 
     from ._fit import SOLVERS, FitError, check_noise
 
@@ -145,7 +145,7 @@ def _check_solver_options(args) -> None:
 
 
 def cmd_fit_many(args) -> int:
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
 
     from . import _job
 
@@ -163,7 +163,7 @@ def cmd_fit_many(args) -> int:
 def _distributed(args) -> tuple[int, int]:
     """(this process's index, the number of processes): (0, 1) alone; with --coordinator
     (or JAX's environment for it) JAX's multi-process runtime is started first."""
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
 
     given = (args.coordinator, args.num_processes, args.process_id)
     if all(g is None for g in given) and not os.environ.get("JAX_COORDINATOR_ADDRESS"):
@@ -217,7 +217,7 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
                 from ._params import exposures
                 exposures(len(scenes))  # a gain a target after the first: two targets at least
     except ParameterError as e:
-        from jaxphong._errors import CliError
+        from jaxphong.cli import CliError
         raise CliError(f"{free_label}: {e}") from None
     return scenes, targets, mask_images
 
@@ -244,10 +244,10 @@ def _command(args) -> list:
 def cmd_fit(args) -> int:
     import json
 
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
     from jaxphong.cli import check_not_an_input, check_out_dir, same_file, scene_inputs
 
-    from jaxphong._io import atomic_write_text
+    from jaxphong.files import atomic_write_text
 
     from . import FitError, fit
     from ._interrupts import current, deferred
@@ -314,7 +314,7 @@ def cmd_fit(args) -> int:
 
 def _check_picture(args) -> None:
     """--picture: a .png, not one of the other outputs (CliError)."""
-    from jaxphong._errors import CliError
+    from jaxphong.cli import CliError
     from jaxphong.cli import same_file
 
     if not args.picture:
@@ -414,8 +414,8 @@ def cmd_demo(args) -> int:
     import numpy as np
 
     import jaxphong as jp
-    from jaxphong._errors import CliError
-    from jaxphong._io import atomic_write_bytes
+    from jaxphong.cli import CliError
+    from jaxphong.files import atomic_write_bytes
 
     from . import fit, resolve
     from ._io import write_result

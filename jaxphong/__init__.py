@@ -23,6 +23,12 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._render import rasterize_scene as rasterize_scene, render as render
     from ._render import scene_surface as scene_surface, shade_scene as shade_scene
     from ._render import shade_scene_both as shade_scene_both
+    from ._render import surface_at as surface_at, visibility_stage as visibility_stage
+    from ._raster import Visibility as Visibility
+    from ._kept import kept_call as kept_call
+    from ._arrays import is_traced as is_traced
+    from ._versions import package_versions as package_versions
+    from ._lights import MAX_SHININESS as MAX_SHININESS
     from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
     from ._scene import simplify as simplify
     from ._scene_file import load_scene as load_scene, scene_from_dict as scene_from_dict
@@ -38,6 +44,8 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
 
 # public name -> the module that defines it
 _WHERE = {
+    "surface_at": "._render", "visibility_stage": "._render", "Visibility": "._raster", "kept_call": "._kept",
+    "is_traced": "._arrays", "package_versions": "._versions", "MAX_SHININESS": "._lights",
     "Camera": "._camera", "Terms": "._lighting", "lighting": "._lighting", "needed_terms": "._lighting",
     "Light": "._lights", "LightModel": "._lights", "Material": "._lights", "Mesh": "._mesh",
     "MeshError": "._mesh", "load_obj": "._obj", "smooth_normals": "._mesh", "Fragments": "._raster",

@@ -10,8 +10,9 @@ from jaxtyping import Array, Float
 from ._arrays import as_float, broadcast, finite, in_range, is_traced, rgba as _rgba
 from ._math import normalize
 
-# OpenGL's limit for GL_SHININESS and GL_SPOT_EXPONENT (glMaterial, glLight): [0, 128].
 MAX_SHININESS = 128.0
+"""The largest GL_SHININESS and GL_SPOT_EXPONENT (glMaterial, glLight): OpenGL's range for
+both is [0, 128]."""
 
 
 class Light(eqx.Module):

@@ -102,11 +102,21 @@ def _visibility_parts(mesh, camera, width: int, height: int):
 
 
 def visibility_stage(mesh, camera, width: int, height: int):
-    """`visibility`, and the covered pixels packed first (`packed_indices`): the discrete
-    part of a render, compiled on its own, so that renders and fits of one mesh size and
-    image size share it whatever their lights, materials and shading.
+    """The first stage of a render: which face is seen at each pixel, and the covered
+    pixels packed first. It is the discrete part of a render (nothing in it has a
+    derivative but the vertices' clip coordinates), compiled on its own, so that renders
+    and fits of one mesh size and image size share it whatever their lights, materials
+    and shading; a fit runs it once and then shades only what it found.
 
-    Returns (Visibility, order, n_covered).
+    Args:
+        mesh: the `Mesh` (placed in the world).
+        camera: the `Camera`.
+        width, height: the image size in pixels.
+
+    Returns:
+        (vis, order, n_covered): the `Visibility` of the P = width x height pixels, in
+        OpenGL's row order (row 0 at the bottom); order (P,) int32, the indices of the
+        covered pixels first, in that order, then zeros; n_covered () int32, how many.
     """
     out = kept_call("visibility", _visibility_parts, mesh, camera, int(width), int(height))
     return Visibility(*out[:5]), out[5], out[6]
@@ -124,8 +134,19 @@ def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: 
 
 
 def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
-    """The `Surface` at some pixels (flat OpenGL-order indices), as an (N, 1) image, from
-    `visibility_stage`'s result: what a fit needs, without lighting the rest."""
+    """The second stage, at some pixels only: the eye-space points, normals and (in
+    gouraud shading) vertices of the `Surface` there, from `visibility_stage`'s result:
+    what a fit shades at every step, without the rest of the image.
+
+    Args:
+        mesh, camera, width, height: as given to `visibility_stage`.
+        vis: its `Visibility`.
+        pixels: (N,) int32 flat pixel indices in OpenGL's row order (its `order[:n]`).
+        shading: "flat", "gouraud" or "phong".
+
+    Returns:
+        The `Surface` of those N pixels, as an (N, 1) image.
+    """
     out = kept_call("surface", _surface_parts, mesh, camera, vis, pixels, int(width), int(height), str(shading))
     return Surface(*out[:7], shading, *out[7:])
 
