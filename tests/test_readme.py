@@ -91,8 +91,8 @@ def test_api_reference_lists_every_public_name():
             api += fh.read()
     listed = set(re.findall(r"^::: ([\w.]+)$", api, re.M))
     expected = {f"jaxphong.{n}" for n in _public(jaxphong)} | {f"fitting.{n}" for n in _public(fitting)}
-    import jaxphong.files  # a public module, documented whole (its members with it)
+    from jaxphong import files  # a public module, documented whole (its members with it)
     expected |= {"jaxphong.files"}
-    assert _public(jaxphong.files)
+    assert _public(files)
     assert not expected - listed, f"public but not in docs/api/: {sorted(expected - listed)}"
     assert not listed - expected, f"in docs/api/ but not public: {sorted(listed - expected)}"
