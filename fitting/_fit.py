@@ -28,7 +28,7 @@ import jaxphong as jp
 from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
-from ._params import MAX_SHININESS, from_unconstrained, resolve, terms_for, to_unconstrained
+from ._params import MAX_SHININESS, from_unconstrained, resolve, split_names, terms_for, to_unconstrained
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -209,6 +209,14 @@ def check_noise(noise) -> float | None:
         raise FitError(f"noise: must be a positive finite number (a standard deviation in linear units), "
                        f"got {noise!r}")
     return value
+
+
+def check_max_steps(max_steps) -> int:
+    """The solver step limit as an int >= 1 (else FitError): the one rule of `fit`, its
+    relatives and the command line's --max-steps."""
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise FitError(f"max_steps: expected a whole number >= 1, got {max_steps!r}")
+    return int(max_steps)
 
 
 def check_starts(starts) -> int:
@@ -728,10 +736,13 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         "interrupted" and the best parameters seen so far.
 
     Raises:
-        FitError: on inputs that cannot work (see `make_target`), or starts < 1.
+        FitError: on inputs that cannot work (see `make_target`), starts or max_steps < 1.
+        ParameterError: on free-parameter names that are unknown, empty or name what
+            the scenes lack.
     """
     noise = check_noise(noise)
     starts = check_starts(starts)
+    max_steps = check_max_steps(max_steps)
     if starts > 1 and (coarse_to_fine or callback):
         raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
     if isinstance(free, str) and free.strip() == "auto":
@@ -740,6 +751,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
                             weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
                             callback=callback, **more)
+    split_names(free)  # a stray comma is refused before anything compiles
     if isinstance(scenes, jp.Scene):
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]

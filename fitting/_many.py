@@ -33,9 +33,9 @@ from jaxphong._jit import filter_jit
 from jaxphong._kept import kept_call
 
 from ._fit import (FitError, FitResult, Problem, _assemble, _init_parts, _initial, _natural, _Parts,
-                   _problem, _result, _run, _step_parts, check_noise, check_starts, identifiability,
-                   make_solver)
-from ._params import MAX_SHININESS, ParameterError, resolve, to_unconstrained
+                   _problem, _result, _run, _step_parts, check_max_steps, check_noise, check_starts,
+                   identifiability, make_solver)
+from ._params import MAX_SHININESS, ParameterError, resolve, split_names, to_unconstrained
 
 # Compaction moves the running rows of a batch of at least this many into one of half
 # the size or less. Each new batch size compiles its step once (seconds on a CPU) and a
@@ -323,11 +323,13 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         empty mask, a target of the wrong size, a scene without a named parameter) does
         not stop the rest: its result has status "failed" and the reason in `message`
         ("setup failed: ..."), no values, and `ok` False. Arguments shared by all
-        problems that are wrong (a solver name, the noise level, B scenes and B' targets)
-        raise FitError at once.
+        problems that are wrong (a solver name, the noise level, max_steps, B scenes and
+        B' targets) raise FitError at once, and a `free` with an empty name ("kd,")
+        ParameterError.
 
     Raises:
         FitError: on wrong shared arguments (see above).
+        ParameterError: on an empty name in `free`.
 
     A KeyboardInterrupt ends the call early: problems in flight get status "interrupted"
     and their best values so far, problems not yet started status "interrupted" and no
@@ -348,8 +350,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         raise FitError("free='auto' selects a model per problem; fit_many fits one model: name the free "
                        "parameters, or call fit(..., free='auto') per problem")
     opt = make_solver(solver, rtol, atol, learning_rate)
-    if max_steps < 1:
-        raise FitError(f"max_steps: must be at least 1, got {max_steps}")
+    max_steps = check_max_steps(max_steps)
+    split_names(free)  # the names' spelling is shared: a stray comma fails every problem
     cases = _cases(list(scenes), list(targets), masks, weights)
     devices = list(jax.local_devices() if devices is None else devices)
     batch = _batch_mode(batch, devices)
@@ -690,10 +692,13 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
         (the rest "interrupted").
 
     Raises:
-        FitError: on inputs `fit` refuses (the problem's setup), or starts < 1.
+        FitError: on inputs `fit` refuses (the problem's setup), starts or max_steps < 1.
+        ParameterError: on free-parameter names `fit` refuses.
     """
     noise = check_noise(noise)
     starts = check_starts(starts)
+    max_steps = check_max_steps(max_steps)
+    split_names(free)
     opt = make_solver(solver, rtol, atol, learning_rate)
     (case,) = _cases([scenes], [targets], None if masks is None else [masks],
                      None if weights is None else [weights])

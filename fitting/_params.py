@@ -126,16 +126,37 @@ def from_unconstrained(param: Param, u):
 _LIGHT_RE = re.compile(r"^lights\[(\d+)\]\.(\w+)$")
 
 
+def split_names(names) -> list[str]:
+    """The names of a `free` argument ("kd,ks,shininess" or a list of names), stripped.
+
+    Raises:
+        ParameterError: on no names at all, or an empty one ("kd,", ",kd", "kd,,ks"):
+            a stray comma is a typing slip, not a request to free less.
+    """
+    if isinstance(names, str):
+        given, names = names, [n.strip() for n in names.split(",")]
+        if not any(names):
+            raise ParameterError(f"no free parameters given ({given!r})")
+        if not all(names):
+            raise ParameterError(f"{given!r}: an empty parameter name (names are separated by single "
+                                 "commas, as in 'kd,ks,shininess')")
+        return names
+    names = list(names)
+    if not names:
+        raise ParameterError("no free parameters given ([])")
+    for n in names:
+        if not isinstance(n, str) or not n.strip():
+            raise ParameterError(f"{names!r}: {n!r} is not a parameter name (expected names such as 'kd')")
+    return [n.strip() for n in names]
+
+
 def resolve(names, scene) -> list[Param]:
     """Turn user-facing names (with shorthands) into `Param`s for `scene`.
 
     Raises:
         ParameterError: naming the unknown name, or the part the scene lacks.
     """
-    if isinstance(names, str):
-        names = [n.strip() for n in names.split(",") if n.strip()]
-    if not names:
-        raise ParameterError("no free parameters given")
+    names = split_names(names)
     params: list[Param] = []
     for raw in names:
         name = SHORTHANDS.get(raw, raw)

@@ -61,9 +61,12 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         which terms were kept and why the rest were not. An interrupt (KeyboardInterrupt
         in any stage's fit) ends the selection: the result is that stage's, "interrupted".
     """
-    from ._fit import NOISE_FLOOR, fit
+    from ._fit import NOISE_FLOOR, check_max_steps, check_noise, fit
     from ._params import ParameterError, resolve
 
+    noise = check_noise(noise)
+    if "max_steps" in fit_kwargs:  # refused before the first stage compiles anything
+        fit_kwargs["max_steps"] = check_max_steps(fit_kwargs["max_steps"])
     if isinstance(scenes, jp.Scene):
         scenes, targets = [scenes], [targets]
     level = max(noise or 0.0, NOISE_FLOOR)

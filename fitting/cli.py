@@ -101,7 +101,7 @@ def _check_solver_options(args) -> None:
     """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError)."""
     from jaxphong._errors import CliError
 
-    from ._fit import SOLVERS, FitError, check_noise
+    from ._fit import SOLVERS, FitError, check_max_steps, check_noise
 
     if args.solver not in SOLVERS:
         raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
@@ -109,8 +109,10 @@ def _check_solver_options(args) -> None:
         check_noise(args.noise)  # the library's rule, so that the two never disagree
     except FitError:
         raise CliError(f"--noise: must be a positive finite number, got {args.noise}") from None
-    if args.max_steps < 1:
-        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}")
+    try:
+        check_max_steps(args.max_steps)
+    except FitError:
+        raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}") from None
 
 
 def cmd_fit_many(args) -> int:
