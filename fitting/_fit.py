@@ -28,7 +28,9 @@ import jaxphong as jp
 from jaxphong._kept import kept_call
 from jaxphong._render import surface_at, visibility_stage
 
+from ._marquardt import ScaledLevenbergMarquardt, several_materials
 from ._params import MAX_SHININESS, from_unconstrained, resolve, split_names, terms_for, to_unconstrained
+from ._unidentified import by_material
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -41,6 +43,18 @@ MAX_RELATIVE_STDERR = 0.1
 # A fit whose residual RMSE exceeds this many times the noise level is reported as not
 # explained by the model (a wrong model, a wrong mesh, or noisier images than stated).
 MAX_RMSE_OVER_NOISE = 3.0
+
+
+# A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
+# than the noise variance (chi^2 by less than 1) and by less than STALL_RTOL of itself has
+# stalled: what its steps still change (values along directions the images hardly see,
+# such as the specular colour and shininess of a material whose highlight is not seen)
+# no image can tell apart, and it stops, converged on what the images determine. Both
+# parts: a noise-free target's fit falls by orders of magnitude below the noise floor
+# (and is left to the solver's own tolerances); a fit at the noise level falls, while it
+# still moves determined values, by more than the noise variance.
+STALL_STEPS = 10
+STALL_RTOL = 1e-3
 
 
 class FitError(ValueError):
@@ -119,10 +133,22 @@ class TallQR(lx.AbstractLinearSolver):
         return True
 
 
-def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02):
+def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
+                params: Sequence | None = None):
     """The optimistix solver for a name in `SOLVERS` (the least-squares ones with
-    `TallQR` for their linear solves: what `lineax.QR` computes, faster)."""
+    `TallQR` for their linear solves: what `lineax.QR` computes, faster).
+
+    "lm" for free `params` (`Param`s) that hold values of several materials is
+    Levenberg-Marquardt with Marquardt's scaling (`fitting._marquardt`): the columns of
+    per-material values differ by orders of magnitude (a wall the size of the image, a
+    box's edge, a highlight barely seen), where optimistix's damping of every unknown
+    alike crawls (the Cornell box with every material free: not converged in 100
+    steps). Otherwise optimistix's own, which takes fewer steps on a few comparable
+    unknowns (the stress cases of `fitting.suite`: 8 steps against 11 on the baseline).
+    """
     if name == "lm":
+        if several_materials(params or ()):
+            return ScaledLevenbergMarquardt(rtol, atol, TallQR())
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=TallQR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=TallQR())
@@ -769,12 +795,25 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                               learning_rate=learning_rate, noise=noise, simplify=simplify, buckets=buckets)
     parts = _Parts()
     problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
-    opt = make_solver(solver, rtol, atol, learning_rate)
+    opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = _initial(problem)
     setup_seconds = parts.lap()
-    run = _run(opt, problem, u0, max_steps, parts, callback)
+    run = _run(opt, problem, u0, max_steps, parts, callback, noise)
     return _result(opt, problem, scenes, run, parts, setup_seconds, solver=solver, noise=noise,
                    max_steps=max_steps)
+
+
+def stalled(best_losses: Sequence[float], noise: float) -> bool:
+    """Whether a fit has stalled (see STALL_STEPS): `best_losses` the lowest sum of squares
+    seen before each step and after it (loss0 first), `noise` the level (linear units)."""
+    if len(best_losses) <= STALL_STEPS:
+        return False
+    drop = best_losses[-STALL_STEPS - 1] - best_losses[-1]
+    return drop < noise ** 2 and (drop < STALL_RTOL * best_losses[-1] or best_losses[-1] < noise ** 2)
+
+
+STALLED = (f"converged: the sum of squares fell by less than the noise variance over the last {STALL_STEPS} "
+           "steps (what further steps change, the images do not determine)")
 
 
 @dataclasses.dataclass
@@ -798,9 +837,11 @@ class _Run:
     interrupted: bool = False
 
 
-def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None) -> _Run:
-    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,).
-    A KeyboardInterrupt ends it with status "interrupted" (and `interrupted` set)."""
+def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None,
+         noise: float | None = None) -> _Run:
+    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,),
+    `noise` the images' stated level (for the stall rule, `stalled`). A KeyboardInterrupt
+    ends it with status "interrupted" (and `interrupted` set)."""
     state, loss0 = _init(opt, problem, u0)
     loss0 = float(loss0)
     u, best_u, best_loss = u0, u0, loss0
@@ -813,6 +854,10 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     rejected = 0
     last_u = None  # the u the current state was returned with
     interrupted = False
+    # The stall rule judges steps that model the residual (least squares): a minimiser's
+    # slow stretch (Adam's fixed learning rate) says nothing about being near a minimum.
+    history = [loss0] if isinstance(opt, optx.AbstractGaussNewton) else None
+    level = max(noise or 0.0, NOISE_FLOOR)
     try:
         while steps < max_steps:
             new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
@@ -839,6 +884,11 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
             if bool(done):
                 status, message = "converged", "converged"
                 break
+            if history is not None:
+                history.append(best_loss)
+                if stalled(history, level):
+                    status, message = "converged", STALLED
+                    break
     except KeyboardInterrupt:
         status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
     seconds = parts.lap()
@@ -1085,7 +1135,10 @@ def _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise) -> dict:
         terms = np.where(weight > 0, weight / (s ** 2)[:, None], 0.0)
     relative_var = terms.sum(axis=0)  # of each parameter, in units of (its scale)^2
     rel_err = level * np.sqrt(relative_var)
-    stderr_flat = scale * np.sqrt(sigma2) * np.sqrt(relative_var)
+    # inf where no residual constrains a value, even at a sum of squares of exactly 0
+    # (a noise-free target fitted to the last bit: 0 * inf would be NaN).
+    with np.errstate(invalid="ignore"):
+        stderr_flat = np.where(np.isinf(relative_var), np.inf, scale * np.sqrt(sigma2) * np.sqrt(relative_var))
     unidentified = [names[i] for i in range(n_par) if not rel_err[i] <= MAX_RELATIVE_STDERR]
     for k in range(n_par):  # s descends: the SVD's, then the zeros of the unseen columns
         if s[k] == 0 or level / s[k] > MAX_RELATIVE_STDERR:
@@ -1098,4 +1151,5 @@ def _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise) -> dict:
     for p, n in zip(problem.params, sizes):
         stderr[p.name] = stderr_flat[start:start + n].tolist()
         start += n
+    unidentified = by_material(unidentified, names, seen.tolist())  # each value once, per material
     return {"stderr": stderr, "singular_values": s.tolist(), "unidentified": unidentified}

@@ -32,9 +32,9 @@ import jaxphong as jp
 from jaxphong._jit import filter_jit
 from jaxphong._kept import kept_call
 
-from ._fit import (FitError, FitResult, Problem, _assemble, _init_parts, _initial, _natural, _Parts,
-                   _problem, _result, _run, _step_parts, check_max_steps, check_noise, check_starts,
-                   identifiability, make_solver)
+from ._fit import (NOISE_FLOOR, STALLED, FitError, FitResult, Problem, _assemble, _init_parts, _initial,
+                   _natural, _Parts, _problem, _result, _run, _step_parts, check_max_steps, check_noise,
+                   check_starts, identifiability, make_solver, stalled)
 from ._params import MAX_SHININESS, ParameterError, resolve, split_names, to_unconstrained
 
 # Compaction moves the running rows of a batch of at least this many into one of half
@@ -349,7 +349,7 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     if isinstance(free, str) and free.strip() == "auto":
         raise FitError("free='auto' selects a model per problem; fit_many fits one model: name the free "
                        "parameters, or call fit(..., free='auto') per problem")
-    opt = make_solver(solver, rtol, atol, learning_rate)
+    make_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
     max_steps = check_max_steps(max_steps)
     split_names(free)  # the names' spelling is shared: a stray comma fails every problem
     cases = _cases(list(scenes), list(targets), masks, weights)
@@ -374,6 +374,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         for members in groups.values():
             group = [cases[i] for i in members]
             solve = _solve_cases if batch == "vmap" else _loop_cases
+            # The group's problems share their parameters' structure, so their solver.
+            opt = make_solver(solver, rtol, atol, learning_rate, group[0].problem.params)
             solve(opt, group, noise, max_steps, options, devices, compact,
                   lambda n, before=done: bar.update(before + n))
             done += len(members)
@@ -397,8 +399,12 @@ class _Rows:
     """The host side of a batch: per problem, what `fit`'s loop keeps in its locals, and
     its loop's rules, row by row."""
 
-    def __init__(self, loss0: np.ndarray, u0: np.ndarray, n_res: np.ndarray, max_steps: int):
+    def __init__(self, loss0: np.ndarray, u0: np.ndarray, n_res: np.ndarray, max_steps: int,
+                 noise: float | None | bool = None):
+        """noise: the stated level for the stall rule (as `fit`'s), False for none."""
         n = len(loss0)
+        self.history = None if noise is False else [[float(x)] for x in np.asarray(loss0, np.float64)]
+        self.level = max(noise or 0.0, NOISE_FLOOR)
         self.max_steps = max_steps
         self.loss0 = np.asarray(loss0, np.float64)
         self.best_u, self.best_loss = np.array(u0), self.loss0.copy()
@@ -428,6 +434,11 @@ class _Rows:
         if bool(done):
             self.status[i], self.message[i] = "converged", "converged"
             return True
+        if self.history is not None:
+            self.history[i].append(float(self.best_loss[i]))
+            if stalled(self.history[i], self.level):
+                self.status[i], self.message[i] = "converged", STALLED
+                return True
         return self.steps[i] >= self.max_steps
 
     def interrupt(self, i: int) -> None:
@@ -456,7 +467,7 @@ class _Outcome:
 
 
 def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_steps: int, devices: list,
-           compact: bool, on_stop=None) -> list[_Outcome]:
+           compact: bool, on_stop=None, noise: float | None = None) -> list[_Outcome]:
     """Run `fit`'s solver loop for every row of a batch at once.
 
     problems: the batch's problems (equal structure and shapes), one per row; or, with
@@ -464,6 +475,7 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     u0: (rows, p) starts in the unconstrained parameterisation, or None for each
         problem's own initial guess (not with `shared`).
     on_stop: called with the number of rows stopped so far, after each step.
+    noise: the images' stated level, for `fit`'s stall rule.
 
     Returns one `_Outcome` per row; a KeyboardInterrupt marks the rows still running
     "interrupted", and is raised again once their outcomes are made (in `interrupted`
@@ -487,7 +499,8 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     loss0 = _gather([o[0] for o in outs])
     state = [tuple(o[1:]) for o in outs]
     n_res = [p.n_residuals for p in problems]
-    host = _Rows(loss0[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps)
+    host = _Rows(loss0[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps,
+                 noise if isinstance(opt, optx.AbstractGaussNewton) else False)
     active = np.zeros(rows, bool)
     active[:n] = True
     real = active.copy()
@@ -570,7 +583,7 @@ def _solve_cases(opt, batch: list[_Case], noise, max_steps, options, devices, co
     """Solve one bucket's problems together and set each case's result."""
     try:
         outcomes = _solve(opt, [c.problem for c in batch], None, shared=False, max_steps=max_steps,
-                          devices=devices, compact=compact, on_stop=on_stop)
+                          devices=devices, compact=compact, on_stop=on_stop, noise=noise)
         interrupted = None
     except KeyboardInterrupt as e:
         if not (e.args and isinstance(e.args[0], list)):
@@ -591,7 +604,7 @@ def _loop_cases(opt, group: list[_Case], noise, max_steps, options, devices, com
     for k, case in enumerate(group):
         parts = _Parts()
         u0 = _initial(case.problem)
-        run = _run(opt, case.problem, u0, max_steps, parts)
+        run = _run(opt, case.problem, u0, max_steps, parts, noise=noise)
         case.result = _result(opt, case.problem, case.fitted_scenes, run, parts,
                               case.setup_seconds + parts.lap(), **options)
         on_stop(k + 1)
@@ -699,13 +712,14 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     starts = check_starts(starts)
     max_steps = check_max_steps(max_steps)
     split_names(free)
-    opt = make_solver(solver, rtol, atol, learning_rate)
+    make_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
     (case,) = _cases([scenes], [targets], None if masks is None else [masks],
                      None if weights is None else [weights])
     devices = list(jax.local_devices() if devices is None else devices)
     batch = _batch_mode(batch, devices)
     parts = _Parts()
     problem, fitted_scenes = _problem(case.scenes, case.targets, free, case.masks, case.weights, simplify, buckets)
+    opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = spread_starts(problem, starts, seed)
     setup_seconds = parts.lap()
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
@@ -715,7 +729,7 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     if batch == "loop":
         runs = []
         for row in u0:
-            runs.append(_run(opt, problem, jnp.asarray(row), max_steps, parts))
+            runs.append(_run(opt, problem, jnp.asarray(row), max_steps, parts, noise=noise))
             if runs[-1].interrupted:
                 break
         found = [(r.status, r.best_loss, _natural(problem, r.best_u)) for r in runs]
@@ -725,7 +739,8 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
             return (_result(opt, problem, fitted_scenes, runs[best], parts, setup_seconds, **options),
                     sum(r.seconds for r in runs))
     else:
-        outcomes = _solve(opt, [problem], u0, shared=True, max_steps=max_steps, devices=devices, compact=compact)
+        outcomes = _solve(opt, [problem], u0, shared=True, max_steps=max_steps, devices=devices, compact=compact,
+                          noise=noise)
         found = [(o.status, o.best_loss, o.values) for o in outcomes]
 
         def report(best):
