@@ -46,13 +46,16 @@ MAX_RMSE_OVER_NOISE = 3.0
 
 
 # A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
-# than the noise variance (chi^2 by less than 1) and by less than STALL_RTOL of itself has
-# stalled: what its steps still change (values along directions the images hardly see,
-# such as the specular colour and shininess of a material whose highlight is not seen)
-# no image can tell apart, and it stops, converged on what the images determine. Both
-# parts: a noise-free target's fit falls by orders of magnitude below the noise floor
-# (and is left to the solver's own tolerances); a fit at the noise level falls, while it
-# still moves determined values, by more than the noise variance.
+# than the noise variance (chi^2 by less than 1) has stalled, and stops, converged on what
+# the images determine: what its steps still change are values along directions the
+# images hardly see (the specular colour and shininess of a material whose highlight is
+# not seen, a shininess creeping to a bound). The noise variance, not a fraction of the
+# misfit: a fall of chi^2 by D over the window leaves values in a slowly converging
+# direction some sqrt(D) standard errors from the minimum (0.1% of the Cornell box's
+# misfit at 256x256, 61 noise variances, stopped its back wall's diffuse colour 8.6
+# standard errors off). A noise-free target's fit, far below the noise, must also fall
+# by less than STALL_RTOL of itself, or lie within the noise variance altogether: until
+# then its solver's own tolerances end it, as before.
 STALL_STEPS = 10
 STALL_RTOL = 1e-3
 

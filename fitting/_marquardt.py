@@ -10,6 +10,10 @@ walls' specular colours, true value 0, crept from 0.02 to 0.018 in 100 steps whi
 loss fell by thousands of times the noise level, never converging. Scaled, each unknown
 takes its Gauss-Newton step damped by the same factor 1 / (1 + lambda) whatever its
 column's size, and a value heading for its bound gets there geometrically.
+
+`fitting.make_solver` uses it for "lm" when the free values belong to several materials;
+on a few comparable unknowns optimistix's own takes fewer steps (`fitting.suite`'s
+stress cases: 8 against 11 on the baseline, 12 against 21 from a guess 10x too large).
 """
 
 from __future__ import annotations

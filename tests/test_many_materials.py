@@ -89,3 +89,18 @@ def test_one_material_scenes_keep_their_names():
          "lights[0].linear_attenuation"]
     found = ["material.shininess", "lights[0].linear_attenuation ~ material.diffuse[r]"]
     assert by_material(found, n, [True] * 5) == found
+
+
+def test_stall_rule():
+    from fitting._fit import STALL_STEPS, stalled
+    noise = 0.01
+    flat = [1.0] + [0.5] * STALL_STEPS
+    assert not stalled(flat[:-1], noise)  # not before STALL_STEPS steps
+    assert stalled(flat, noise)
+    # Falling by more than the noise variance and 0.1% of itself: still moving.
+    falling = [1.0 - 0.002 * k for k in range(STALL_STEPS + 1)]
+    assert not stalled(falling, noise)
+    # Within the noise variance (1e-4) over the window, at a misfit far below 1e-4 / 1e-3.
+    assert stalled([1e-6 * 0.5 ** k for k in range(STALL_STEPS + 1)], noise)
+    # A noise-free fit falling by orders of magnitude is left to the solver's tolerances.
+    assert not stalled([1e-2 * 1e-3 ** k for k in range(STALL_STEPS + 1)], noise)
