@@ -72,7 +72,7 @@ def test_shorthands_fit_every_materials_own_value_and_unseen_ones_are_named():
     assert names == [f"materials.{n}.diffuse" for n in NAMES]
     # The light's colour saturates (emission 17): its diffuse colour changes no pixel.
     r = fitting.fit(truth, target, "kd")
-    assert "materials.light.diffuse[r]" in r.unidentified and not r.ok
+    assert "materials.light: diffuse (no fitted pixel depends on them)" in r.unidentified and not r.ok
     assert not any(u.startswith("materials.leftWall") for u in r.unidentified)
     with pytest.raises(fitting.ParameterError, match="no material 'glass' in the scene .its materials: floor"):
         fitting.resolve("materials.glass.diffuse", truth)
@@ -211,7 +211,8 @@ def test_a_fit_of_per_material_back_colours_from_a_mesa_image(mesa):
     r = fitting.fit(guess, target, free)
     # Seen from behind, the back wall shows only its back: its front colour is named as
     # undetermined, the two back colours are recovered.
-    assert r.converged and r.unidentified == [f"materials.backWall.diffuse[{c}]" for c in "rgb"], r.unidentified
+    assert r.converged and r.unidentified == ["materials.backWall: diffuse (no fitted pixel depends on them)"], \
+        r.unidentified
     assert not r.ok
     for p in params[:2]:
         np.testing.assert_allclose(r.params[p.name], np.asarray(p.get(truth)), atol=1e-3)
