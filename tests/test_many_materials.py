@@ -94,8 +94,9 @@ def test_one_material_scenes_keep_their_names():
 def test_stall_rule():
     from fitting._fit import STALL_STEPS, stalled
     noise = 0.01
-    flat = [1.0] + [0.5] * STALL_STEPS
-    assert not stalled(flat[:-1], noise)  # not before STALL_STEPS steps
+    flat = [1.0] + [0.5] * (STALL_STEPS + 1)
+    assert not stalled(flat[:-1], noise)  # the window reaches back to the fall from 1.0
+    assert not stalled([0.5] * STALL_STEPS, noise)  # not before STALL_STEPS steps
     assert stalled(flat, noise)
     # Falling by more than the noise variance and 0.1% of itself: still moving.
     falling = [1.0 - 0.002 * k for k in range(STALL_STEPS + 1)]
