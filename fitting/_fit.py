@@ -465,7 +465,9 @@ class FitResult:
         value the images do not constrain at all.
     singular_values: of the Jacobian with columns scaled to relative changes, descending.
     unidentified: parameters (or "a ~ b" combinations) the images do not determine, at a
-        noise level of max(sigma, NOISE_FLOOR); see `identifiability`.
+        noise level of max(sigma, NOISE_FLOOR); see `identifiability`. Values of a scene
+        of several materials are named once per material ("materials.floor: specular,
+        shininess (its highlight is not seen)"; `fitting._unidentified`).
     warnings: what else makes the result doubtful even when the solver converged: a
         residual well above the noise level (the model does not explain the images), a
         parameter pinned at a bound of its range.
