@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-
 # The scale of a column is its norm, but at least this fraction of the strongest one's.
 # Scaled to a column that vanishes (a highlight sharpened until no pixel shows it, a
 # specular colour far along its way to 0), a step would be as large as the linear model

@@ -5,11 +5,11 @@ import json
 
 import numpy as np
 import pytest
+from test_cli import run  # the command in this process
 
 import fitting
 import jaxphong as jp
 from fitting import _fit, _many
-from test_cli import run  # the command in this process
 
 SPOT = jp.example_path("meshes/spot.obj")
 
