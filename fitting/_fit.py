@@ -25,11 +25,19 @@ import optax
 import optimistix as optx
 
 import jaxphong as jp
-from jaxphong._kept import kept_call
-from jaxphong._render import surface_at, visibility_stage
 
 from ._interrupts import keep
-from ._params import MAX_SHININESS, exposures, from_unconstrained, resolve, terms_for, to_unconstrained
+from ._marquardt import ScaledLevenbergMarquardt, several_materials
+from ._params import (
+    MAX_SHININESS,
+    exposures,
+    from_unconstrained,
+    resolve,
+    split_names,
+    terms_for,
+    to_unconstrained,
+)
+from ._unidentified import by_material
 
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
@@ -42,6 +50,21 @@ MAX_RELATIVE_STDERR = 0.1
 # A fit whose residual RMSE exceeds this many times the noise level is reported as not
 # explained by the model (a wrong model, a wrong mesh, or noisier images than stated).
 MAX_RMSE_OVER_NOISE = 3.0
+
+
+# A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
+# than the noise variance (chi^2 by less than 1) has stalled, and stops, converged on what
+# the images determine: what its steps still change are values along directions the
+# images hardly see (the specular colour and shininess of a material whose highlight is
+# not seen, a shininess creeping to a bound). The noise variance, not a fraction of the
+# misfit: a fall of chi^2 by D over the window leaves values in a slowly converging
+# direction some sqrt(D) standard errors from the minimum (0.1% of the Cornell box's
+# misfit at 256x256, 61 noise variances, stopped its back wall's diffuse colour 8.6
+# standard errors off). A noise-free target's fit, far below the noise, must also fall
+# by less than STALL_RTOL of itself, or lie within the noise variance altogether: until
+# then its solver's own tolerances end it, as before.
+STALL_STEPS = 10
+STALL_RTOL = 1e-3
 
 
 class FitError(ValueError):
@@ -120,10 +143,22 @@ class TallQR(lx.AbstractLinearSolver):
         return True
 
 
-def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02):
+def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
+                params: Sequence | None = None):
     """The optimistix solver for a name in `SOLVERS` (the least-squares ones with
-    `TallQR` for their linear solves: what `lineax.QR` computes, faster)."""
+    `TallQR` for their linear solves: what `lineax.QR` computes, faster).
+
+    "lm" for free `params` (`Param`s) that hold values of several materials is
+    Levenberg-Marquardt with Marquardt's scaling (`fitting._marquardt`): the columns of
+    per-material values differ by orders of magnitude (a wall the size of the image, a
+    box's edge, a highlight barely seen), where optimistix's damping of every unknown
+    alike crawls (the Cornell box with every material free: not converged in 100
+    steps). Otherwise optimistix's own, which takes fewer steps on a few comparable
+    unknowns (the stress cases of `fitting.suite`: 8 steps against 11 on the baseline).
+    """
     if name == "lm":
+        if several_materials(params or ()):
+            return ScaledLevenbergMarquardt(rtol, atol, TallQR())
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=TallQR())
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=TallQR())
@@ -212,6 +247,14 @@ def check_noise(noise) -> float | None:
     return value
 
 
+def check_max_steps(max_steps) -> int:
+    """The solver step limit as an int >= 1 (else FitError): the one rule of `fit`, its
+    relatives and the command line's --max-steps."""
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise FitError(f"max_steps: expected a whole number >= 1, got {max_steps!r}")
+    return int(max_steps)
+
+
 def check_starts(starts) -> int:
     """The number of starting points as an int >= 1 (else FitError)."""
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
@@ -298,7 +341,7 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
     and in gouraud shading the vertices they use only."""
     row, col = np.divmod(pixels, scene.width)
     gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
-    at = surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
+    at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
                     scene.width, scene.height, scene.shading)
     # One transfer for all of the surface's arrays.
     (points, normals, corners, pixel_weights, front_facing, covered, view, index) = jax.device_get(
@@ -336,7 +379,7 @@ def _visibility(scene: jp.Scene, buckets: bool = True):
     """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
     its `Visibility`, the (H, W) bool coverage with row 0 at the top)."""
     geometry = jp.pad_scene(scene) if buckets else scene
-    vis, _, _ = visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+    vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
     # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
     return geometry, vis, np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
 
@@ -431,7 +474,9 @@ class FitResult:
         value the images do not constrain at all.
     singular_values: of the Jacobian with columns scaled to relative changes, descending.
     unidentified: parameters (or "a ~ b" combinations) the images do not determine, at a
-        noise level of max(sigma, NOISE_FLOOR); see `identifiability`.
+        noise level of max(sigma, NOISE_FLOOR); see `identifiability`. Values of a scene
+        of several materials are named once per material ("materials.floor: specular,
+        shininess (its highlight is not seen)"; `fitting._unidentified`).
     warnings: what else makes the result doubtful even when the solver converged: a
         residual well above the noise level (the model does not explain the images), a
         parameter pinned at a bound of its range.
@@ -530,7 +575,7 @@ def _init_parts(solver, problem, u):
 def _init(solver, problem, u):
     """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
     there, in one program (kept: see `jaxphong._kept`)."""
-    loss, *state = kept_call("fit-init", _init_parts, solver, problem, u)
+    loss, *state = jp.kept_call("fit-init", _init_parts, solver, problem, u)
     return tuple(state), loss
 
 
@@ -563,7 +608,7 @@ _RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
 
 def _step(solver, problem, u, state):
     """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
-    new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
+    new_u, done, result, succeeded, loss, kept, *state = jp.kept_call("fit-step", _step_parts, solver, problem,
                                                                    u, tuple(state))
     return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
 
@@ -587,21 +632,21 @@ def _state_jacobian(solver, problem, u, state):
     with, from the Jacobian in the state; None where it cannot be used."""
     if not isinstance(solver, optx.AbstractGaussNewton):
         return None
-    jac, usable = jax.device_get(kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
+    jac, usable = jax.device_get(jp.kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
                                            tuple(state)))
     return jac if usable else None
 
 
 def _loss(problem, u):
-    return kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
+    return jp.kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
 
 
 def _initial(problem):
-    return kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
+    return jp.kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
 
 
 def _natural(problem, u):
-    return list(kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
+    return list(jp.kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
 
 
 class _CompileClock:
@@ -754,7 +799,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         "interrupted" and the best parameters seen so far.
 
     Raises:
-        FitError: on inputs that cannot work (see `make_target`), or starts < 1.
+        FitError: on inputs that cannot work (see `make_target`), starts or max_steps < 1.
+        ParameterError: on free-parameter names that are unknown, empty or name what
+            the scenes lack.
     """
     noise = check_noise(noise)
     from . import _photo
@@ -768,6 +815,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                      starts=starts, seed=seed)
         return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
+    max_steps = check_max_steps(max_steps)
     if starts > 1 and (coarse_to_fine or callback):
         raise FitError("starts > 1 fits several starting points: not with coarse_to_fine or a callback")
     if isinstance(free, str) and free.strip() == "auto":
@@ -780,6 +828,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         return select_model(scenes, targets, noise=noise, solver=solver, max_steps=max_steps, masks=masks,
                             weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
                             callback=callback, **more)
+    split_names(free)  # a stray comma is refused before anything compiles
     if isinstance(scenes, jp.Scene):
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]
@@ -797,12 +846,25 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
                               learning_rate=learning_rate, noise=noise, simplify=simplify, buckets=buckets)
     parts = _Parts()
     problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
-    opt = make_solver(solver, rtol, atol, learning_rate)
+    opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = _initial(problem)
     setup_seconds = parts.lap()
-    run = _run(opt, problem, u0, max_steps, parts, callback)
+    run = _run(opt, problem, u0, max_steps, parts, callback, noise)
     return _result(opt, problem, scenes, run, parts, setup_seconds, solver=solver, noise=noise,
                    max_steps=max_steps)
+
+
+def stalled(best_losses: Sequence[float], noise: float) -> bool:
+    """Whether a fit has stalled (see STALL_STEPS): `best_losses` the lowest sum of squares
+    seen before each step and after it (loss0 first), `noise` the level (linear units)."""
+    if len(best_losses) <= STALL_STEPS:
+        return False
+    drop = best_losses[-STALL_STEPS - 1] - best_losses[-1]
+    return drop < noise ** 2 and (drop < STALL_RTOL * best_losses[-1] or best_losses[-1] < noise ** 2)
+
+
+STALLED = (f"converged: the sum of squares fell by less than the noise variance over the last {STALL_STEPS} "
+           "steps (what further steps change, the images do not determine)")
 
 
 @dataclasses.dataclass
@@ -827,9 +889,11 @@ class _Run:
     losses: list = dataclasses.field(default_factory=list)  # the sum of squares at the start, then each step
 
 
-def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None) -> _Run:
-    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,).
-    A KeyboardInterrupt ends it with status "interrupted" (and `interrupted` set)."""
+def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: Callable | None = None,
+         noise: float | None = None) -> _Run:
+    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,),
+    `noise` the images' stated level (for the stall rule, `stalled`). A KeyboardInterrupt
+    ends it with status "interrupted" (and `interrupted` set)."""
     state, loss0 = _init(opt, problem, u0)
     loss0 = float(loss0)
     u, best_u, best_loss = u0, u0, loss0
@@ -843,6 +907,10 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
     losses = [loss0]
     last_u = None  # the u the current state was returned with
     interrupted = False
+    # The stall rule judges steps that model the residual (least squares): a minimiser's
+    # slow stretch (Adam's fixed learning rate) says nothing about being near a minimum.
+    history = [loss0] if isinstance(opt, optx.AbstractGaussNewton) else None
+    level = max(noise or 0.0, NOISE_FLOOR)
     try:
         while steps < max_steps:
             new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
@@ -870,6 +938,11 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: "_Parts", callback: C
             if bool(done):
                 status, message = "converged", "converged"
                 break
+            if history is not None:
+                history.append(best_loss)
+                if stalled(history, level):
+                    status, message = "converged", STALLED
+                    break
     except KeyboardInterrupt as e:
         keep(e)  # (see `fitting._interrupts.keep`)
         status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
@@ -914,7 +987,9 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
-    from . import _photo  # checks a photograph needs: a tone curve, values no material has
+    from . import (
+        _photo,  # checks a photograph needs: a tone curve, values no material has
+    )
     tone, tone_warnings = _photo.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
     warnings += tone_warnings + _photo.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
@@ -1043,7 +1118,7 @@ def _jacobian_parts(problem, flat, sizes):
 
 def _jacobian(problem, flat, sizes):
     """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
-    return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
+    return jp.kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
 # Rows per block of `_r_factor`: few enough that BLAS runs each block's QR on one thread.
@@ -1123,7 +1198,10 @@ def _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise) -> dict:
         terms = np.where(weight > 0, weight / (s ** 2)[:, None], 0.0)
     relative_var = terms.sum(axis=0)  # of each parameter, in units of (its scale)^2
     rel_err = level * np.sqrt(relative_var)
-    stderr_flat = scale * np.sqrt(sigma2) * np.sqrt(relative_var)
+    # inf where no residual constrains a value, even at a sum of squares of exactly 0
+    # (a noise-free target fitted to the last bit: 0 * inf would be NaN).
+    with np.errstate(invalid="ignore"):
+        stderr_flat = np.where(np.isinf(relative_var), np.inf, scale * np.sqrt(sigma2) * np.sqrt(relative_var))
     unidentified = [names[i] for i in range(n_par) if not rel_err[i] <= MAX_RELATIVE_STDERR]
     for k in range(n_par):  # s descends: the SVD's, then the zeros of the unseen columns
         if s[k] == 0 or level / s[k] > MAX_RELATIVE_STDERR:
@@ -1136,4 +1214,5 @@ def _identifiability_of(problem, flat, sizes, J, ssr, n_res, noise) -> dict:
     for p, n in zip(problem.params, sizes):
         stderr[p.name] = stderr_flat[start:start + n].tolist()
         start += n
+    unidentified = by_material(unidentified, names, seen.tolist())  # each value once, per material
     return {"stderr": stderr, "singular_values": s.tolist(), "unidentified": unidentified}

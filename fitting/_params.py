@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxphong as jp
-from jaxphong._arrays import is_traced
-from jaxphong._lights import MAX_SHININESS
+
+MAX_SHININESS = jp.MAX_SHININESS  # OpenGL's bound for GL_SHININESS
 
 
 class ParameterError(ValueError):
@@ -80,7 +80,7 @@ class Param:
         if self.owner == "exposure":
             return expose(scene, value)
         full = self._where(scene)
-        if not is_traced((full, value)):
+        if not jp.is_traced((full, value)):
             # Concrete values (a fit's result): set on the host, compiling nothing.
             new, value = np.array(full), np.asarray(value)
             if self.row is not None and new.ndim == 1:
@@ -114,7 +114,7 @@ def expose(scene, gain) -> "jp.Scene":
     specular colour, the global ambient and the emission times `gain` (OpenGL's colour
     is linear in them before its clamp, so the image is `gain` times the light, clipped at
     1, as a camera's exposure scales the light before its sensor clips)."""
-    traced = is_traced(gain)
+    traced = jp.is_traced(gain)
     g = jnp.reshape(gain, ()) if traced else float(np.asarray(gain).reshape(()))
 
     def scaled(x):
@@ -168,16 +168,37 @@ def from_unconstrained(param: Param, u):
 _LIGHT_RE = re.compile(r"^lights\[(\d+)\]\.(\w+)$")
 
 
+def split_names(names) -> list[str]:
+    """The names of a `free` argument ("kd,ks,shininess" or a list of names), stripped.
+
+    Raises:
+        ParameterError: on no names at all, or an empty one ("kd,", ",kd", "kd,,ks"):
+            a stray comma is a typing slip, not a request to free less.
+    """
+    if isinstance(names, str):
+        given, names = names, [n.strip() for n in names.split(",")]
+        if not any(names):
+            raise ParameterError(f"no free parameters given ({given!r})")
+        if not all(names):
+            raise ParameterError(f"{given!r}: an empty parameter name (names are separated by single "
+                                 "commas, as in 'kd,ks,shininess')")
+        return names
+    names = list(names)
+    if not names:
+        raise ParameterError("no free parameters given ([])")
+    for n in names:
+        if not isinstance(n, str) or not n.strip():
+            raise ParameterError(f"{names!r}: {n!r} is not a parameter name (expected names such as 'kd')")
+    return [n.strip() for n in names]
+
+
 def resolve(names, scene) -> list[Param]:
     """Turn user-facing names (with shorthands) into `Param`s for `scene`.
 
     Raises:
         ParameterError: naming the unknown name, or the part the scene lacks.
     """
-    if isinstance(names, str):
-        names = [n.strip() for n in names.split(",") if n.strip()]
-    if not names:
-        raise ParameterError("no free parameters given")
+    names = split_names(names)
     params: list[Param] = []
     for raw in names:
         name = SHORTHANDS.get(raw, raw)
