@@ -17,6 +17,7 @@ by the next run, whatever its number of processes, and merged at its end.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import json
@@ -28,7 +29,7 @@ import time
 from jaxphong.cli import CliError
 
 from ._interrupts import deferred, keep, stop_signals
-from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, EXIT_TERMINATED, exit_code
+from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, exit_code
 from .cli import read_inputs, result_json
 
 EXIT_BAD_INPUT = 2       # the command's own input (manifest, options, --out): nothing written
@@ -457,6 +458,7 @@ def run(job: Job) -> int:
     if done and todo:
         print(f"resuming: {sum(p.id in done and not p.duplicate for p in mine)} of {len(mine)} problems already in "
               f"{job.out}")
+    token = _run_token(job)
     writer = ResultsFile(own)
     interrupted = 0  # the exit status if stopped
     with stop_signals() as stop:  # (the command's own, when run from it)
@@ -471,7 +473,7 @@ def run(job: Job) -> int:
             writer.close()
     share = mine
     if not interrupted:
-        merged = _finish(job)
+        merged = _finish(job, token)
         if merged is not None:
             done, share = {r["id"]: r for r in merged}, problems
     return _summary(share, done, time.perf_counter() - start, interrupted, job)
@@ -594,13 +596,13 @@ def _progress(p: Problem, line: dict, count: int, total: int) -> None:
     print(f"[{count}/{total}] {p.id}: {what}", flush=True)
 
 
-def _finish(job: Job):
+def _finish(job: Job, token: str):
     """Alone: fold in part files an earlier run left, and keep one line an id (a bad line
     tried again is written again). Of several processes: wait for all, then process 0
     merges the parts. The merged lines (alone or process 0), or None."""
     if job.processes == 1:
         return merge(job.out)
-    _barrier("jaxphong fit-many: every part written")
+    _all_done(job, token)
     if job.process != 0:
         return None
     merged = merge(job.out)
@@ -612,15 +614,67 @@ def _finish(job: Job):
 FINISH_WAIT_SECONDS = 7 * 24 * 3600
 
 
-def _barrier(name: str) -> None:
-    """Wait until every process is here: the barrier of JAX's coordination service (the one
-    JAX's own checkpointing uses). Not `multihost_utils.sync_global_devices`: its CPU
-    collective (gloo) gives up when the processes arrive more than 30 s apart, as they do
-    when one share takes longer. A process that dies is seen by the service's heartbeat,
-    which ends the others; their part files stay, and a re-run merges them."""
-    from jax._src import distributed
+def mark_path(out: str, process: int, what: str) -> str:
+    """The file by which process `process` of a run says `what` ("done": its share is
+    written whole; "seen": it saw every process done)."""
+    return f"{part_path(out, process)}.{what}"
 
-    distributed.global_state.client.wait_at_barrier(name, FINISH_WAIT_SECONDS * 1000)
+
+def _run_token(job: Job) -> str:
+    """An id of this run that all its processes share: process 0's random one, sent to the
+    others (`multihost_utils.broadcast_one_to_all`, a collective every process reaches
+    at once, at the start). Process 0 first removes the marks an earlier run that was
+    stopped left; "" alone."""
+    if job.processes == 1:
+        return ""
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    if job.process == 0:
+        _remove_marks(job)
+    mine = np.frombuffer(os.urandom(8), np.uint32)
+    return "".join(f"{int(x):08x}" for x in np.asarray(multihost_utils.broadcast_one_to_all(mine)))
+
+
+def _remove_marks(job: Job) -> None:
+    for i in range(job.processes):
+        for what in ("done", "seen"):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(mark_path(job.out, i, what))
+
+
+def _all_done(job: Job, token: str) -> None:
+    """Say this process's share is written, then wait until every process of the run has
+    said so; process 0 also waits until every other saw that, then removes the marks.
+    Files in the shared folder of --out holding the run's token, not a collective: the
+    processes finish their shares far apart (a CPU collective gives up when they arrive
+    more than 30 s apart), and the barrier of JAX's coordination service has no public
+    API. A process that dies is seen by that service's heartbeat, which ends the others;
+    their part files stay, and a re-run merges them."""
+    from jaxphong.files import atomic_write_text
+
+    atomic_write_text(mark_path(job.out, job.process, "done"), token)
+    _wait_for(job, token, "done", range(job.processes))
+    atomic_write_text(mark_path(job.out, job.process, "seen"), token)
+    if job.process == 0:
+        _wait_for(job, token, "seen", range(1, job.processes))
+        _remove_marks(job)
+
+
+def _wait_for(job: Job, token: str, what: str, processes, poll_seconds: float = 0.25) -> None:
+    """Until each of `processes` has its `what` mark of this run (FINISH_WAIT_SECONDS at most)."""
+    deadline = time.monotonic() + FINISH_WAIT_SECONDS
+    waiting = set(processes)
+    while waiting and time.monotonic() < deadline:
+        for i in sorted(waiting):
+            try:
+                with open(mark_path(job.out, i, what)) as fh:
+                    if fh.read() == token:
+                        waiting.discard(i)
+            except OSError:
+                pass
+        if waiting:
+            time.sleep(poll_seconds)
 
 
 def _summary(problems, done: dict, seconds: float, interrupted: int, job: Job) -> int:
