@@ -66,11 +66,13 @@ np.testing.assert_allclose(result.params["material.diffuse"], np.asarray(truth.m
 np.testing.assert_allclose(result.params["material.shininess"], [float(truth.material.shininess)], rtol=1e-3)"""),
     ("md", "## Compare"),
     ("code", """fitted = np.asarray(jp.render(result.scenes[0]))
-panels = {"target": target, "initial guess": initial, "fit": fitted,
-          "|fit - target| x 1000": np.clip(np.abs(fitted - target) * 1000, 0, 1)}
-fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
-for ax, (title, image) in zip(axes, panels.items()):
-    ax.imshow(image[..., :3]); ax.set_title(title); ax.axis("off")
+fig, axes = plt.subplots(1, 4, figsize=(13, 3.2))
+for ax, (title, image) in zip(axes, {"target": target, "initial guess": initial, "fit": fitted}.items()):
+    ax.imshow(np.clip(image[..., :3], 0, 1)); ax.set_title(title); ax.axis("off")
+error = np.abs(fitted - target)[..., :3].max(axis=-1)  # the largest channel's, per pixel
+shown = axes[3].imshow(error, cmap="magma")
+axes[3].set_title("|fit - target|, largest channel"); axes[3].axis("off")
+fig.colorbar(shown, ax=axes[3], fraction=0.046, pad=0.04, format="%.0e")
 plt.tight_layout()"""),
     ("md", """## Several materials: the Cornell box's walls
 
