@@ -762,9 +762,13 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
             for the smallest model the images support (`fitting.select_model`).
         solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
         max_steps: solver step limit.
-        masks, weights: optional per-target (H, W) mask / weight images.
-        rtol, atol: optimistix's relative and absolute tolerances (on the parameters and
-            the loss, in the unconstrained form).
+        masks: optional (default None): per target an (H, W) boolean image of the pixels
+            to fit (a list, one per target; one array for a single scene).
+        weights: optional (default None): per target an (H, W) image of each pixel's
+            weight in the sum of squares, as `masks`.
+        rtol: optimistix's relative tolerance (on the parameters and the loss, in the
+            unconstrained form).
+        atol: optimistix's absolute tolerance, likewise.
         learning_rate: Adam's learning rate (only "adam").
         noise: the images' noise standard deviation, if known (linear units); default
             NOISE_FLOOR, half an 8-bit step; for targets read from files, the RMS over the

@@ -171,7 +171,7 @@ def _paths(entry: dict, key: str, base: str, required: bool) -> list[str]:
 
 def _options(p: Problem, entry: dict, defaults: dict) -> None:
     """Set the line's options: its own, else the command's; ValueError for a bad one."""
-    from ._fit import SOLVERS
+    from ._fit import SOLVERS, FitError, check_max_steps
 
     free = entry.get("free", defaults["free"])
     if isinstance(free, list) and free and all(isinstance(f, str) for f in free):
@@ -184,9 +184,11 @@ def _options(p: Problem, entry: dict, defaults: dict) -> None:
     p.solver = entry.get("solver", defaults["solver"])
     if p.solver not in SOLVERS:
         raise ValueError(f"solver: expected one of {list(SOLVERS)}, got {json.dumps(p.solver)[:40]}")
-    p.max_steps = entry.get("max_steps", defaults["max_steps"])
-    if isinstance(p.max_steps, bool) or not isinstance(p.max_steps, int) or p.max_steps < 1:
-        raise ValueError(f"max_steps: expected an integer of at least 1, got {json.dumps(p.max_steps)[:40]}")
+    max_steps = entry.get("max_steps", defaults["max_steps"])
+    try:
+        p.max_steps = check_max_steps(max_steps)  # the library's rule
+    except FitError:
+        raise ValueError(f"max_steps: expected a whole number >= 1, got {json.dumps(max_steps)[:40]}") from None
     p.noise = entry.get("noise", defaults["noise"])
     if p.noise is not None and (isinstance(p.noise, bool) or not isinstance(p.noise, (int, float))
                                 or not (math.isfinite(p.noise) and p.noise > 0)):

@@ -335,7 +335,9 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
             them (one per scene of the problem).
         free: the free-parameter names, shared by all problems ("kd,ks,shininess", ...;
             not "auto": select a model per problem with `fit`).
-        masks, weights: None, or B entries, each None, an (H, W) array or a list of them.
+        masks: optional (default None): B entries, each None, an (H, W) boolean array or
+            a list of them (one per target of that problem).
+        weights: optional (default None): B entries, as `masks`, of per-pixel weights.
         solver, max_steps, rtol, atol, learning_rate, noise, simplify, buckets: as `fit`.
         progress: a line on stderr with problems done / total and an ETA; default on
             when stderr is a terminal.
