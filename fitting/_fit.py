@@ -247,12 +247,25 @@ def check_noise(noise) -> float | None:
     return value
 
 
-def check_max_steps(max_steps) -> int:
-    """The solver step limit as an int >= 1 (else FitError): the one rule of `fit`, its
-    relatives and the command line's --max-steps."""
+def check_max_steps(max_steps) -> int | None:
+    """The solver step limit as an int >= 1, or None for the default (`step_limit`); else
+    FitError: the one rule of `fit`, its relatives and the command line's --max-steps."""
+    if max_steps is None:
+        return None
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
         raise FitError(f"max_steps: expected a whole number >= 1, got {max_steps!r}")
     return int(max_steps)
+
+
+DEFAULT_MAX_STEPS = 100
+
+
+def step_limit(max_steps: int | None, n_free: int) -> int:
+    """The step limit of a fit of `n_free` free values: `max_steps` if given, else
+    DEFAULT_MAX_STEPS or twice the number of free values, whichever is more. A
+    Levenberg-Marquardt fit needs more steps the more unknowns trade against each other:
+    every material of the Cornell box free (72 values) converges at step 103 at 256x256."""
+    return max_steps if max_steps is not None else max(DEFAULT_MAX_STEPS, 2 * int(n_free))
 
 
 def check_starts(starts) -> int:
@@ -540,7 +553,7 @@ class FitResult:
     free: list = dataclasses.field(default_factory=list)
     solver: str = "lm"
     noise: float | None = None
-    max_steps: int = 100
+    max_steps: int = DEFAULT_MAX_STEPS
     starts: int = 1
     starts_agreeing: int | None = None
     start_rmse: list = dataclasses.field(default_factory=list)
@@ -745,7 +758,7 @@ def _value_and_jacobian(f, u):
     return value, columns
 
 
-def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, masks=None,
+def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = None, masks=None,
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
         buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0,
@@ -761,7 +774,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
         free: names ("kd,ks,shininess,attenuation", "lights[0].position", ...), or "auto"
             for the smallest model the images support (`fitting.select_model`).
         solver: "lm" (Levenberg-Marquardt, default), "gauss-newton", "dogleg", "bfgs", "adam".
-        max_steps: solver step limit.
+        max_steps: solver step limit; default (None) 100, or twice the number of free
+            values when that is more (`step_limit`).
         masks: optional (default None): per target an (H, W) boolean image of the pixels
             to fit (a list, one per target; one array for a single scene).
         weights: optional (default None): per target an (H, W) image of each pixel's
@@ -852,6 +866,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int = 100, mask
     problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
     opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = _initial(problem)
+    max_steps = step_limit(max_steps, np.size(u0))
     setup_seconds = parts.lap()
     run = _run(opt, problem, u0, max_steps, parts, callback, noise)
     return _result(opt, problem, scenes, run, parts, setup_seconds, solver=solver, noise=noise,

@@ -57,7 +57,7 @@ class Problem:
     masks: list = dataclasses.field(default_factory=list)
     free: str | None = None
     solver: str = "lm"
-    max_steps: int = 100
+    max_steps: int | None = None  # None: the default step limit (`fitting._fit.step_limit`)
     noise: float | None = None
     srgb: bool = False
     encoding: str = "auto"

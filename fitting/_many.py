@@ -45,12 +45,14 @@ from ._fit import (
     _result,
     _run,
     _step_parts,
+    DEFAULT_MAX_STEPS,
     check_max_steps,
     check_noise,
     check_starts,
     identifiability,
     make_solver,
     stalled,
+    step_limit,
 )
 from ._interrupts import keep
 from ._params import (
@@ -322,7 +324,7 @@ def _batch_mode(batch: str, devices: list) -> str:
     return batch
 
 
-def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "lm", max_steps: int = 100,
+def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "lm", max_steps: int | None = None,
              rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02, noise: float | None = None,
              simplify: bool = True, buckets: bool = True, progress: bool | None = None,
              devices=None, compact: bool = True, batch: str = "auto") -> list[FitResult]:
@@ -398,7 +400,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     cases = _cases(list(scenes), list(targets), masks, weights)
     devices = list(jax.local_devices() if devices is None else devices)
     batch = _batch_mode(batch, devices)
-    options = {"solver": solver, "noise": noise, "max_steps": max_steps}
+    # (a problem whose setup fails records the limit asked for, or the default)
+    options = {"solver": solver, "noise": noise, "max_steps": max_steps or DEFAULT_MAX_STEPS}
     bar = _Progress(len(cases), progress)
     bar.update(0, " (preparing)", force=True)
     shared: dict = {}  # visibility and surfaces, by mesh, camera and pixels (`_make_target`)
@@ -417,9 +420,11 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
         for members in groups.values():
             group = [cases[i] for i in members]
             solve = _solve_cases if batch == "vmap" else _loop_cases
-            # The group's problems share their parameters' structure, so their solver.
+            # The group's problems share their parameters' structure, so their solver
+            # and step limit.
             opt = make_solver(solver, rtol, atol, learning_rate, group[0].problem.params)
-            solve(opt, group, noise, max_steps, options, devices, compact,
+            limit = step_limit(max_steps, np.size(_initial(group[0].problem)))
+            solve(opt, group, noise, limit, {**options, "max_steps": limit}, devices, compact,
                   lambda n, before=done: bar.update(before + n))
             done += len(members)
             bar.update(done, force=True)
@@ -726,7 +731,7 @@ def _agrees(a: list, b: list, rtol: float) -> bool:
 
 
 def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, masks=None, weights=None,
-                   solver: str = "lm", max_steps: int = 100, rtol: float = 1e-4, atol: float = 1e-6,
+                   solver: str = "lm", max_steps: int | None = None, rtol: float = 1e-4, atol: float = 1e-6,
                    learning_rate: float = 0.02, noise: float | None = None, simplify: bool = True,
                    buckets: bool = True, devices=None, compact: bool = True, batch: str = "auto",
                    agree: float = AGREE) -> FitResult:
@@ -772,6 +777,7 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     problem, fitted_scenes = _problem(case.scenes, case.targets, free, case.masks, case.weights, simplify, buckets)
     opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = spread_starts(problem, starts, seed)
+    max_steps = step_limit(max_steps, np.shape(u0)[1])
     setup_seconds = parts.lap()
     options = {"solver": solver, "noise": noise, "max_steps": max_steps}
     n_res = problem.n_residuals

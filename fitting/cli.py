@@ -46,7 +46,8 @@ def add_commands(sub, formatter=None) -> None:
                    "smallest model the images support (diffuse, then specular/attenuation/ambient by BIC; "
                    "terms not chosen keep the scene's values)")
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
-    f.add_argument("--max-steps", type=int, default=100, help="solver step limit")
+    f.add_argument("--max-steps", type=int, default=None,
+                   help="solver step limit (default: 100, or twice the number of free values when more)")
     f.add_argument("--mask", action="append", help="mask image (one for all targets, or one per target)")
     _add_encoding(f)
     f.add_argument("--noise", type=float, default=None,
@@ -91,7 +92,8 @@ def _add_fit_many(sub, formatter) -> None:
     m.add_argument("--out", required=True, help="RESULTS.jsonl: one result a line, appended")
     m.add_argument("--free", help="free parameters of every line without its own \"free\" (as for fit)")
     m.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs | adam")
-    m.add_argument("--max-steps", type=int, default=100, help="solver step limit")
+    m.add_argument("--max-steps", type=int, default=None,
+                   help="solver step limit (default: 100, or twice the number of free values when more)")
     m.add_argument("--noise", type=float, default=None,
                    help="the targets' noise standard deviation, linear units (default: the files' quantisation, "
                         "as for fit)")

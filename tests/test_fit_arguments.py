@@ -42,7 +42,7 @@ def entry_points():
 
 
 @pytest.mark.parametrize("where", list(entry_points()) + ["fit auto", "select_model"])
-@pytest.mark.parametrize("max_steps", [0, -1, 2.5, 10.0, True, "10", None])
+@pytest.mark.parametrize("max_steps", [0, -1, 2.5, 10.0, True, "10"])
 def test_max_steps_below_one_or_not_a_whole_number_is_refused(where, max_steps, no_work):
     s, t = scene(), np.zeros((32, 32, 3))
     calls = {**entry_points(),
@@ -50,6 +50,13 @@ def test_max_steps_below_one_or_not_a_whole_number_is_refused(where, max_steps, 
              "select_model": lambda **kw: fitting.select_model(s, t, **kw)}
     with pytest.raises(fitting.FitError, match=rf"^max_steps: expected a whole number >= 1, got {max_steps!r}$"):
         calls[where](max_steps=max_steps)
+
+
+def test_the_default_step_limit_grows_with_the_free_values():
+    from fitting._fit import DEFAULT_MAX_STEPS, step_limit
+    assert DEFAULT_MAX_STEPS == 100
+    assert step_limit(None, 7) == 100 and step_limit(None, 50) == 100 and step_limit(None, 56) == 112
+    assert step_limit(30, 56) == 30  # one given is kept, whatever the count
 
 
 @pytest.mark.parametrize("where", list(entry_points()))

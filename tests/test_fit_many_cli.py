@@ -246,7 +246,7 @@ def test_batches_go_to_fit_many_and_ctrl_c_keeps_what_is_written(data, reference
     out = tmp_path / "results.jsonl"
     code, stdout, stderr = run("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2")
     assert code == 130 and "interrupted" in stderr and "4 not done" in stdout, (stdout, stderr)
-    assert calls[0] == (2, False, {"solver": "lm", "max_steps": 100, "noise": None}) and len(calls) == 2
+    assert calls[0] == (2, False, {"solver": "lm", "max_steps": None, "noise": None}) and len(calls) == 2
     assert [r["id"] for r in results(out)] == ["m0", "m1"]
     code, stdout, stderr = run("fit-many", manifest, "--out", str(out), "--free", FREE, "--chunk", "2")
     assert code == 0 and calls[2][:2] == (2, True), (stdout, stderr)
