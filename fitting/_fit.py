@@ -1006,11 +1006,9 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
-    from . import (
-        _photo,  # checks a photograph needs: a tone curve, values no material has
-    )
-    tone, tone_warnings = _photo.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
-    warnings += tone_warnings + _photo.implausible(problem, values, fitted[0])
+    from . import _tone  # checks a photograph needs: a tone curve, values no material has
+    tone, tone_warnings = _tone.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
+    warnings += tone_warnings + _tone.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
     return FitResult(
         compile_seconds=compile_before + parts.compile, trace_seconds=trace_before + parts.trace,

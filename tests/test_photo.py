@@ -337,7 +337,7 @@ def test_photographs_at_several_exposures(mesa_files, tmp_path):
 def test_values_no_material_has_are_named():
     from types import SimpleNamespace
 
-    from fitting._photo import implausible
+    from fitting._tone import implausible
 
     scene = scenes.make("spot", "directional", "gouraud", size=(32, 32), material=MATERIAL)
     params = fitting.resolve("kd,ka,light_model.ambient", scene)
