@@ -520,7 +520,14 @@ def main(argv=None) -> int:
         code = EXIT_INTERRUPTED
     if code == EXIT_INTERRUPTED and stops and stops[-1].code is not None:
         code = stops[-1].code  # 143 for SIGTERM
+    # What an interrupt unwound (`Stop.kept`) stays alive until `console` ends the process:
+    # freed here, it could free a cut-short compilation under XLA's threads.
+    global _last_stop
+    _last_stop = stops[-1] if stops else None
     return code
+
+
+_last_stop = None  # the last command's `Stop` (see the end of `main`); one at most
 
 
 def _fit_errors() -> tuple:
