@@ -977,38 +977,51 @@ def _result(opt, problem: Problem, scenes: list, run: _Run, parts: "_Parts", set
     call's clock, its compile and trace totals read here)."""
     values = _natural(problem, run.best_u)
     n_res = problem.n_residuals
-    # A least-squares solver's last state holds the Jacobian at the point it returned,
-    # which is the best point unless the loop ended elsewhere (interrupted, diverged):
-    # there the report needs no Jacobian of its own.
-    jac = None
-    if run.last_u is not None and np.array_equal(np.asarray(run.last_u), np.asarray(run.best_u)):
-        jac = _state_jacobian(opt, problem, run.last_u, run.state)
-    if jac is None:
-        report = identifiability(problem, values, run.best_loss, n_res, noise)
-    else:
-        flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
-        report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, run.best_loss,
-                                     n_res, noise)
-    return _assemble(problem, scenes, values, report, parts, status=run.status, message=run.message,
-                     steps=run.steps, seconds=run.seconds, best_loss=run.best_loss, loss0=run.loss0,
-                     setup_seconds=setup_seconds, solver=solver, noise=noise, max_steps=max_steps,
-                     losses=run.losses)
+    fields = dict(status=run.status, message=run.message, steps=run.steps, seconds=run.seconds,
+                  best_loss=run.best_loss, loss0=run.loss0, setup_seconds=setup_seconds, solver=solver,
+                  noise=noise, max_steps=max_steps, losses=run.losses)
+    try:
+        # A least-squares solver's last state holds the Jacobian at the point it returned,
+        # which is the best point unless the loop ended elsewhere (interrupted, diverged):
+        # there the report needs no Jacobian of its own.
+        jac = None
+        if run.last_u is not None and np.array_equal(np.asarray(run.last_u), np.asarray(run.best_u)):
+            jac = _state_jacobian(opt, problem, run.last_u, run.state)
+        if jac is None:
+            report = identifiability(problem, values, run.best_loss, n_res, noise)
+        else:
+            flat = np.concatenate([np.ravel(np.asarray(v)) for v in values])
+            report = _identifiability_of(problem, flat, [int(np.size(v)) for v in values], jac, run.best_loss,
+                                         n_res, noise)
+        return _assemble(problem, scenes, values, report, parts, **fields)
+    except KeyboardInterrupt as e:
+        # Interrupted in the report (its Jacobian or checks may compile for seconds): the
+        # solve's values still come back, without standard errors or checks.
+        keep(e)
+        unknown = {p.name: [math.inf] * int(np.size(v)) for p, v in zip(problem.params, values)}
+        report = {"stderr": unknown, "singular_values": [], "unidentified": []}
+        fields.update(status="interrupted", message=f"interrupted in the report after {run.steps} steps: the "
+                                                    "values are the solve's, without standard errors")
+        return _assemble(problem, scenes, values, report, parts, checks=False, **fields)
 
 
 def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts: "_Parts", *, best_loss: float,
-              loss0: float, compile_before: float = 0.0, trace_before: float = 0.0, **fields) -> FitResult:
+              loss0: float, compile_before: float = 0.0, trace_before: float = 0.0, checks: bool = True,
+              **fields) -> FitResult:
     """The `FitResult` of a solved problem at its best `values` (scene units), with its
     identifiability `report`: RMSEs, warnings, the fitted scenes, the named values.
     `parts` is the call's clock (its compile and trace totals, plus `compile_before` and
-    `trace_before`, are the result's); `fields`: status, message, steps, seconds,
-    setup_seconds, solver, noise, max_steps."""
+    `trace_before`, are the result's); `checks`: a photograph's (`fitting._tone`);
+    `fields`: status, message, steps, seconds, setup_seconds, solver, noise, max_steps."""
     n_res = problem.n_residuals
     rmse = float(np.sqrt(best_loss / n_res))
     warnings = _warnings(problem, values, rmse, max(fields["noise"] or 0.0, NOISE_FLOOR))
     fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
-    from . import _tone  # checks a photograph needs: a tone curve, values no material has
-    tone, tone_warnings = _tone.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
-    warnings += tone_warnings + _tone.implausible(problem, values, fitted[0])
+    tone = None
+    if checks:
+        from . import _tone  # checks a photograph needs: a tone curve, values no material has
+        tone, tone_warnings = _tone.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
+        warnings += tone_warnings + _tone.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
     return FitResult(
         compile_seconds=compile_before + parts.compile, trace_seconds=trace_before + parts.trace,

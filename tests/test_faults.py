@@ -254,3 +254,19 @@ def test_an_output_the_disk_cannot_hold_is_one_line_and_the_old_file_kept(proble
     assert p.returncode == 2, p.stderr
     assert p.stderr.count("\n") == 1 and "cannot write" in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert out.read_bytes() == b"the old file" and sorted(x.name for x in tmp_path.iterdir()) == ["image.npy"]
+
+
+def test_an_interrupt_in_the_report_still_returns_the_solves_values(problem, monkeypatch):
+    import fitting
+    from fitting import _fit
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # as Ctrl-C while the report's Jacobian compiles
+
+    monkeypatch.setattr(_fit, "_state_jacobian", interrupted)
+    monkeypatch.setattr(_fit, "identifiability", interrupted)
+    scene = jp.load_scene(problem / "guess.json")
+    r = fitting.fit(scene, np.load(problem / "target.npy"), "kd,ks,shininess")
+    assert r.status == "interrupted" and "in the report" in r.message and r.steps > 0 and not r.ok
+    np.testing.assert_allclose(r.params["material.diffuse"], [0.7, 0.35, 0.2], atol=2e-3)
+    assert all(np.isinf(v).all() for v in r.stderr.values())
