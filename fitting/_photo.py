@@ -488,9 +488,17 @@ def finish(result, prepared: Prepared, weights=None):
     # The gains are named one a target ("exposure[1]"); `fit` makes them from "exposure".
     free = [n for n in result.free if not n.startswith("exposure[")]
     free += ["exposure"] if len(free) < len(result.free) else []
+    from ._interrupts import keep
     from ._tone import TONE_PREFIX, encoding_check
 
-    check = encoding_check(result.scenes, targets, free, masks, weights, prepared, result.noise)
+    try:
+        check = encoding_check(result.scenes, targets, free, masks, weights, prepared, result.noise)
+    except KeyboardInterrupt as e:  # (it refits, and may compile for a second or more)
+        keep(e)
+        result.status = "interrupted"
+        result.message = (f"interrupted in the encoding check after {result.steps} steps: the values are the "
+                          "solve's, the check not made")
+        return result
     if check is not None:  # in place of the power law's finding
         result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
         result.tone_curve = check

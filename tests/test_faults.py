@@ -270,3 +270,18 @@ def test_an_interrupt_in_the_report_still_returns_the_solves_values(problem, mon
     assert r.status == "interrupted" and "in the report" in r.message and r.steps > 0 and not r.ok
     np.testing.assert_allclose(r.params["material.diffuse"], [0.7, 0.35, 0.2], atol=2e-3)
     assert all(np.isinf(v).all() for v in r.stderr.values())
+
+
+def test_an_interrupt_in_the_encoding_check_still_returns_the_solves_values(problem, tmp_path, monkeypatch):
+    import fitting
+    from fitting import _tone
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # as Ctrl-C while the check's refit compiles
+
+    monkeypatch.setattr(_tone, "encoding_check", interrupted)
+    target = tmp_path / "target.png"
+    write_image(target, np.load(problem / "target.npy"))
+    r = fitting.fit(jp.load_scene(problem / "guess.json"), str(target), "kd,ks,shininess")
+    assert r.status == "interrupted" and "encoding check" in r.message and r.steps > 0 and not r.ok
+    np.testing.assert_allclose(r.params["material.diffuse"], [0.7, 0.35, 0.2], atol=1e-2)
