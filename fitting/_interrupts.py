@@ -37,7 +37,7 @@ class Stop:
         self.redelivered = 0  # the first signal raised again (`swallowed`), not a second one
         self._again = self._in_hook = False
         self.kept: list = []  # see `keep`
-        self._collecting = None  # whether the garbage collector ran before the signal
+        self._collecting = None  # whether garbage collection was on before the signal (put back after)
 
     @property
     def code(self) -> int | None:
