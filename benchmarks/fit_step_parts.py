@@ -12,7 +12,7 @@ Per step (each part a compiled program run on its own, at the fit's second point
   residual   the residual vector (`Problem.residuals`)
   jacobian   the residual and its p columns together (forward mode), as a step forms them
   solve      the damped least-squares solve on the N x p Jacobian with the solver's
-             linear solver (`fitting._fit.TallQR`), and with `lineax.QR` beside it
+             linear solver (`fitting._qr.TallQR`), and with `lineax.QR` beside it
   step       the whole solver step program, called as `fit` calls it (dispatch included),
              per step over the fit's first 8 steps (median of repeats)
   sync       fetching the step's scalars to the host (one `jax.device_get`)
@@ -36,7 +36,7 @@ import numpy as np
 
 import fitting
 import jaxphong as jp
-from fitting import _fit
+from fitting import _fit, _loop, _problem, _qr
 
 from .fits import FREE_SPOT, spot_problem
 
@@ -56,11 +56,11 @@ def step_parts(truths, guesses, targets, repeats: int) -> dict:
     """Milliseconds of each part of one LM step (module docstring)."""
     problem, _ = _fit._problem(guesses, targets, FREE_SPOT)
     solver = _fit.make_solver("lm")
-    u0 = _fit._initial(problem)
-    state, _ = _fit._init(solver, problem, u0)
-    u, state, *_ = _fit._step(solver, problem, u0, state)  # the first step only accepts u0
+    u0 = _problem._initial(problem)
+    state, _ = _loop._init(solver, problem, u0)
+    u, state, *_ = _loop._step(solver, problem, u0, state)  # the first step only accepts u0
     residual = jp.filter_jit(lambda pr, u: pr.residuals(u))
-    jacobian = jp.filter_jit(lambda pr, u: _fit._value_and_jacobian(pr.residuals, u))
+    jacobian = jp.filter_jit(lambda pr, u: _loop._value_and_jacobian(pr.residuals, u))
     value, jac = jacobian(problem, u)
     n, p = jac.shape
     damped = jnp.concatenate([jac, jnp.eye(p, dtype=jac.dtype)])
@@ -69,17 +69,17 @@ def step_parts(truths, guesses, targets, repeats: int) -> dict:
     def solve_with(linear_solver):
         return jp.jit(lambda a, b: lx.linear_solve(lx.MatrixLinearOperator(a), b, linear_solver).value)
 
-    tall_qr, qr = solve_with(_fit.TallQR()), solve_with(lx.QR())
-    out = _fit._step(solver, problem, u, state)
+    tall_qr, qr = solve_with(_qr.TallQR()), solve_with(lx.QR())
+    out = _loop._step(solver, problem, u, state)
     scalars = out[2:]
     jax.block_until_ready(out)
 
-    first = _fit._init(solver, problem, u0)[0]
+    first = _loop._init(solver, problem, u0)[0]
 
     def steps(n: int = 8):  # the solver's first steps from the guess, each waited for
         v, st = u0, first
         for _ in range(n):
-            v, st, *_ = jax.block_until_ready(_fit._step(solver, problem, v, st))
+            v, st, *_ = jax.block_until_ready(_loop._step(solver, problem, v, st))
 
     return {
         "residuals": n, "free": p,

@@ -13,20 +13,28 @@ import importlib
 
 TYPE_CHECKING = False  # (typing's, without importing typing: start-up is what this is for)
 if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
-    from ._fit import FitError as FitError, FitResult as FitResult, SOLVERS as SOLVERS
-    from ._fit import fit as fit, identifiability as identifiability, make_solver as make_solver
-    from ._fit import make_target as make_target
-    from ._params import Param as Param, ParameterError as ParameterError, resolve as resolve
-    from ._select import select_model as select_model
+    from ._checks import FitError as FitError
+    from ._fit import SOLVERS as SOLVERS
+    from ._fit import fit as fit
+    from ._fit import make_solver as make_solver
     from ._many import fit_many as fit_many
     from ._many import fit_multistart as fit_multistart
-    from ._photo import Encoding as Encoding, TargetImage as TargetImage, read_target as read_target
+    from ._params import Param as Param
+    from ._params import ParameterError as ParameterError
+    from ._params import resolve as resolve
+    from ._photo import Encoding as Encoding
+    from ._photo import TargetImage as TargetImage
+    from ._photo import read_target as read_target
     from ._plot import plot_fit as plot_fit
+    from ._report import FitResult as FitResult
+    from ._report import identifiability as identifiability
+    from ._select import select_model as select_model
+    from ._target import make_target as make_target
 
 # public name -> the module that defines it
 _WHERE = {
-    "FitError": "._fit", "FitResult": "._fit", "SOLVERS": "._fit", "fit": "._fit", "identifiability": "._fit",
-    "make_solver": "._fit", "make_target": "._fit",
+    "FitError": "._checks", "FitResult": "._report", "SOLVERS": "._fit", "fit": "._fit",
+    "identifiability": "._report", "make_solver": "._fit", "make_target": "._target",
     "Param": "._params", "ParameterError": "._params", "resolve": "._params",
     "select_model": "._select",
     "fit_many": "._many", "fit_multistart": "._many",

@@ -9,10 +9,12 @@ import os
 import numpy as np
 
 import jaxphong as jp
-from jaxphong.files import atomic_write_text
 from jaxphong import package_versions
+from jaxphong.files import atomic_write_text
 
-from ._fit import FitError, FitResult
+from ._checks import FitError
+from ._report import FitResult
+
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     from ._photo import SRGB

@@ -55,7 +55,7 @@ class Problem:
     masks: list = dataclasses.field(default_factory=list)
     free: str | None = None
     solver: str = "lm"
-    max_steps: int | None = None  # None: the default step limit (`fitting._fit.step_limit`)
+    max_steps: int | None = None  # None: the default step limit (`fitting._loop.step_limit`)
     noise: float | None = None
     srgb: bool = False
     encoding: str = "auto"
@@ -169,7 +169,8 @@ def _paths(entry: dict, key: str, base: str, required: bool) -> list[str]:
 
 def _options(p: Problem, entry: dict, defaults: dict) -> None:
     """Set the line's options: its own, else the command's; ValueError for a bad one."""
-    from ._fit import SOLVERS, FitError, check_max_steps
+    from ._checks import FitError, check_max_steps
+    from ._fit import SOLVERS
 
     free = entry.get("free", defaults["free"])
     if isinstance(free, list) and free and all(isinstance(f, str) for f in free):

@@ -30,31 +30,19 @@ import optimistix as optx
 
 import jaxphong as jp
 
-from ._fit import (
-    NOISE_FLOOR,
+from ._checks import NOISE_FLOOR, FitError, check_max_steps, check_noise, check_starts
+from ._fit import _problem, make_solver
+from ._interrupts import keep
+from ._loop import (
+    DEFAULT_MAX_STEPS,
     STALLED,
-    FitError,
-    FitResult,
-    Problem,
-    _assemble,
     _init_parts,
-    _initial,
-    _natural,
     _Parts,
-    _problem,
-    _result,
     _run,
     _step_parts,
-    DEFAULT_MAX_STEPS,
-    check_max_steps,
-    check_noise,
-    check_starts,
-    identifiability,
-    make_solver,
     stalled,
     step_limit,
 )
-from ._interrupts import keep
 from ._params import (
     MAX_SHININESS,
     ParameterError,
@@ -62,6 +50,8 @@ from ._params import (
     split_names,
     to_unconstrained,
 )
+from ._problem import Problem, _initial, _natural
+from ._report import FitResult, _assemble, _result, identifiability
 
 # Compaction moves the running rows of a batch of at least this many into one of half
 # the size or less. Each new batch size compiles its step once (seconds on a CPU) and a

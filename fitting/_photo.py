@@ -11,7 +11,8 @@ import struct
 
 import numpy as np
 
-from ._fit import FitError, check_target
+from ._checks import FitError
+from ._target import check_target
 
 _PNG = b"\x89PNG\r\n\x1a\n"
 _NPY = b"\x93NUMPY"
@@ -429,7 +430,7 @@ def _jpeg_masks(scenes, sources, masks):
     """(The masks with a JPEG target's pixels within JPEG_BAND of its render's silhouette
     left out, where that leaves at least half of them (None where nothing changes); per
     target a note saying so, or "")."""
-    from ._fit import _visibility
+    from ._target import _visibility
 
     notes = [""] * len(sources)
     if not any(s is not None and s.format == "jpeg" for s in sources):
@@ -455,7 +456,7 @@ def _jpeg_masks(scenes, sources, masks):
 def fitted_noise(scenes, sources, masks) -> float | None:
     """The RMS of the targets' `noise_map` over the pixels a fit uses (the mesh covers
     them, the target's alpha and the mask keep them); None without a file's target."""
-    from ._fit import _visibility
+    from ._target import _visibility
 
     masks = list(masks) if masks is not None else [None] * len(sources)
     total, count = 0.0, 0

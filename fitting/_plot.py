@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from ._fit import FitError
+from ._checks import FitError
 
 MIN_PANEL = 192  # pixels: the least side a panel is drawn with
 

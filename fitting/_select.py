@@ -61,7 +61,8 @@ def select_model(scenes, targets, *, noise=None, **fit_kwargs):
         which terms were kept and why the rest were not. An interrupt (KeyboardInterrupt
         in any stage's fit) ends the selection: the result is that stage's, "interrupted".
     """
-    from ._fit import NOISE_FLOOR, check_max_steps, check_noise, fit
+    from ._checks import NOISE_FLOOR, check_max_steps, check_noise
+    from ._fit import fit
     from ._params import ParameterError, resolve
 
     noise = check_noise(noise)

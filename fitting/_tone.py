@@ -32,7 +32,8 @@ def encoding_check(scenes, targets, free, masks, weights, prepared: Prepared, no
     """
     from jaxphong import kept_call
 
-    from ._fit import _jacobian, _problem
+    from ._fit import _problem
+    from ._report import _jacobian
 
     try:
         problem, _ = _problem(scenes, targets, free, masks, weights)

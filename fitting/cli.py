@@ -121,7 +121,7 @@ def _check_encoding(args) -> None:
     """--encoding as `fitting.read_target` reads it (CliError naming the option)."""
     from jaxphong.cli import CliError
 
-    from ._fit import FitError
+    from ._checks import FitError
     from ._photo import parse_encoding
 
     try:
@@ -134,7 +134,8 @@ def _check_solver_options(args) -> None:
     """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError)."""
     from jaxphong.cli import CliError
 
-    from ._fit import SOLVERS, FitError, check_max_steps, check_noise
+    from ._checks import FitError, check_max_steps, check_noise
+    from ._fit import SOLVERS
 
     if args.solver not in SOLVERS:
         raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")

@@ -258,13 +258,13 @@ def test_an_output_the_disk_cannot_hold_is_one_line_and_the_old_file_kept(proble
 
 def test_an_interrupt_in_the_report_still_returns_the_solves_values(problem, monkeypatch):
     import fitting
-    from fitting import _fit
+    from fitting import _report
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt  # as Ctrl-C while the report's Jacobian compiles
 
-    monkeypatch.setattr(_fit, "_state_jacobian", interrupted)
-    monkeypatch.setattr(_fit, "identifiability", interrupted)
+    monkeypatch.setattr(_report, "_state_jacobian", interrupted)
+    monkeypatch.setattr(_report, "identifiability", interrupted)
     scene = jp.load_scene(problem / "guess.json")
     r = fitting.fit(scene, np.load(problem / "target.npy"), "kd,ks,shininess")
     assert r.status == "interrupted" and "in the report" in r.message and r.steps > 0 and not r.ok

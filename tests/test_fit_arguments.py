@@ -9,7 +9,7 @@ from test_cli import run  # the command in this process
 
 import fitting
 import jaxphong as jp
-from fitting import _fit, _many
+from fitting import _fit, _many, _target
 
 SPOT = jp.example_path("meshes/spot.obj")
 
@@ -27,7 +27,8 @@ def no_work(monkeypatch):
         raise AssertionError("the arguments were checked after the fit's setup began")
     for module in (_fit, _many):
         monkeypatch.setattr(module, "_problem", compiled)
-    monkeypatch.setattr(_fit, "_visibility", compiled)
+    for module in (_fit, _target):  # (coarse_to_fine rasterises in _fit)
+        monkeypatch.setattr(module, "_visibility", compiled)
 
 
 def entry_points():
@@ -53,7 +54,7 @@ def test_max_steps_below_one_or_not_a_whole_number_is_refused(where, max_steps, 
 
 
 def test_the_default_step_limit_grows_with_the_free_values():
-    from fitting._fit import DEFAULT_MAX_STEPS, step_limit
+    from fitting._loop import DEFAULT_MAX_STEPS, step_limit
     assert DEFAULT_MAX_STEPS == 100
     assert step_limit(None, 7) == 100 and step_limit(None, 50) == 100 and step_limit(None, 56) == 112
     assert step_limit(30, 56) == 30  # one given is kept, whatever the count

@@ -86,8 +86,8 @@ def test_loop_is_fit_itself(six):
 def test_problems_of_one_mesh_and_camera_rasterise_once(six, monkeypatch):
     guesses, targets, _ = six
     calls = []
-    visibility = fitting._fit._visibility
-    monkeypatch.setattr(fitting._fit, "_visibility", lambda *a: calls.append(1) or visibility(*a))
+    visibility = fitting._target._visibility
+    monkeypatch.setattr(fitting._target, "_visibility", lambda *a: calls.append(1) or visibility(*a))
     # Cases 0 and 1: spot, the same camera (scenes built apart, equal values), other
     # materials and targets; case 2 another mesh.
     results = fitting.fit_many(guesses[:3], targets[:3], FREE, max_steps=2, batch="loop")

@@ -39,8 +39,9 @@ def test_noise_free_float_targets_recover_to_1e_minus_4(shading):
     truth = truth_scene(shading)
     target = np.asarray(jp.render(truth))
     moves, guess = [], perturbed(truth)
+    fit = fitting.fit  # imported (on first use, ~0.5 s) before the clock starts: the parts time the call
     wall = time.perf_counter()
-    result = fitting.fit(guess, target, "kd,ks,shininess",
+    result = fit(guess, target, "kd,ks,shininess",
                          callback=lambda step, loss, move, params: moves.append(move))
     wall = time.perf_counter() - wall
     assert result.status == "converged", result.message

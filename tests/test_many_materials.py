@@ -92,7 +92,7 @@ def test_one_material_scenes_keep_their_names():
 
 
 def test_stall_rule():
-    from fitting._fit import STALL_STEPS, stalled
+    from fitting._loop import STALL_STEPS, stalled
     noise = 0.01
     flat = [1.0] + [0.5] * (STALL_STEPS + 1)
     assert not stalled(flat[:-1], noise)  # the window reaches back to the fall from 1.0

@@ -1,0 +1,317 @@
+"""The solver loop of a fit: the solver's init and step as kept programs, the host loop
+over them and its stopping rules (step limit, rounding floor, stall), and the clock that
+tells the loop's time from tracing and compilation."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import jaxphong as jp
+
+from ._checks import NOISE_FLOOR
+from ._interrupts import keep
+from ._problem import Problem, _named, _natural
+
+# A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
+# than the noise variance (chi^2 by less than 1) has stalled, and stops, converged on what
+# the images determine: what its steps still change are values along directions the
+# images hardly see (the specular colour and shininess of a material whose highlight is
+# not seen, a shininess creeping to a bound). The noise variance, not a fraction of the
+# misfit: a fall of chi^2 by D over the window leaves values in a slowly converging
+# direction some sqrt(D) standard errors from the minimum (0.1% of the Cornell box's
+# misfit at 256x256, 61 noise variances, stopped its back wall's diffuse colour 8.6
+# standard errors off). A noise-free target's fit, far below the noise, must also fall
+# by less than STALL_RTOL of itself, or lie within the noise variance altogether: until
+# then its solver's own tolerances end it, as before.
+STALL_STEPS = 10
+STALL_RTOL = 1e-3
+
+
+DEFAULT_MAX_STEPS = 100
+
+
+def step_limit(max_steps: int | None, n_free: int) -> int:
+    """The step limit of a fit of `n_free` free values: `max_steps` if given, else
+    DEFAULT_MAX_STEPS or twice the number of free values, whichever is more. A
+    Levenberg-Marquardt fit needs more steps the more unknowns trade against each other:
+    every material of the Cornell box free (72 values) converges at step 103 at 256x256."""
+    return max_steps if max_steps is not None else max(DEFAULT_MAX_STEPS, 2 * int(n_free))
+
+
+def _init_state(solver, problem, u):
+    fn = _solver_fn(solver, problem)
+    value = fn(u, None)[0]  # the residual vector, or half its sum of squares (a minimiser)
+    state = solver.init(fn, u, None, {}, jax.ShapeDtypeStruct(value.shape, value.dtype), None, frozenset())
+    return state, (2 * value if value.ndim == 0 else jnp.sum(value * value))
+
+
+def _init_parts(solver, problem, u):
+    state, loss = _init_state(solver, problem, u)
+    return (loss, *jax.tree.leaves(eqx.filter(state, eqx.is_array)))
+
+
+def _init(solver, problem, u):
+    """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
+    there, in one program (kept: see `jaxphong._kept`)."""
+    loss, *state = jp.kept_call("fit-init", _init_parts, solver, problem, u)
+    return tuple(state), loss
+
+
+def _state(solver, problem, u, state_arrays):
+    # The state travels between steps as its arrays alone (so that a kept program needs no
+    # Python structure from the host); its structure comes from tracing init abstractly.
+    template = eqx.filter_eval_shape(_init_state, solver, problem, u)[0]
+    shapes, fixed = eqx.partition(template, lambda x: isinstance(x, jax.ShapeDtypeStruct))
+    return eqx.combine(jax.tree.unflatten(jax.tree.structure(shapes), state_arrays), fixed)
+
+
+def _step_parts(solver, problem, u, state_arrays):
+    state = _state(solver, problem, u, state_arrays)
+    fn = _solver_fn(solver, problem)
+    new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
+    done, result = solver.terminate(fn, u, None, {}, new_state, frozenset())
+    result = optx.RESULTS.where(jnp.all(jnp.isfinite(new_u)), result, optx.RESULTS.nonfinite)
+    # The least-squares solvers hold the residual at the point they return (their last
+    # accepted one); a minimiser's state has only the loss, so it is evaluated again.
+    r = new_state.f_info.residual if isinstance(solver, optx.AbstractGaussNewton) else problem.residuals(new_u)
+    # Whether the solver kept u (a rejected step) and whether it succeeded, computed here:
+    # an eager comparison after the call would be one more dispatch (and in a new process
+    # one more compiled program) per step.
+    return (new_u, done, *jax.tree.leaves(result), result == optx.RESULTS.successful, jnp.sum(r * r),
+            jnp.array_equal(new_u, u), *jax.tree.leaves(eqx.filter(new_state, eqx.is_array)))
+
+
+_RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
+
+
+def _step(solver, problem, u, state):
+    """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
+    new_u, done, result, succeeded, loss, kept, *state = jp.kept_call("fit-step", _step_parts, solver, problem,
+                                                                   u, tuple(state))
+    return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
+
+
+def _state_jacobian_parts(solver, problem, u, state_arrays):
+    # A least-squares solver's state holds the Jacobian in the unconstrained u at the point
+    # it returned; in scene units its columns are divided by d value / d u (elementwise
+    # transforms: a diagonal). Where that derivative is tiny the quotient is not to be
+    # trusted, and the caller computes the Jacobian afresh.
+    jac_u = _state(solver, problem, u, state_arrays).f_info.jac.as_matrix()
+    flat = lambda v: jnp.concatenate([jnp.ravel(x) for x in problem.natural(v)])
+    dvalue = jax.jacfwd(flat)(u)
+    slope = jnp.diagonal(dvalue)
+    usable = (jnp.all(dvalue == jnp.diag(slope)) & jnp.all(jnp.isfinite(slope))
+              & jnp.all(jnp.abs(slope) >= 1e-20))
+    return jac_u / jnp.where(usable, slope, 1), usable
+
+
+def _state_jacobian(solver, problem, u, state):
+    """d residuals / d parameters in scene units at `u`, the point `state` was returned
+    with, from the Jacobian in the state; None where it cannot be used."""
+    if not isinstance(solver, optx.AbstractGaussNewton):
+        return None
+    jac, usable = jax.device_get(jp.kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
+                                           tuple(state)))
+    return jac if usable else None
+
+
+class _CompileClock:
+    """The spans of time JAX spends, in this process, tracing and lowering (`trace`) and
+    compiling with XLA or loading from the persistent cache (`compile`), from its
+    monitoring events (start and end of each).
+
+    Spans nest (a jitted function traced inside another; a constant computed, so
+    compiled, while tracing): `_Parts` counts the union of all spans, and of that the
+    union of the compile spans as compilation, the rest as tracing.
+    """
+
+    _KINDS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration": "trace",
+              "/jax/core/compile/backend_compile_duration": "compile"}
+    spans: list = []
+    _listening = False
+
+    @classmethod
+    def _record(cls, event: str, start: float, end: float, **_) -> None:
+        kind = cls._KINDS.get(event)
+        if kind is not None:
+            cls.spans.append((kind, start, end))
+
+    @classmethod
+    def start(cls) -> int:
+        """Listen (on first use, not at import: importing changes nothing); the index of
+        the next span."""
+        if not cls._listening:
+            jax.monitoring.register_event_time_span_listener(cls._record)
+            cls._listening = True
+        return len(cls.spans)
+
+
+def _union(spans) -> float:
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(spans):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+class _Parts:
+    """Wall time of consecutive parts of a call, less the tracing and compilation in them
+    (which are summed apart, in `trace` and `compile`)."""
+
+    def __init__(self):
+        self.first = _CompileClock.start()
+        self.wall = time.perf_counter()
+        self.trace = self.compile = 0.0
+
+    def lap(self) -> float:
+        now = time.perf_counter()
+        spans = _CompileClock.spans[self.first:]
+        busy = _union([(a, b) for _, a, b in spans])
+        compiling = _union([(a, b) for kind, a, b in spans if kind == "compile"])
+        self.compile += compiling
+        self.trace += busy - compiling
+        wall, self.wall, self.first = now - self.wall, now, len(_CompileClock.spans)
+        return max(wall - busy, 0.0)
+
+
+def _solver_fn(solver, problem):
+    if isinstance(solver, optx.AbstractMinimiser):
+        return lambda u, args: (0.5 * jnp.sum(problem.residuals(u) ** 2), None)
+    return lambda u, args: (_residuals_jacobian_kept(u, problem=problem), None)
+
+
+@eqx.filter_custom_jvp
+def _residuals_jacobian_kept(u, *, problem):
+    """`problem.residuals(u)`, whose linearisation keeps the Jacobian itself.
+
+    The least-squares solvers linearise the residual at each point (`jax.linearize`) and
+    then materialise the linear map as an N x p matrix for the QR, p tangents through
+    it. Linearised as it is, the map would carry every intermediate array of the
+    shading (~100 arrays, 2M numbers, in and out of each step) and its p tangents would
+    run apart from the evaluation. Here its derivative rule computes the value and the
+    p columns together (forward mode, the same arithmetic), so the linear map is a
+    product with the stored N x p matrix, and materialising it is exact.
+    """
+    return problem.residuals(u)
+
+
+@_residuals_jacobian_kept.def_jvp
+def _residuals_jacobian_kept_jvp(primals, tangents, *, problem):
+    (u,), (du,) = primals, tangents
+    value, jac = _value_and_jacobian(problem.residuals, u)
+    return value, None if du is None else jac @ du
+
+
+def _value_and_jacobian(f, u):
+    """(f(u), d f / d u) by forward mode, for a vector u."""
+    basis = jnp.eye(u.shape[0], dtype=u.dtype)
+    value, columns = jax.vmap(lambda t: jax.jvp(f, (u,), (t,)), out_axes=(None, -1))(basis)
+    return value, columns
+
+
+def stalled(best_losses: Sequence[float], noise: float) -> bool:
+    """Whether a fit has stalled (see STALL_STEPS): `best_losses` the lowest sum of squares
+    seen before each step and after it (loss0 first), `noise` the level (linear units)."""
+    if len(best_losses) <= STALL_STEPS:
+        return False
+    drop = best_losses[-STALL_STEPS - 1] - best_losses[-1]
+    return drop < noise ** 2 and (drop < STALL_RTOL * best_losses[-1] or best_losses[-1] < noise ** 2)
+
+
+STALLED = (f"converged: the sum of squares fell by less than the noise variance over the last {STALL_STEPS} "
+           "steps (what further steps change, the images do not determine)")
+
+
+@dataclasses.dataclass
+class _Run:
+    """`fit`'s solver loop at its end, for one problem from one start.
+
+    best_u: (p,) unconstrained values of the lowest loss seen; last_u and state: the
+    point the solver's last state was returned with, and that state's arrays (None
+    before a first step); interrupted: the loop ended on a KeyboardInterrupt.
+    """
+
+    status: str
+    message: str
+    steps: int
+    loss0: float
+    best_u: jax.Array
+    best_loss: float
+    last_u: jax.Array | None
+    state: tuple
+    seconds: float
+    interrupted: bool = False
+    losses: list = dataclasses.field(default_factory=list)  # the sum of squares at the start, then each step
+
+
+def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Callable | None = None,
+         noise: float | None = None) -> _Run:
+    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,),
+    `noise` the images' stated level (for the stall rule, `stalled`). A KeyboardInterrupt
+    ends it with status "interrupted" (and `interrupted` set)."""
+    state, loss0 = _init(opt, problem, u0)
+    loss0 = float(loss0)
+    u, best_u, best_loss = u0, u0, loss0
+    steps, status, message = 0, "max_steps", f"stopped after {max_steps} steps without converging"
+    # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
+    # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
+    # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
+    n_res = problem.n_residuals
+    rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
+    rejected = 0
+    losses = [loss0]
+    last_u = None  # the u the current state was returned with
+    interrupted = False
+    # The stall rule judges steps that model the residual (least squares): a minimiser's
+    # slow stretch (Adam's fixed learning rate) says nothing about being near a minimum.
+    history = [loss0] if isinstance(opt, optx.AbstractGaussNewton) else None
+    level = max(noise or 0.0, NOISE_FLOOR)
+    try:
+        while steps < max_steps:
+            new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
+            last_u = new_u
+            steps += 1
+            # One transfer for the step's scalars (each float() or bool() waits on its own).
+            done, result, succeeded, loss, kept = jax.device_get((done, result, succeeded, loss, kept))
+            loss, succeeded = float(loss), bool(succeeded)
+            losses.append(loss)
+            rejected = rejected + 1 if bool(kept) else 0
+            if rejected >= 2 and best_loss <= rounding_floor and succeeded:
+                status, message = "converged", "converged (to float rounding: further steps are rejected)"
+                break
+            if np.isfinite(loss) and loss <= best_loss:
+                best_u, best_loss = new_u, loss
+            if callback is not None:
+                callback(steps, loss, float(jnp.linalg.norm(new_u - u)),
+                         _named(problem, _natural(problem, new_u)))
+            u = new_u
+            if not succeeded:
+                text = optx.RESULTS[result] or "solver error"
+                status = "diverged" if result in (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence) else "failed"
+                message = text
+                break
+            if bool(done):
+                status, message = "converged", "converged"
+                break
+            if history is not None:
+                history.append(best_loss)
+                if stalled(history, level):
+                    status, message = "converged", STALLED
+                    break
+    except KeyboardInterrupt as e:
+        keep(e)  # (see `fitting._interrupts.keep`)
+        status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
+    seconds = parts.lap()
+    if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
+        status, message = "diverged", "the loss never went below its starting value"
+    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted, losses)

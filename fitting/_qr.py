@@ -1,0 +1,105 @@
+"""Blocked (TSQR) QR of a tall matrix: the least-squares solvers' linear solves
+(`TallQR`, a lineax solver) and the identifiability report's R factor (`_r_factor`)."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+
+class _Layout(eqx.Module):
+    """How a flat solution vector maps onto the operator's input pytree, and how many rows
+    the operator has (static: part of the solver state's structure)."""
+
+    treedef: object = eqx.field(static=True)
+    shapes: tuple = eqx.field(static=True)
+    rows: int = eqx.field(static=True)
+
+    def unravel(self, x):
+        out, start = [], 0
+        for shape in self.shapes:
+            size = math.prod(shape)
+            out.append(x[start:start + size].reshape(shape))
+            start += size
+        return jax.tree.unflatten(self.treedef, out)
+
+
+class TallQR(lx.AbstractLinearSolver):
+    """Least squares for a tall operator by QR, as `lineax.QR`, in blocks of rows (TSQR).
+
+    The least-squares solvers' linear systems are N x p with N residuals (~50k) and p free
+    scalars (a few): one Householder QR of the whole matrix is a sequence of
+    matrix-vector products over all N rows, which LAPACK's BLAS splits over threads,
+    and on a machine whose cores are busy (its own XLA threads, other processes) those
+    threads wait for each other: 30-60 ms a solve where one thread takes 1 ms. QR of
+    blocks of BLOCK_ROWS rows (each small enough for BLAS to run on one thread), then QR
+    of their stacked R factors, is the same factorisation (backward stable like one QR;
+    the solution equal up to rounding) at 1-2 ms on any load. Operators with fewer than
+    two blocks of rows go to `lineax.QR`.
+    """
+
+    BLOCK_ROWS = 1024
+
+    def init(self, operator, options):
+        matrix = operator.as_matrix()
+        m, n = matrix.shape
+        if m < 2 * self.BLOCK_ROWS or n > self.BLOCK_ROWS // 4:
+            return None, lx.QR().init(operator, options)
+        structure = jax.tree.leaves(operator.in_structure())
+        layout = _Layout(jax.tree.structure(operator.in_structure()), tuple(x.shape for x in structure), m)
+        blocks = -(-m // self.BLOCK_ROWS)
+        # Zero rows change neither the least-squares solution nor R.
+        matrix = jnp.pad(matrix, ((0, blocks * self.BLOCK_ROWS - m), (0, 0)))
+        h, taus = jnp.linalg.qr(matrix.reshape(blocks, self.BLOCK_ROWS, n), mode="raw")
+        a = jnp.swapaxes(h, -1, -2)  # per block: R on and above the diagonal, reflectors below
+        top, top_taus = jnp.linalg.qr(jnp.triu(a[:, :n]).reshape(blocks * n, n), mode="raw")
+        return (a, taus, top.mT, top_taus, layout), None
+
+    def compute(self, state, vector, options):
+        factors, fallback = state
+        if factors is None:
+            return lx.QR().compute(fallback, vector, options)
+        a, taus, top, top_taus, layout = factors
+        blocks, rows, n = a.shape
+        # The operator's rows are its output leaves raveled in order (`as_matrix`).
+        b = jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(vector)])
+        b = jnp.pad(b, (0, blocks * rows - layout.rows)).reshape(blocks, rows, 1)
+        c = jax.lax.linalg.ormqr(a, taus, b, transpose=True)[:, :n, 0].reshape(blocks * n, 1)
+        c = jax.lax.linalg.ormqr(top, top_taus, c, transpose=True)[:n, 0]
+        x = jax.scipy.linalg.solve_triangular(top[:n], c, trans="N", unit_diagonal=False)
+        return layout.unravel(x), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("TallQR solves least-squares problems; it has no transpose")
+
+    def conj(self, state, options):
+        raise NotImplementedError("TallQR solves real least-squares problems")
+
+    def assume_full_rank(self):
+        return True
+
+
+QR_BLOCK_ROWS = 1024
+
+
+def _r_factor(a: np.ndarray) -> np.ndarray:
+    """The p x p R of a QR of a tall N x p matrix, in float64: R^T R = a^T a, and a and R
+    have the same singular values and right singular vectors.
+
+    In blocks of rows (the R of each block, then of their stack): for N ~ 50k, LAPACK's QR
+    or SVD of the whole matrix runs its matrix-vector products over threads that, on busy
+    cores, wait for each other (20-80 ms); the blocks take a few ms on any load.
+    """
+    m, n = a.shape
+    if m < 2 * QR_BLOCK_ROWS or n > QR_BLOCK_ROWS // 4:
+        return np.linalg.qr(np.asarray(a, np.float64), mode="r")
+    blocks = -(-m // QR_BLOCK_ROWS)
+    padded = np.zeros((blocks * QR_BLOCK_ROWS, n), np.float64)  # zero rows leave R as it is
+    padded[:m] = a
+    r = np.linalg.qr(padded.reshape(blocks, QR_BLOCK_ROWS, n), mode="r")
+    return np.linalg.qr(r.reshape(blocks * n, n), mode="r")

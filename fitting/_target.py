@@ -1,0 +1,215 @@
+"""A target of a fit: the pixels of one image that count, the surface they show, and the
+residual of a shading against them.
+
+Visibility is computed once per target (`jaxphong.scene_surface`); each solver step
+only re-shades. The residual is the colour difference over the pixels the mesh covers in
+both render and target (the clamped colour, as OpenGL draws it: per vertex before
+interpolation in gouraud shading), with saturated target channels treated as censored: a
+target at 1 only penalises a prediction below 1 (and one at 0 a prediction above 0),
+computed from the unclamped colour so that its gradient survives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxphong as jp
+
+from ._checks import FitError
+
+
+class Target(eqx.Module):
+    """One image to fit, reduced to the pixels that count and padded to a shape bucket.
+
+    Fields:
+        scene: the target's shading state (lights, materials, light model, background,
+            lighting terms). Its geometry is all in `surface`, so the mesh is dropped and
+            the image size set to 1x1: targets of other meshes, cameras and image sizes
+            whose pixel counts fall in one bucket then share every compiled solver step.
+        surface: the `Surface` at the N fitted pixels, as an (N, 1) image; in gouraud
+            shading with only the vertices those pixels use (their count padded too).
+        colour: (N, 1, 3) target colours; weight: (N, 1) weights, 0 on the padding;
+        pixels: (N,) flat pixel indices (row * W + column, row 0 at the top).
+        count: () int, how many of the N are real pixels (the rest repeat one of them with
+            weight 0: their residual and its derivatives are exactly 0).
+    N is `jaxphong.bucket_size(count)`.
+    """
+
+    scene: jp.Scene
+    surface: jp.Surface
+    colour: jax.Array
+    weight: jax.Array
+    pixels: jax.Array
+    count: jax.Array
+
+
+# How far outside [0, 1] a target value may lie and still be read as float rounding (and
+# clipped): further out it is not an OpenGL framebuffer colour.
+TARGET_RANGE_SLACK = 1e-6
+
+
+def check_target(image, name: str = "target") -> np.ndarray:
+    """`image` as float64 (H, W, 3|4) in [0, 1], or a FitError saying what is wrong with it.
+
+    A target holds linear framebuffer colours: real floating-point values in [0, 1] (up to
+    TARGET_RANGE_SLACK, clipped), 3 or 4 channels, at least one pixel. Integer, bool and
+    complex arrays are refused rather than converted: 8-bit data taken as [0, 255] floats,
+    or an imaginary part dropped, would be fitted into nonsense.
+    """
+    array = np.asarray(image)
+    kind = array.dtype.kind
+    if kind == "c":
+        raise FitError(f"{name}: complex values; a target holds real linear colours in [0, 1]")
+    if kind in "biu":
+        raise FitError(f"{name}: {array.dtype} values; a target holds float linear colours in [0, 1] "
+                       "(for 8-bit data divide by 255, or read it from its PNG)")
+    if kind != "f":
+        raise FitError(f"{name}: values of type {array.dtype}; a target holds float linear colours in [0, 1]")
+    if array.ndim != 3 or array.shape[2] not in (3, 4):
+        raise FitError(f"{name}: expected an image of shape (H, W, 3) or (H, W, 4), got {array.shape}")
+    if 0 in array.shape:
+        raise FitError(f"{name}: an empty image {array.shape}")
+    array = array.astype(np.float64)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        raise FitError(f"{name}: {int(bad.sum())} values that are not finite")
+    lo, hi = float(array.min()), float(array.max())
+    if lo < -TARGET_RANGE_SLACK or hi > 1 + TARGET_RANGE_SLACK:
+        raise FitError(f"{name}: values from {lo:.6g} to {hi:.6g}; a target's values lie in [0, 1] "
+                       "(linear framebuffer colours: clip it, or scale an HDR image)")
+    return np.clip(array, 0.0, 1.0)
+
+
+def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool = True) -> Target:
+    """Prepare one target: rasterise once, and decide which pixels count.
+
+    Args:
+        scene: the scene the target was taken with (initial guess for the free values).
+        image: (H, W, 3) or (H, W, 4) linear colours in [0, 1]; with 4 channels, alpha 0
+            marks pixels where the target shows no mesh.
+        mask: optional (H, W) bool, pixels to use.
+        weight: optional (H, W) float >= 0, per-pixel weights.
+        buckets: pad the mesh, the pixel count and (gouraud) the vertex count to
+            `jaxphong.bucket_size`, so that problems of similar size share compiled code;
+            False uses the exact sizes (each new size compiles anew).
+
+    Raises:
+        FitError: on a size mismatch, non-finite values, or an empty set of pixels.
+
+    Rasterising is compiled once per image size and mesh size (bucket), and shared with
+    `jaxphong.render`; the pixels are selected on the host, so that another pixel count
+    in the same bucket compiles nothing.
+    """
+    return _make_target(scene, image, mask, weight, buckets, None)
+
+
+def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: dict | None) -> Target:
+    """`make_target`; `shared`, a dict kept by the caller over several targets, holds the
+    visibility of each mesh, camera and image size and the surface at each set of pixels
+    already prepared (keyed by their values: `_geometry_key`), so that targets of one
+    scene rasterise and gather once."""
+    size = jp.bucket_size if buckets else int
+    dtype = np.dtype(scene.mesh.vertices.dtype)
+    image = check_target(image).astype(dtype)
+    if image.shape[:2] != (scene.height, scene.width):
+        raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
+                       f"{scene.width}x{scene.height}")
+    view_key = None if shared is None else _geometry_key(scene, buckets)
+    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, buckets))
+    w = coverage.astype(dtype)
+    if image.shape[2] == 4:
+        w = w * (image[..., 3] > 0)
+    for name, extra in (("mask", mask), ("weight", weight)):
+        if extra is None:
+            continue
+        extra = np.asarray(extra, dtype)
+        if extra.shape != image.shape[:2]:
+            raise FitError(f"{name} is {extra.shape[1]}x{extra.shape[0]}, target is "
+                           f"{image.shape[1]}x{image.shape[0]}")
+        w = w * (extra > 0 if name == "mask" else np.maximum(extra, 0))
+    # Only covered pixels with weight enter the residual: shading the rest would cost
+    # time and tell nothing.
+    real = np.flatnonzero(w.reshape(-1) > 0).astype(np.int32)
+    if real.size == 0:
+        raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
+    n = size(real.size)
+    pixels = np.concatenate([real, np.full(n - real.size, real[0], np.int32)])
+    pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
+    surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
+                      lambda: _surface(scene, geometry, vis, pixels, n, size))
+    shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
+    colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
+    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
+                                                           np.int32(real.size)]))
+
+
+def _shared(shared: dict | None, key, compute):
+    """`compute()`, or with a `shared` dict the value it holds under `key()` (computed
+    and kept there the first time)."""
+    if shared is None:
+        return compute()
+    k = key()
+    if k not in shared:
+        shared[k] = compute()
+    return shared[k]
+
+
+def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, size) -> jp.Surface:
+    """The surface a target is shaded on: at `pixels` (n flat indices, top row first),
+    and in gouraud shading the vertices they use only."""
+    row, col = np.divmod(pixels, scene.width)
+    gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
+    at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
+                    scene.width, scene.height, scene.shading)
+    # One transfer for all of the surface's arrays.
+    (points, normals, corners, pixel_weights, front_facing, covered, view, index) = jax.device_get(
+        (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
+         at.material_index))
+    if scene.shading == "gouraud":
+        # Light only the vertices the fitted pixels use, numbered afresh in their order
+        # (np.unique's result, by marking instead of sorting: linear in the pixels).
+        seen = np.zeros(points.shape[0], bool)
+        seen[corners.reshape(-1)] = True
+        used = np.flatnonzero(seen)
+        number = np.zeros(points.shape[0], np.int32)
+        number[used] = np.arange(used.size, dtype=np.int32)
+        corners = number[corners.reshape(-1)].reshape(n, 1, 3)
+        keep = np.concatenate([used, np.full(size(used.size) - used.size, used[0])])
+        points, normals = points[keep], normals[keep]
+        index = None if index is None else index[keep]
+    return jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
+                      scene.shading, None if index is None else jax.device_put(index))
+
+
+def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
+    """What a target's visibility and surface depend on, by value: the mesh's and the
+    camera's arrays (a digest of their bytes, shapes and types), the image size, and
+    whether the mesh is padded."""
+    digest = hashlib.sha256()
+    for x in jax.tree.leaves((scene.mesh, scene.camera)):
+        a = np.asarray(x)
+        digest.update(f"{a.shape}{a.dtype}".encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest(), scene.width, scene.height, buckets
+
+
+def _visibility(scene: jp.Scene, buckets: bool = True):
+    """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
+    its `Visibility`, the (H, W) bool coverage with row 0 at the top)."""
+    geometry = jp.pad_scene(scene) if buckets else scene
+    vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
+    return geometry, vis, np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+
+
+def _residual(clamped, colour_unclamped, target, weight):
+    high = target >= 1.0
+    low = target <= 0.0
+    r = jnp.where(high, jnp.minimum(colour_unclamped - 1.0, 0.0),
+                  jnp.where(low, jnp.maximum(colour_unclamped, 0.0), clamped - target))
+    return r * jnp.sqrt(weight)[..., None]
