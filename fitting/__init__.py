@@ -18,7 +18,7 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._fit import fit as fit
     from ._fit import make_solver as make_solver
     from ._many import fit_many as fit_many
-    from ._many import fit_multistart as fit_multistart
+    from ._multistart import fit_multistart as fit_multistart
     from ._params import Param as Param
     from ._params import ParameterError as ParameterError
     from ._params import resolve as resolve
@@ -37,7 +37,7 @@ _WHERE = {
     "identifiability": "._report", "make_solver": "._fit", "make_target": "._target",
     "Param": "._params", "ParameterError": "._params", "resolve": "._params",
     "select_model": "._select",
-    "fit_many": "._many", "fit_multistart": "._many",
+    "fit_many": "._many", "fit_multistart": "._multistart",
     "Encoding": "._photo", "TargetImage": "._photo", "read_target": "._photo",
     "plot_fit": "._plot",
 }

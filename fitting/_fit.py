@@ -154,7 +154,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
     if len(scenes) != len(targets):
         raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
     if starts > 1:
-        from ._many import fit_multistart
+        from ._multistart import fit_multistart
         return fit_multistart(scenes, targets, free, starts=starts, seed=seed, masks=masks, weights=weights,
                               solver=solver, max_steps=max_steps, rtol=rtol, atol=atol,
                               learning_rate=learning_rate, noise=noise, simplify=simplify, buckets=buckets)

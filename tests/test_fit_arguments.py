@@ -9,7 +9,7 @@ from test_cli import run  # the command in this process
 
 import fitting
 import jaxphong as jp
-from fitting import _fit, _many, _target
+from fitting import _fit, _many, _multistart, _target
 
 SPOT = jp.example_path("meshes/spot.obj")
 
@@ -25,7 +25,7 @@ def no_work(monkeypatch):
     """Any setup past the argument checks (targets, visibility) fails the test."""
     def compiled(*args, **kwargs):
         raise AssertionError("the arguments were checked after the fit's setup began")
-    for module in (_fit, _many):
+    for module in (_fit, _many, _multistart):
         monkeypatch.setattr(module, "_problem", compiled)
     for module in (_fit, _target):  # (coarse_to_fine rasterises in _fit)
         monkeypatch.setattr(module, "_visibility", compiled)

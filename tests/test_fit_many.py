@@ -101,7 +101,7 @@ def test_problems_of_one_mesh_and_camera_rasterise_once(six, monkeypatch):
 def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch, batch):
     guesses, targets, _ = six
     # Compact even this small batch: the far guess ends alone in a batch of one row.
-    monkeypatch.setattr(fitting._many, "COMPACT_MIN_ROWS", 2)
+    monkeypatch.setattr(fitting._batch, "COMPACT_MIN_ROWS", 2)
     empty = np.zeros(SIZE[::-1], bool)
     far = guessed(guesses[1], kd=(0.05, 0.05, 0.05), ks=(0.9, 0.9, 0.9), shininess=120.0)
     scenes_, targets_ = guesses[:4] + [far], targets[:4] + [targets[1]]
@@ -153,7 +153,7 @@ def _sharded_main():
         out[name] = [{"status": r.status, "steps": r.steps, "params": r.params, "ok": r.ok}
                      for r in fitting.fit_many(guesses, targets, "kd", devices=devices, batch="vmap")]
     # The batch is cut into one run of rows a device, each placed on its own device.
-    parts = fitting._many._split(np.zeros((8, 3), np.float32), jax.devices())
+    parts = fitting._batch._split(np.zeros((8, 3), np.float32), jax.devices())
     out["placement"] = [[d.id for d in p.devices()] for p in parts] + [[p.shape[0] for p in parts]]
     print(json.dumps(out))
 
@@ -212,12 +212,14 @@ def test_multistart_recovers_what_one_far_start_misses(far_guess):
 
 
 def test_spread_starts_cover_each_range(far_guess):
+    from fitting._batch import _natural_values
     from fitting._fit import _problem
+    from fitting._multistart import spread_starts
     problem, _ = _problem(far_guess.guess, far_guess.targets, far_guess.free)
-    u = fitting._many.spread_starts(problem, 9, seed=3)
+    u = spread_starts(problem, 9, seed=3)
     assert u.shape == (9, 7) and np.isfinite(u).all()
-    np.testing.assert_array_equal(u, fitting._many.spread_starts(problem, 9, seed=3))
-    values = fitting._many._natural_values(problem.params, u[1:])
+    np.testing.assert_array_equal(u, spread_starts(problem, 9, seed=3))
+    values = _natural_values(problem.params, u[1:])
     kd, shininess = values[0], values[2][:, 0]
     # A Latin hypercube: one of the 8 spread starts in each eighth of every range.
     assert sorted(np.floor((kd[:, 0] - 0.02) / (0.98 / 8)).astype(int).tolist()) == list(range(8))
