@@ -56,8 +56,10 @@ def test_padding_a_fit_changes_no_value():
     exact = fitting.make_target(guess, target, buckets=False)
     padded = fitting.make_target(guess, target)
     n = int(exact.count)
-    assert exact.pixels.shape[0] == n and padded.pixels.shape[0] == jp.bucket_size(n) > n
-    np.testing.assert_array_equal(np.asarray(padded.weight)[n:], 0)
+    # Padded: the image's 64 x 48 slots in 16 chunks, whatever the count.
+    assert exact.pixels.shape[0] == n and padded.pixels.shape[0] == 64 * 48 > n
+    np.testing.assert_array_equal(np.asarray(padded.weight).reshape(-1)[n:], 0)
+    assert int(padded.active) == -(-n // (64 * 48 // 16)) < 16
     results = [fitting.fit(guess, noisy, "kd,ks,shininess", noise=0.01, buckets=b) for b in (False, True)]
     for a, b in zip(*(r.params.values() for r in results)):
         np.testing.assert_allclose(b, a, rtol=2e-5)
@@ -113,6 +115,26 @@ def test_five_meshes_in_one_bucket_compile_the_fit_once():
         assert result.converged, result.message
     # The first fit compiles visibility, the step, the Jacobian...; the other four nothing.
     assert per_fit[0] > 0 and per_fit[1:] == [0, 0, 0, 0], per_fit
+
+
+def test_a_new_camera_material_and_pixel_count_compile_no_fit_program():
+    # One mesh, two cameras: covered-pixel counts on different rungs of the bucket ladder
+    # (which once keyed the fit's programs), and different materials. The second fit
+    # compiles nothing: its programs are keyed by the image size, not by the count.
+    first = make("spot", "point", "phong", size=(64, 48))
+    near = first.replace(camera=eqx.tree_at(lambda c: c.fovy_deg, first.camera, jax.numpy.asarray(25.0)))
+    targets = [np.asarray(jp.render(s)) for s in (first, near)]
+    counts = [int((t[..., 3] > 0).sum()) for t in targets]
+    assert jp.bucket_size(counts[0]) != jp.bucket_size(counts[1]), counts
+    guesses = [s.replace(material=jp.Material(ambient=s.material.ambient, diffuse=d, specular=[0.2, 0.2, 0.2, 1],
+                                              shininess=12.0))
+               for s, d in ((first, [0.3, 0.5, 0.4, 1]), (near, [0.6, 0.2, 0.3, 1]))]
+    per_fit = []
+    for guess, target in zip(guesses, targets):
+        n, result = _compilations(lambda: fitting.fit(guess, target, "kd,ks,shininess"))
+        per_fit.append(n)
+        assert result.ok, result.message
+    assert per_fit[0] > 0 and per_fit[1] == 0, per_fit
 
 
 def _program_key(scene):
