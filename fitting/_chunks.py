@@ -131,3 +131,22 @@ def residuals(shade_both: Callable, surface: jp.Surface, colour, weight, active,
 
     chunks = colour.shape[0]
     return jax.lax.scan(body, None, (jnp.arange(chunks), fields, colour, weight))[1].ravel()
+
+
+def batch_limits(arrays) -> list | None:
+    """For a batch of problems' arrays (each leaf with a leading batch axis): each target's
+    `active` as the largest over the batch, one unbatched () value per target.
+
+    Under `jax.vmap` a `lax.cond` whose predicate is batched becomes a select that shades
+    every chunk of every row; compared against an unbatched count (`with_limits`), the
+    chunks in use by no row are skipped for all of them. A row's chunks past its own count
+    have weight 0, so shading them changes none of its values."""
+    return [jnp.max(t.active) for t in arrays.targets]
+
+
+def with_limits(problem_arrays, limits: list | None):
+    """`problem_arrays` with each target's `active` set to `limits` (see `batch_limits`)."""
+    if limits is None:
+        return problem_arrays
+    import equinox as eqx
+    return eqx.tree_at(lambda p: [t.active for t in p.targets], problem_arrays, limits)
