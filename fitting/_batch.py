@@ -21,7 +21,6 @@ import optimistix as optx
 
 import jaxphong as jp
 
-from . import _chunks
 from ._checks import NOISE_FLOOR
 from ._interrupts import keep
 from ._loop import STALLED, _init_parts, _Parts, _step_parts, stalled
@@ -55,16 +54,12 @@ def _one_initial(static, arrays):
 
 
 def _init_program(solver, static, shared, arrays, u):
-    limits = None if shared else _chunks.batch_limits(arrays)
-    body = jax.vmap(lambda a, u: _one_init(solver, static, _chunks.with_limits(a, limits), u),
-                    in_axes=(None if shared else 0, 0))
+    body = jax.vmap(lambda a, u: _one_init(solver, static, a, u), in_axes=(None if shared else 0, 0))
     return tuple(body(arrays, u))
 
 
 def _step_program(solver, static, shared, arrays, u, state, active):
-    limits = None if shared else _chunks.batch_limits(arrays)
-    step = jax.vmap(lambda a, u, s: _one_step(solver, static, _chunks.with_limits(a, limits), u, s),
-                    in_axes=(None if shared else 0, 0, 0))
+    step = jax.vmap(lambda a, u, s: _one_step(solver, static, a, u, s), in_axes=(None if shared else 0, 0, 0))
     new_u, done, result, succeeded, loss, kept, *new_state = step(arrays, u, tuple(state))
 
     # A problem that has stopped keeps its u and state: its later rows are ignored, and a
@@ -80,8 +75,7 @@ def _step_program(solver, static, shared, arrays, u, state, active):
 
 
 def _initial_program(static, arrays):
-    limits = _chunks.batch_limits(arrays)
-    return (jax.vmap(lambda a: _one_initial(static, _chunks.with_limits(a, limits)))(arrays),)
+    return (jax.vmap(lambda a: _one_initial(static, a))(arrays),)
 
 
 _PER_DEVICE = {}

@@ -13,7 +13,6 @@ import numpy as np
 
 import jaxphong as jp
 
-from . import _chunks
 from ._params import from_unconstrained, to_unconstrained
 from ._target import _residual
 
@@ -48,8 +47,8 @@ class Problem(eqx.Module):
             # Both images from one lighting evaluation: in gouraud shading OpenGL clamps
             # each vertex's colour before interpolating, so where a vertex saturates
             # clip(unclamped) is not the image.
-            parts.append(_chunks.residuals(lambda surf, scene=scene: jp.shade_scene_both(scene, surf), t.surface,
-                                           t.colour, t.weight, t.active, _residual))
+            clamped, colour = jp.shade_scene_both(scene, t.surface)
+            parts.append(_residual(clamped[..., :3], colour[..., :3], t.colour, t.weight).ravel())
         return jnp.concatenate(parts)
 
     def residuals(self, u, args=None) -> jax.Array:

@@ -20,27 +20,27 @@ import numpy as np
 
 import jaxphong as jp
 
-from . import _chunks
+from . import _slots
 from ._checks import FitError
 
 
 class Target(eqx.Module):
-    """One image to fit, reduced to the pixels that count, in the chunks of
-    `fitting._chunks` (their shapes fixed by the image size, not by the pixel count).
+    """One image to fit, reduced to the pixels that count, in one slot per pixel of the
+    image (`fitting._slots`: the shapes are the image size's, whatever the object covers).
 
     Fields:
         scene: the target's shading state (lights, materials, light model, background,
             lighting terms). Its geometry is all in `surface`, so the mesh is dropped and
-            the image size set to 1x1: targets of other meshes, cameras and objects of one
-            image size then share every compiled solver step.
-        surface: the `Surface` at the K x C pixel slots, each array with a leading chunk
-            axis K: (K, C, ...) per pixel; in gouraud shading (K, Vc, ...) per vertex of
-            each chunk, the vertices its pixels use.
-        colour: (K, C, 1, 3) target colours; weight: (K, C, 1) weights, 0 on the padding;
-        pixels: (K * C,) flat pixel indices (row * W + column, row 0 at the top).
-        count: () int, how many of the slots are real pixels (the first ones; the rest
-            repeat the first with weight 0: their residual and its derivatives are 0).
-        active: () int, how many chunks hold real pixels (the others are not shaded).
+            the image size set to 1x1: targets of other meshes, cameras and objects of
+            one image size then share every compiled solver step.
+        surface: the `Surface` at the N slots, as an (N, 1) image; in gouraud shading with
+            only the vertices the fitted pixels use (their count padded to a rung of
+            `fitting._slots.VERTEX_RUNGS`).
+        colour: (N, 1, 3) target colours; weight: (N, 1) weights, 0 on the padding;
+        pixels: (N,) flat pixel indices (row * W + column, row 0 at the top).
+        count: () int, how many of the N are real pixels (the rest repeat one of them with
+            weight 0: their residual and its derivatives are exactly 0).
+    N is the image's pixel count (without buckets, `count`).
     """
 
     scene: jp.Scene
@@ -49,7 +49,6 @@ class Target(eqx.Module):
     weight: jax.Array
     pixels: jax.Array
     count: jax.Array
-    active: jax.Array
 
 
 # How far outside [0, 1] a target value may lie and still be read as float rounding (and
@@ -98,16 +97,18 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
             marks pixels where the target shows no mesh.
         mask: optional (H, W) bool, pixels to use.
         weight: optional (H, W) float >= 0, per-pixel weights.
-        buckets: pad the mesh, the pixel count and (gouraud) the vertex count to
-            `jaxphong.bucket_size`, so that problems of similar size share compiled code;
-            False uses the exact sizes (each new size compiles anew).
+        buckets: pad the mesh to `jaxphong.bucket_size`, the fitted pixels to one slot
+            per pixel of the image and (gouraud) the vertices they use to a rung of
+            `fitting._slots.VERTEX_RUNGS`, so that fits of other objects, cameras and
+            materials at one image size share compiled code; False uses the exact sizes
+            (each new size compiles anew).
 
     Raises:
         FitError: on a size mismatch, non-finite values, or an empty set of pixels.
 
     Rasterising is compiled once per image size and mesh size (bucket), and shared with
     `jaxphong.render`; the pixels are selected on the host, so that another pixel count
-    in the same bucket compiles nothing.
+    compiles nothing.
     """
     return _make_target(scene, image, mask, weight, buckets, None)
 
@@ -140,19 +141,15 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     real = np.flatnonzero(w.reshape(-1) > 0).astype(np.int32)
     if real.size == 0:
         raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
-    chunks, size = _chunks.layout(real.size, scene.width, scene.height, buckets)
-    pixels = _chunks.slots(real, chunks, size)
+    pixels = _slots.slots(real, scene.width, scene.height, buckets)
     n = pixels.size
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
     surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
-                      lambda: _surface(scene, geometry, vis, pixels, chunks, size, not buckets))
+                      lambda: _surface(scene, geometry, vis, pixels, n, buckets))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
-    colour = image[..., :3].reshape(-1, 3)[pixels].reshape(chunks, size, 1, 3)
-    active = -(-real.size // size)
-    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight.reshape(chunks, size, 1), pixels,
-                                                           np.int32(real.size), np.int32(active)]))
-
-
+    colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
+    return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
+                                                           np.int32(real.size)]))
 
 
 def _shared(shared: dict | None, key, compute):
@@ -166,23 +163,31 @@ def _shared(shared: dict | None, key, compute):
     return shared[k]
 
 
-def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, chunks: int, size: int,
-             exact: bool) -> jp.Surface:
-    """The surface a target is shaded on: at `pixels` (the K * C slots, flat indices, top
-    row first), cut into chunks (`fitting._chunks.chunked`)."""
+def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, buckets: bool) -> jp.Surface:
+    """The surface a target is shaded on: at `pixels` (n flat indices, top row first),
+    and in gouraud shading the vertices they use only."""
     row, col = np.divmod(pixels, scene.width)
     gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
     at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
-                       scene.width, scene.height, scene.shading)
+                    scene.width, scene.height, scene.shading)
     # One transfer for all of the surface's arrays.
-    names = ("points", "normals", "pixel_vertices", "pixel_weights", "front_facing", "coverage", "material_index")
-    arrays = dict(zip(names, jax.device_get(tuple(getattr(at, k) for k in names))))
-    parts = _chunks.chunked(arrays, chunks, size, scene.shading, exact)
-    index = parts.pop("material_index")
-    surf = {k: jax.device_put(v) for k, v in parts.items()}
-    return jp.Surface(surf["points"], surf["normals"], surf["pixel_vertices"], surf["pixel_weights"],
-                      surf["front_facing"], surf["coverage"], jax.device_put(np.asarray(at.view)), scene.shading,
-                      None if index is None else jax.device_put(index))
+    (points, normals, corners, pixel_weights, front_facing, covered, view, index) = jax.device_get(
+        (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
+         at.material_index))
+    if scene.shading == "gouraud":
+        # Light only the vertices the fitted pixels use, numbered afresh in their order
+        # (np.unique's result, by marking instead of sorting: linear in the pixels).
+        seen = np.zeros(points.shape[0], bool)
+        seen[corners.reshape(-1)] = True
+        used = np.flatnonzero(seen)
+        number = np.zeros(points.shape[0], np.int32)
+        number[used] = np.arange(used.size, dtype=np.int32)
+        corners = number[corners.reshape(-1)].reshape(n, 1, 3)
+        keep = np.concatenate([used, np.full(_slots.vertex_capacity(used.size, n, buckets) - used.size, used[0])])
+        points, normals = points[keep], normals[keep]
+        index = None if index is None else index[keep]
+    return jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
+                      scene.shading, None if index is None else jax.device_put(index))
 
 
 def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:

@@ -56,10 +56,9 @@ def test_padding_a_fit_changes_no_value():
     exact = fitting.make_target(guess, target, buckets=False)
     padded = fitting.make_target(guess, target)
     n = int(exact.count)
-    # Padded: the image's 64 x 48 slots in 16 chunks, whatever the count.
+    # Padded: a slot for each of the image's 64 x 48 pixels, whatever the count.
     assert exact.pixels.shape[0] == n and padded.pixels.shape[0] == 64 * 48 > n
-    np.testing.assert_array_equal(np.asarray(padded.weight).reshape(-1)[n:], 0)
-    assert int(padded.active) == -(-n // (64 * 48 // 16)) < 16
+    np.testing.assert_array_equal(np.asarray(padded.weight)[n:], 0)
     results = [fitting.fit(guess, noisy, "kd,ks,shininess", noise=0.01, buckets=b) for b in (False, True)]
     for a, b in zip(*(r.params.values() for r in results)):
         np.testing.assert_allclose(b, a, rtol=2e-5)
