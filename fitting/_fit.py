@@ -27,6 +27,7 @@ import optimistix as optx
 import jaxphong as jp
 
 from ._interrupts import keep
+from ._kept import kept_call
 from ._marquardt import ScaledLevenbergMarquardt, several_materials
 from ._params import (
     MAX_SHININESS,
@@ -588,7 +589,7 @@ def _init_parts(solver, problem, u):
 def _init(solver, problem, u):
     """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
     there, in one program (kept: see `jaxphong._kept`)."""
-    loss, *state = jp.kept_call("fit-init", _init_parts, solver, problem, u)
+    loss, *state = kept_call("fit-init", _init_parts, solver, problem, u)
     return tuple(state), loss
 
 
@@ -621,7 +622,7 @@ _RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
 
 def _step(solver, problem, u, state):
     """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
-    new_u, done, result, succeeded, loss, kept, *state = jp.kept_call("fit-step", _step_parts, solver, problem,
+    new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
                                                                    u, tuple(state))
     return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
 
@@ -645,21 +646,21 @@ def _state_jacobian(solver, problem, u, state):
     with, from the Jacobian in the state; None where it cannot be used."""
     if not isinstance(solver, optx.AbstractGaussNewton):
         return None
-    jac, usable = jax.device_get(jp.kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
+    jac, usable = jax.device_get(kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
                                            tuple(state)))
     return jac if usable else None
 
 
 def _loss(problem, u):
-    return jp.kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
+    return kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
 
 
 def _initial(problem):
-    return jp.kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
+    return kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
 
 
 def _natural(problem, u):
-    return list(jp.kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
+    return list(kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
 
 
 class _CompileClock:
@@ -1148,7 +1149,7 @@ def _jacobian_parts(problem, flat, sizes):
 
 def _jacobian(problem, flat, sizes):
     """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
-    return jp.kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
+    return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
 # Rows per block of `_r_factor`: few enough that BLAS runs each block's QR on one thread.

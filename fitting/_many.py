@@ -55,6 +55,7 @@ from ._fit import (
     step_limit,
 )
 from ._interrupts import keep
+from ._kept import kept_call
 from ._params import (
     MAX_SHININESS,
     ParameterError,
@@ -123,7 +124,7 @@ def _call(name, n_devices, program, *args):
     process skips tracing); split over several a plain compiled call (placed where its
     inputs are: one compilation per device)."""
     if n_devices == 1:
-        return jp.kept_call(name, program, *args)
+        return kept_call(name, program, *args)
     if name not in _PER_DEVICE:
         _PER_DEVICE[name] = jp.filter_jit(program)
     return _PER_DEVICE[name](*args)
@@ -614,7 +615,7 @@ def _natural_values(params, u: np.ndarray) -> list[np.ndarray]:
     `Problem.natural` (elementwise: the same numbers as one row at a time)."""
     rows = _ladder(len(u))
     padded = np.concatenate([u, np.repeat(u[:1], rows - len(u), axis=0)])
-    return [np.asarray(v)[:len(u)] for v in jp.kept_call("fit-many-natural", _natural_program,
+    return [np.asarray(v)[:len(u)] for v in kept_call("fit-many-natural", _natural_program,
                                                       Problem([], params), jax.device_put(padded))]
 
 

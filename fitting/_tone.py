@@ -30,7 +30,7 @@ def encoding_check(scenes, targets, free, masks, weights, prepared: Prepared, no
         {"assumed", "fits" (the best candidate), "chi2_assumed", "chi2_fits", "channels",
         "flagged", "warning"}; None where there is nothing to compare.
     """
-    from jaxphong import kept_call
+    from ._kept import kept_call
 
     from ._fit import _jacobian, _problem
 
@@ -127,7 +127,7 @@ def tone_curve(problem, values, noise: float) -> dict | None:
         "ssr_curve": with the curve, "chi2": their difference over noise^2, "flagged":
         bool}, or None where too few channels are usable.
     """
-    from jaxphong import kept_call
+    from ._kept import kept_call
 
     r = np.asarray(kept_call("fit-residuals", _residuals_parts, problem, tuple(values))[0], np.float64)
     T_all, R_all, w_all, g_all, start = [], [], [], [], 0

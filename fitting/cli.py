@@ -61,13 +61,13 @@ def add_commands(sub, formatter=None) -> None:
     f.add_argument("--picture", metavar="FIT.png",
                    help="also draw the fit: per target the target, the fit and the error heat map, and the loss "
                         "at every step (`fitting.plot_fit`)")
-    f.set_defaults(func=cmd_fit)
+    f.set_defaults(func=cmd_fit, check=_check_fit)
     _render_results(sub)
     _add_fit_many(sub, formatter)
     d = sub.add_parser("demo", help="render a target, fit kd, ks, shininess and attenuation, report",
                        formatter_class=formatter)
     d.add_argument("--out", default="jaxphong-demo", help="directory for the picture and result")
-    d.set_defaults(func=cmd_demo)
+    d.set_defaults(func=cmd_demo, check=_check_demo)
 
 
 def _add_fit_many(sub, formatter) -> None:
@@ -245,11 +245,54 @@ def _command(args) -> list:
     return ["jaxphong", *sys.argv[1:]] if args.argv is None else ["jaxphong", *args.argv]
 
 
+def _outputs(args) -> list:
+    """(flag, path) of each file `jaxphong fit` writes."""
+    outputs = [("--out", args.out)] + ([("--mtl", args.mtl)] if args.mtl else [])
+    return outputs + ([("--picture", args.picture)] if args.picture else [])
+
+
+def _check_fit(args) -> None:
+    """What of `jaxphong fit`'s arguments can be checked before JAX is loaded (CliError,
+    SceneError): counts, outputs, and that every input file is there, scenes as JSON."""
+    from jaxphong.cli import CliError
+    from jaxphong.cli import check_input_file, check_not_an_input, check_out_dir, check_scene_file, same_file
+
+    if len(args.scene) != len(args.target):
+        raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
+                       "(give one --scene per --target)")
+    if args.starts < 1:
+        raise CliError(f"--starts: must be at least 1, got {args.starts}")
+    masks = args.mask or []
+    if masks and len(masks) not in (1, len(args.target)):
+        raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
+    inputs = [*args.scene, *args.target, *masks]
+    for flag, path in _outputs(args):
+        check_out_dir(path, flag)
+        check_not_an_input(path, flag, inputs)
+    if args.mtl and same_file(args.out, args.mtl):
+        raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
+    _check_picture(args)
+    for path in args.scene:
+        check_scene_file(path)
+    for flag, paths in (("--target", args.target), ("--mask", masks)):
+        for path in paths:
+            check_input_file(path, flag)
+
+
+def _check_demo(args) -> None:
+    """`jaxphong demo --out DIR`, checked before JAX is loaded (CliError)."""
+    from jaxphong.cli import CliError
+
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise CliError(f"--out: {args.out} exists and is not a directory")
+
+
 def cmd_fit(args) -> int:
+    """`jaxphong fit` (what `_check_fit` checks is checked)."""
     import json
 
     from jaxphong.cli import CliError
-    from jaxphong.cli import check_not_an_input, check_out_dir, same_file, scene_inputs
+    from jaxphong.cli import check_not_an_input, scene_inputs
 
     from jaxphong.files import atomic_write_text
 
@@ -257,25 +300,10 @@ def cmd_fit(args) -> int:
     from ._interrupts import current, deferred
     from ._io import write_mtl
 
-    if len(args.scene) != len(args.target):
-        raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
-                       "(give one --scene per --target)")
     _check_solver_options(args)
     _check_encoding(args)
-    if args.starts < 1:
-        raise CliError(f"--starts: must be at least 1, got {args.starts}")
     masks = args.mask or []
-    if masks and len(masks) not in (1, len(args.target)):
-        raise CliError(f"--mask: give one mask for all targets or one per target, got {len(masks)}")
-    inputs = [*args.scene, *args.target, *masks]
-    outputs = [("--out", args.out)] + ([("--mtl", args.mtl)] if args.mtl else [])
-    outputs += [("--picture", args.picture)] if args.picture else []
-    for flag, path in outputs:
-        check_out_dir(path, flag)
-        check_not_an_input(path, flag, inputs)
-    if args.mtl and same_file(args.out, args.mtl):
-        raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
-    _check_picture(args)
+    outputs = _outputs(args)
     try:
         scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, encoding=args.encoding,
                                                    free=args.free, allow_outside=args.allow_outside_files)

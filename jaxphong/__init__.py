@@ -25,9 +25,10 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._render import shade_scene_both as shade_scene_both
     from ._render import surface_at as surface_at, visibility_stage as visibility_stage
     from ._raster import Visibility as Visibility
-    from ._kept import kept_call as kept_call
+    from ._compile.kept import kept_call as kept_call
+    from ._compile.notice import announce_compilation as announce_compilation
     from ._arrays import is_traced as is_traced
-    from ._versions import package_versions as package_versions
+    from ._compile.versions import package_versions as package_versions
     from ._lights import MAX_SHININESS as MAX_SHININESS
     from ._scene import Scene as Scene, SceneError as SceneError, SceneWarning as SceneWarning
     from ._scene import simplify as simplify
@@ -37,26 +38,33 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._shading import shade_surface_both as shade_surface_both
     from ._shading import select_pixels as select_pixels, surface as surface
     from ._examples import example_path as example_path
-    from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
-    from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
-    from ._jit import compiled_with as compiled_with, compiler_options as compiler_options
-    from ._jit import filter_jit as filter_jit, jit as jit
+    from ._compile.buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
+    from ._compile.cache import cache_info as cache_info, clear_cache as clear_cache
+    from ._compile.cache import enable_cache as enable_cache
+    from ._compile.jit import compiled_with as compiled_with, compiler_options as compiler_options
+    from ._compile.jit import filter_jit as filter_jit, jit as jit
 
-# public name -> the module that defines it
+# public name -> the module it is imported from. The renderer's functions that run as
+# compiled programs when called eagerly come from the compile layer (`_compile.eager`),
+# which wraps the pure ones of `_render` and `_raster` (those the type checkers and the
+# API reference above read: the same signature and docstring).
+_EAGER = ("rasterize", "rasterize_scene", "render", "scene_surface", "shade_scene", "shade_scene_both",
+          "surface_at", "visibility_stage")
 _WHERE = {
-    "surface_at": "._render", "visibility_stage": "._render", "Visibility": "._raster", "kept_call": "._kept",
-    "is_traced": "._arrays", "package_versions": "._versions", "MAX_SHININESS": "._lights",
+    **{name: "._compile.eager" for name in _EAGER},
+    "Visibility": "._raster", "kept_call": "._compile.kept", "announce_compilation": "._compile.notice",
+    "is_traced": "._arrays", "package_versions": "._compile.versions", "MAX_SHININESS": "._lights",
     "Camera": "._camera", "Terms": "._lighting", "lighting": "._lighting", "needed_terms": "._lighting",
     "Light": "._lights", "LightModel": "._lights", "Material": "._lights", "Mesh": "._mesh",
     "MeshError": "._mesh", "load_obj": "._obj", "smooth_normals": "._mesh", "Fragments": "._raster",
-    "rasterize": "._raster", "rasterize_scene": "._render", "render": "._render", "scene_surface": "._render",
-    "shade_scene": "._render", "shade_scene_both": "._render", "Scene": "._scene", "SceneError": "._scene",
+    "Scene": "._scene", "SceneError": "._scene",
     "SceneWarning": "._scene", "load_scene": "._scene_file", "save_scene": "._scene_save", "simplify": "._scene",
     "scene_from_dict": "._scene_file", "scene_to_dict": "._scene_save", "Surface": "._shading", "shade": "._shading",
     "shade_surface": "._shading", "shade_surface_both": "._shading", "select_pixels": "._shading",
-    "surface": "._shading", "example_path": "._examples", "bucket_size": "._buckets", "pad_mesh": "._buckets",
-    "pad_scene": "._buckets", "cache_info": "._cache", "clear_cache": "._cache", "enable_cache": "._cache",
-    "compiled_with": "._jit", "compiler_options": "._jit", "filter_jit": "._jit", "jit": "._jit",
+    "surface": "._shading", "example_path": "._examples", "bucket_size": "._compile.buckets",
+    "pad_mesh": "._compile.buckets", "pad_scene": "._compile.buckets", "cache_info": "._compile.cache",
+    "clear_cache": "._compile.cache", "enable_cache": "._compile.cache", "compiled_with": "._compile.jit",
+    "compiler_options": "._compile.jit", "filter_jit": "._compile.jit", "jit": "._compile.jit",
 }
 
 __all__ = sorted(_WHERE)

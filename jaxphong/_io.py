@@ -7,6 +7,8 @@ import tempfile
 
 import numpy as np
 
+from ._errors import OutputError as OutputError
+
 
 def _umask_mode() -> int:
     """The permissions a new file gets from open(): 0666 less the umask. A file replaced
@@ -15,14 +17,6 @@ def _umask_mode() -> int:
     umask = os.umask(0)  # reading the umask means setting it; put it straight back
     os.umask(umask)
     return 0o666 & ~umask
-
-
-class OutputError(OSError):
-    """An output that could not be written (a full disk, a file-size limit), naming it;
-    nothing of it was written (the old file, if any, is kept whole)."""
-
-    def __str__(self):
-        return self.args[0] if self.args else "cannot write"
 
 
 def _atomic(path, write) -> None:

@@ -8,10 +8,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._arrays import as_float, as_int32, float_dtype, is_traced
-
-
-class MeshError(ValueError):
-    """A mesh file that cannot be used: missing, unreadable, empty, or not a valid polygon mesh."""
+from ._errors import MeshError as MeshError
 
 
 class Mesh(eqx.Module):

@@ -37,20 +37,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._camera import Camera
-from ._jit import compiled_when_eager
+from ._limits import MAX_IMAGE_SIDE as MAX_IMAGE_SIDE  # the largest image side, and why
 from ._mesh import Mesh
 
 # Triangles whose vertices all lie within this many pixels of the origin get the exact
 # integer edge test; others (rare: huge, mostly off-screen) a float32 one.
 _GUARD_BAND = 8192.0
 _SUBPIXEL = 256.0  # llvmpipe snaps window coordinates to 1/256 pixel (FIXED_ORDER 8)
-
-# The largest image side (llvmpipe's largest viewport). 16384^2 = 2^28 pixels: every flat
-# pixel index (with the padding of the tiles past the image edge) and every element of an
-# RGBA image (2^30) fits in int32, the rasteriser's index type; the work list's total of
-# tiles, also int32, fits for up to ~500 triangles each covering a whole 16384^2 image.
-# Past 8192 pixels from the origin a triangle gets the float32 edge test, not the exact one.
-MAX_IMAGE_SIDE = 16384
 
 
 class Fragments(eqx.Module):
@@ -361,14 +354,6 @@ def rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int 
     Visibility is not differentiable (it is piecewise constant); barycentrics are, with
     respect to vertices and camera, at fixed visibility.
     """
-    # Called eagerly, one compiled program (per mesh size, image size and tiling) rather
-    # than each of its few hundred operations compiled and dispatched on its own.
-    return _rasterize(mesh, camera, int(width), int(height), tile=tile, small_tile=small_tile, chunk=chunk)
-
-
-@compiled_when_eager
-def _rasterize(mesh: Mesh, camera: Camera, width: int, height: int, *, tile: int = 8,
-               small_tile: int = 4, chunk: int | None = None) -> Fragments:
     vis = visibility(mesh, camera, width, height, tile=tile, small_tile=small_tile, chunk=chunk)
     width, height = int(width), int(height)
     bary = barycentrics(vis, mesh.faces, jnp.arange(width * height, dtype=jnp.int32), width, height)

@@ -1,4 +1,10 @@
-"""`render`: rasterise, then shade. Nothing else."""
+"""`render`: rasterise, then shade. Nothing else.
+
+Every function here is plain JAX: pure, jit-able, differentiable, and compiled by whoever
+calls it. Called outside a transformation, the public names (`jp.render`, ...) run these
+through the compile layer (`jaxphong._compile.eager`), which compiles each stage once per
+shape bucket; the arithmetic is the same.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +12,8 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
-from ._arrays import is_traced
-from ._buckets import bucket_size, pad_scene
-from ._jit import compiled_when_eager
-from ._kept import kept_call
 from ._raster import Fragments, Visibility, barycentrics, packed_indices, rasterize, visibility
 from ._scene import Scene
 from ._shading import Surface, shade_surface, shade_surface_both, surface
@@ -26,12 +28,12 @@ def scene_surface(scene: Scene, fragments: Fragments | None = None) -> Surface:
     """The scene's `Surface` (rasterising first unless `fragments` is given)."""
     if fragments is None:
         fragments = rasterize_scene(scene)
-    return _surface(fragments, scene.mesh, scene.camera, scene.shading)
+    return surface(fragments, scene.mesh, scene.camera, scene.shading)
 
 
-def _shading_inputs(scene: Scene) -> dict:
-    """What `shade_surface` reads of a scene (not its mesh, file names or other static
-    fields: called eagerly, those would key a compiled program of their own)."""
+def shading_inputs(scene: Scene) -> dict:
+    """What `shade_surface` reads of a scene, as its keyword arguments (not the mesh, file
+    names or other static fields, which would key a compiled program of their own)."""
     return dict(lights=scene.lights, material=scene.material, light_model=scene.light_model,
                 back_material=scene.back_material, specular_model=scene.specular_model,
                 background=scene.background, terms=scene.terms)
@@ -39,20 +41,16 @@ def _shading_inputs(scene: Scene) -> dict:
 
 def shade_scene(scene: Scene, surf: Surface, *, clamp: bool = True,
                 spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
-    """Shade a precomputed `Surface` with the scene's lights, materials and light model."""
-    return _shade(surf, clamp=clamp, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
+    """Shade a precomputed `Surface` with the scene's lights, materials and light model
+    (see `shade_surface` for `clamp` and `spot_edge_deg`); an (H, W, 4) RGBA image of the
+    surface's shape."""
+    return shade_surface(surf, clamp=clamp, spot_edge_deg=spot_edge_deg, **shading_inputs(scene))
 
 
 def shade_scene_both(scene: Scene, surf: Surface, *, spot_edge_deg: float = 0.0):
-    """(clamped, unclamped) images of `shade_scene`, from one lighting evaluation."""
-    return _shade_both(surf, spot_edge_deg=spot_edge_deg, **_shading_inputs(scene))
-
-
-# Called eagerly (outside jit, grad, vmap), each runs as one compiled program per input
-# shapes and settings, rather than each of its operations compiled and dispatched alone.
-_surface = compiled_when_eager(surface)
-_shade = compiled_when_eager(shade_surface)
-_shade_both = compiled_when_eager(shade_surface_both)
+    """(clamped, unclamped) images of `shade_scene`, each (H, W, 4), from one lighting
+    evaluation."""
+    return shade_surface_both(surf, spot_edge_deg=spot_edge_deg, **shading_inputs(scene))
 
 
 # Shading runs on the covered pixels only, packed into a buffer of a quarter of the image
@@ -70,12 +68,12 @@ def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
     """The `lax.switch` branch that shades the first `size` of the packed pixels.
 
     Built once per (size, clamp, spot_edge_deg), so that the branch is the same function
-    at every call: JAX then reuses its trace and compilation when `render` runs eagerly.
+    at every call: JAX then reuses its trace and compilation.
     """
     def branch(scene, vis, order, n_covered):
         n_pix = order.shape[0]
         pixels = order[:size]  # OpenGL row order
-        picked = _picked(vis, scene.mesh.faces, pixels, scene.width, scene.height)
+        picked = picked_fragments(vis, scene.mesh.faces, pixels, scene.width, scene.height)
         colour = shade_scene(scene, scene_surface(scene, picked), clamp=clamp,
                              spot_edge_deg=spot_edge_deg)[:, 0]
         # To image order (row 0 at the top); past the covered pixels, nothing.
@@ -86,7 +84,8 @@ def _packed_shading(size: int, clamp: bool, spot_edge_deg: float):
     return branch
 
 
-def _picked(vis: Visibility, faces, pixels, width: int, height: int) -> Fragments:
+def picked_fragments(vis: Visibility, faces: Int[Array, "F 3"], pixels: Int[Array, " N"], width: int,
+                     height: int) -> Fragments:
     """`Fragments` at some pixels (flat OpenGL-order indices), as an (N, 1) image."""
     column = lambda x: x[pixels][:, None]
     return Fragments(
@@ -95,18 +94,11 @@ def _picked(vis: Visibility, faces, pixels, width: int, height: int) -> Fragment
         depth=column(vis.depth), front_facing=column(vis.front_facing), coverage=column(vis.coverage))
 
 
-def _visibility_parts(mesh, camera, width: int, height: int):
-    vis = visibility(mesh, camera, width, height)
-    order, n_covered = packed_indices(vis.coverage)
-    return (*vis, order, n_covered)
-
-
 def visibility_stage(mesh, camera, width: int, height: int):
     """The first stage of a render: which face is seen at each pixel, and the covered
     pixels packed first. It is the discrete part of a render (nothing in it has a
-    derivative but the vertices' clip coordinates), compiled on its own, so that renders
-    and fits of one mesh size and image size share it whatever their lights, materials
-    and shading; a fit runs it once and then shades only what it found.
+    derivative but the vertices' clip coordinates); a fit runs it once and then shades
+    only what it found (`surface_at`, `shade_scene`).
 
     Args:
         mesh: the `Mesh` (placed in the world).
@@ -118,19 +110,9 @@ def visibility_stage(mesh, camera, width: int, height: int):
         OpenGL's row order (row 0 at the bottom); order (P,) int32, the indices of the
         covered pixels first, in that order, then zeros; n_covered () int32, how many.
     """
-    out = kept_call("visibility", _visibility_parts, mesh, camera, int(width), int(height))
-    return Visibility(*out[:5]), out[5], out[6]
-
-
-def _shade_parts(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge_deg: float):
-    image = _packed_shading(size, clamp, spot_edge_deg)(scene, vis, order, n_covered)
-    return (image.reshape(scene.height, scene.width, 4),)
-
-
-def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: str):
-    surf = surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
-    return (surf.points, surf.normals, surf.pixel_vertices, surf.pixel_weights, surf.front_facing,
-            surf.coverage, surf.view) + (() if surf.material_index is None else (surf.material_index,))
+    vis = visibility(mesh, camera, int(width), int(height))
+    order, n_covered = packed_indices(vis.coverage)
+    return vis, order, n_covered
 
 
 def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
@@ -147,8 +129,16 @@ def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, s
     Returns:
         The `Surface` of those N pixels, as an (N, 1) image.
     """
-    out = kept_call("surface", _surface_parts, mesh, camera, vis, pixels, int(width), int(height), str(shading))
-    return Surface(*out[:7], shading, *out[7:])
+    return surface(picked_fragments(vis, mesh.faces, pixels, int(width), int(height)), mesh, camera, shading)
+
+
+def shade_packed(scene: Scene, vis: Visibility, order: Int[Array, " P"], n_covered: Int[Array, ""], size: int,
+                 *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
+    """The last stage of a render with one buffer: the first `size` of the packed pixels
+    (`visibility_stage`'s `order`, of which `n_covered` are covered; `size` >= n_covered)
+    lit, and the background elsewhere. An (H, W, 4) RGBA image, row 0 at the top."""
+    image = _packed_shading(int(size), bool(clamp), float(spot_edge_deg))(scene, vis, order, n_covered)
+    return image.reshape(scene.height, scene.width, 4)
 
 
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:
@@ -158,29 +148,14 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     differentiable with respect to every array in the scene (visibility is held fixed).
     See `shade_surface` for `clamp` and `spot_edge_deg`.
 
-    Called outside a transformation (no `jit`, `grad`, `vmap`), it runs as two compiled
-    programs that JAX keeps: visibility (per image size and mesh size bucket, see
-    `pad_mesh`), then the lighting of the covered pixels in a buffer of `bucket_size` of
-    their count. Eager calls are then as fast as jitted ones, and a new mesh, camera or
-    light of similar size compiles nothing new. Under `jax.jit` it is one program, as
-    below.
-
     The image equals `shade_scene(scene, scene_surface(scene))`, but only covered pixels
     get barycentrics and are lit (in "gouraud" shading, interpolated): where they are at
     most a quarter of an image of 128x128 or more, they are packed into a buffer that size
     (phong, suzanne: 3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a
     `lax.switch`; under `jax.vmap` both branches run.
     """
-    if not is_traced(scene):
-        padded = pad_scene(scene).replace(mesh_path=None)  # (a static field: it would key the program)
-        vis, order, n_covered = visibility_stage(padded.mesh, padded.camera, scene.width, scene.height)
-        size = min(bucket_size(int(n_covered)), scene.width * scene.height)
-        return kept_call("shade", _shade_parts, padded, vis, order, n_covered, size, bool(clamp),
-                         float(spot_edge_deg))[0]
-    vis = visibility(scene.mesh, scene.camera, scene.width, scene.height)
-    n_pix = vis.coverage.shape[0]
-    # The covered pixels' flat indices first, in order; only they get barycentrics.
-    order, n_covered = packed_indices(vis.coverage)
+    vis, order, n_covered = visibility_stage(scene.mesh, scene.camera, scene.width, scene.height)
+    n_pix = order.shape[0]
     fractions = _SHADED_FRACTIONS if n_pix >= _PACK_MIN_PIXELS else (1,)
     sizes = sorted({-(-n_pix // d) for d in fractions})
     which = jnp.sum(jnp.asarray(sizes[:-1]) < n_covered, dtype=jnp.int32)

@@ -11,15 +11,12 @@ from jaxtyping import Array, Float
 
 from ._arrays import is_traced, strong_types
 from ._camera import MAX_FOVY_DEG, Camera
+from ._errors import SceneError as SceneError, SceneWarning as SceneWarning
 from ._lighting import SPECULAR_MODELS, Terms, needed_terms
 from ._lights import Light, LightModel, Material
 from ._mesh import Mesh
 from ._raster import MAX_IMAGE_SIDE
 from ._shading import SHADINGS
-
-
-class SceneError(ValueError):
-    """A scene file that cannot be used; the message names the file, the key and the problem."""
 
 
 # ----------------------------------------------------------------------------- limits
@@ -74,12 +71,6 @@ def check_image_size(width, height) -> None:
         if not 1 <= v <= MAX_IMAGE_SIDE:
             raise SceneError(f"image {name} {v} is out of range [1, {MAX_IMAGE_SIDE}] "
                              f"(image size {width}x{height})")
-
-
-class SceneWarning(UserWarning):
-    """Something in a scene's files that is drawn, but maybe not as meant: a material the
-    mesh names and its .mtl lacks, a missing .mtl, a texture map ignored. One line each,
-    naming file, line and material."""
 
 
 class SceneObject(NamedTuple):

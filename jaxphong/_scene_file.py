@@ -24,6 +24,7 @@ from ._raster import MAX_IMAGE_SIDE
 from ._scene import (_MAX_JSON_DEPTH, CAMERA_DEFAULTS, COLOUR_LIMIT, COORDINATE_LIMIT, FOVY_LIMITS, IMAGE_DEFAULTS,
                      LIGHT_DEFAULTS, LIGHT_MODEL_DEFAULTS, MATERIAL_DEFAULTS, MIN_NEAR_FAR_RATIO,
                      MIN_TRANSFORM_RATIO, NEAR_LIMITS, UP_MIN_SINE, MeshOrigin, Scene, SceneError)
+from ._scene_json import read_scene_json
 from ._shading import SHADINGS
 
 # ----------------------------------------------------------------------------- reading
@@ -81,24 +82,6 @@ def _show(value, limit: int = 60) -> str:
         text = repr(value)
     text = text.replace("\n", "\\n")
     return text if len(text) <= limit else text[:limit] + "..."
-
-
-class _Object(dict):
-    """A JSON object as read, remembering the keys that appeared more than once."""
-
-    duplicates: tuple = ()
-
-
-def _object_pairs(pairs):
-    obj = _Object(pairs)
-    if len(obj) != len(pairs):
-        seen, dup = set(), []
-        for k, _ in pairs:
-            if k in seen and k not in dup:
-                dup.append(k)
-            seen.add(k)
-        obj.duplicates = tuple(dup)
-    return obj
 
 
 def _depth(value, limit: int) -> int:
@@ -415,21 +398,6 @@ def load_scene(path: str | os.PathLike, **kwargs) -> Scene:
         SceneError: naming the file, the key and the problem.
     """
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh, object_pairs_hook=_object_pairs)
-    except FileNotFoundError:
-        raise SceneError(f"{path}: scene file not found") from None
-    except IsADirectoryError:
-        raise SceneError(f"{path}: is a directory, not a scene file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SceneError(f"{path}: cannot read scene file ({e})".replace("\n", " ")) from None
-    except json.JSONDecodeError as e:
-        raise SceneError(f"{path}: not valid JSON ({e})") from None
-    except RecursionError:
-        raise SceneError(f"{path}: the file's top level: nested too deeply to read "
-                         f"(a scene needs 4 levels)") from None
-    except ValueError as e:  # e.g. an integer of more than 4300 digits
-        raise SceneError(f"{path}: not a usable JSON file ({e})") from None
+    data = read_scene_json(path)
     return scene_from_dict(data, base_dir=os.path.dirname(os.path.abspath(path)), source=path,
                            **kwargs)

@@ -16,11 +16,10 @@ from jaxtyping import Array, Bool, Float, Int
 from ._camera import Camera
 from ._lighting import SPECULAR_MODELS, Terms, lighting
 from ._lights import Light, LightModel, Material
+from ._limits import SHADINGS as SHADINGS  # (flat, gouraud, phong)
 from ._math import normalize, safe_normalize, weighted3
 from ._mesh import Mesh
 from ._raster import Fragments
-
-SHADINGS = ("flat", "gouraud", "phong")
 
 
 class Surface(eqx.Module):

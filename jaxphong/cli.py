@@ -24,7 +24,7 @@ from ._errors import CliError  # noqa: E402  (one class, also when run as __main
 
 
 def _size(text: str) -> tuple[int, int]:
-    from ._scene import MAX_IMAGE_SIDE
+    from ._limits import MAX_IMAGE_SIDE
 
     try:
         w, h = text.lower().split("x")
@@ -86,25 +86,60 @@ def check_not_an_input(path: str, flag: str, inputs) -> None:
                            "outputs never replace inputs, give another name")
 
 
-def cmd_render(args, load_scene=None) -> int:
-    """`jaxphong render`; `load_scene(path)` reads the scene (default `jaxphong.load_scene`:
-    the layer above passes its own, for files it knows)."""
-    import jaxphong as jp
-    from jaxphong._io import write_image
-    from jaxphong._shading import SHADINGS
+def check_scene_file(path: str) -> None:
+    """A scene file must be there and be JSON (SceneError naming it): checked without JAX.
+    What its keys hold is checked as it is read (`jaxphong.load_scene`)."""
+    from ._scene_json import read_scene_json
+
+    read_scene_json(path)
+
+
+def check_input_file(path: str, flag: str, what: str = "an image file") -> None:
+    """An input file must be there, not a folder, and readable (CliError, the messages of
+    the readers themselves): checked without JAX, before any work."""
+    if os.path.isdir(path):
+        raise CliError(f"{path}: is a directory, not {what}")
+    if not os.path.lexists(path):
+        raise CliError(f"{path}: file not found")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as e:
+        raise CliError(f"{path}: cannot open ({e.strerror or e})") from None
+
+
+def check_render(args) -> None:
+    """`jaxphong render`'s arguments, checked before JAX is loaded (CliError, SceneError):
+    the output's name and folder, --shading, --size, and that the scene file is JSON."""
+    from ._examples import example_path
+    from ._limits import SHADINGS
 
     out = args.out
     if not (out.lower().endswith(".png") or out.lower().endswith(".npy")):
         raise CliError(f"--out: {out}: must end in .png (8-bit) or .npy (float32)")
     check_out_dir(out, "--out")
-    scene_path = args.scene or jp.example_path("spot.json")
+    scene_path = args.scene or example_path("spot.json")
     check_not_an_input(out, "--out", [scene_path])
+    if args.shading and args.shading not in SHADINGS:
+        raise CliError(f"--shading: expected one of {list(SHADINGS)}, got {args.shading!r}")
+    if args.size:
+        _size(args.size)
+    check_scene_file(scene_path)
+
+
+def cmd_render(args, load_scene=None) -> int:
+    """`jaxphong render` (its arguments checked by `check_render`); `load_scene(path)` reads
+    the scene (default `jaxphong.load_scene`: the layer above passes its own, for files it
+    knows)."""
+    import jaxphong as jp
+    from jaxphong._io import write_image
+
+    out = args.out
+    scene_path = args.scene or jp.example_path("spot.json")
     scene = (load_scene or jp.load_scene)(scene_path, allow_outside=args.allow_outside_files)
     check_not_an_input(out, "--out", scene_inputs(scene, scene_path))
     changes = {}
     if args.shading:
-        if args.shading not in SHADINGS:
-            raise CliError(f"--shading: expected one of {list(SHADINGS)}, got {args.shading!r}")
         changes["shading"] = args.shading
     if args.size:
         changes["width"], changes["height"] = _size(args.size)
@@ -119,17 +154,8 @@ def cmd_render(args, load_scene=None) -> int:
     return 0
 
 
-def cmd_export(args) -> int:
-    """The scene's mesh as OBJ (placed and concatenated as it is drawn) and its materials
-    as an .mtl of the same name beside it."""
-    import warnings
-
-    import jaxphong as jp
-    from jaxphong._io import atomic_write_text
-    from jaxphong._obj import obj_text
-    from jaxphong._mtl import mtl_text, scene_materials
-    from jaxphong._scene import SceneWarning
-
+def check_export(args) -> None:
+    """`jaxphong export`'s arguments, checked before JAX is loaded (CliError, SceneError)."""
     out = args.obj
     if not out.lower().endswith(".obj"):
         raise CliError(f"--obj: {out}: must end in .obj")
@@ -139,6 +165,22 @@ def cmd_export(args) -> int:
         raise CliError(f"--obj: {out}: a file name with spaces cannot be named by the OBJ's mtllib line")
     for path in (out, mtl):
         check_not_an_input(path, "--obj", [args.scene])
+    check_scene_file(args.scene)
+
+
+def cmd_export(args) -> int:
+    """The scene's mesh as OBJ (placed and concatenated as it is drawn) and its materials
+    as an .mtl of the same name beside it (its arguments checked by `check_export`)."""
+    import warnings
+
+    import jaxphong as jp
+    from jaxphong._errors import SceneWarning
+    from jaxphong._io import atomic_write_text
+    from jaxphong._obj import obj_text
+    from jaxphong._mtl import mtl_text, scene_materials
+
+    out = args.obj
+    mtl = os.path.splitext(out)[0] + ".mtl"
     scene = jp.load_scene(args.scene, allow_outside=args.allow_outside_files)
     for path in (out, mtl):
         check_not_an_input(path, "--obj", scene_inputs(scene, args.scene))
@@ -158,7 +200,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_cache(args) -> int:
-    from jaxphong._cache import cache_info, clear_cache, disabled_by_environment
+    from jaxphong._compile.cache import cache_info, clear_cache, disabled_by_environment
 
     if args.clear:
         freed = clear_cache()
@@ -194,7 +236,7 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
                                 epilog="exit status: 0 success; 2 bad input (one line on stderr, nothing "
                                        "written); 130 interrupted (143 by SIGTERM). `jaxphong COMMAND --help` "
                                        "lists a command's options and the exit statuses of its own.")
-    p.add_argument("--version", action="version", version=_version())
+    p.add_argument("--version", action=_Version, nargs=0, help="show the versions of jaxphong, JAX and optimistix, and exit")
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (also: JAXPHONG_CACHE=off)")
     p.add_argument("--allow-outside-files", action="store_true",
@@ -205,12 +247,12 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="OUT.png (8-bit RGBA) or OUT.npy (float32 H x W x 4)")
     r.add_argument("--shading", help="flat | gouraud | phong (overrides the file)")
     r.add_argument("--size", help="WIDTHxHEIGHT (overrides the file)")
-    r.set_defaults(func=cmd_render)
+    r.set_defaults(func=cmd_render, check=check_render)
     e = sub.add_parser("export", help="write a scene's mesh (placed, as drawn) as OBJ + MTL",
                        formatter_class=formatter)
     e.add_argument("scene", help="scene JSON")
     e.add_argument("--obj", required=True, help="OUT.obj; its materials go to OUT.mtl beside it")
-    e.set_defaults(func=cmd_export)
+    e.set_defaults(func=cmd_export, check=check_export)
     c = sub.add_parser("cache", help="show where compiled programs are kept, and their size",
                        formatter_class=formatter)
     c.add_argument("--clear", action="store_true", help="remove every kept program")
@@ -220,8 +262,17 @@ def build_parser(more_commands=()) -> argparse.ArgumentParser:
     return p
 
 
+class _Version(argparse.Action):
+    """--version, its text looked up only when it is asked for (reading the installed
+    packages' metadata takes a tenth of a second that every other command would pay)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(_version())  # on stdout, as argparse's own "version" action prints
+        parser.exit()
+
+
 def _version() -> str:
-    from ._versions import package_versions
+    from ._compile.versions import package_versions
 
     v = {k: x or "not installed" for k, x in package_versions(("jaxphong", "jax", "jaxlib", "optimistix")).items()}
     return f"jaxphong {v['jaxphong']} (jax {v['jax']}, jaxlib {v['jaxlib']}, optimistix {v['optimistix']})"
@@ -232,7 +283,7 @@ def _warnings_as_lines(command: str) -> None:
     stderr, "jaxphong COMMAND: warning: ...", without Python's source line."""
     import warnings
 
-    from ._scene import SceneWarning
+    from ._errors import SceneWarning
 
     previous = warnings.showwarning
 
@@ -263,16 +314,20 @@ def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = T
         return 0
     args.argv = argv
     try:
+        # What can be checked without JAX is checked first: bad input answers at once,
+        # not after the seconds that loading JAX takes.
+        if getattr(args, "check", None) is not None:
+            args.check(args)
         # JAX and its C extension are loaded here, before `running`: a KeyboardInterrupt
         # raised inside a C extension's set-up can crash the process.
         import jax  # noqa: F401
 
         _warnings_as_lines(args.command)
         if args.command != "cache" and not args.no_cache:
-            from jaxphong._cache import disabled_by_environment, enable_cache
+            from jaxphong._compile.cache import disabled_by_environment, enable_cache
             if not disabled_by_environment():
                 enable_cache()  # on failure: one line on stderr, and the run goes on
-        with running():
+        with running(), _announcing(args.command != "cache" and sys.stderr.isatty()):
             return args.func(args)
     except KeyboardInterrupt:
         if not catch_interrupt:
@@ -280,19 +335,36 @@ def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = T
         print(f"jaxphong {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as e:
-        if not isinstance(e, _bad_input_errors(input_errors)):
+        if not isinstance(e, _bad_input_errors(input_errors, e)):
             raise
         print(f"jaxphong {args.command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 
-def _bad_input_errors(more) -> tuple:
-    """The exception types that mean bad input: the renderer's and `more` (see `main`)."""
-    from ._io import OutputError
-    from ._mesh import MeshError
-    from ._scene import SceneError
+@contextlib.contextmanager
+def _announcing(on: bool):
+    """While the command runs, at a terminal, a first compilation of more than a second
+    says what it is doing on stderr (`jaxphong.announce_compilation`); piped or captured,
+    stderr holds only what went wrong."""
+    if not on:
+        yield
+        return
+    from jaxphong._compile.notice import announce_compilation
 
-    return (CliError, SceneError, MeshError, OutputError) + tuple(more() if callable(more) else more)
+    announce_compilation(sys.stderr)
+    try:
+        yield
+    finally:
+        announce_compilation(None)
+
+
+def _bad_input_errors(more, error) -> tuple:
+    """The exception types that mean bad input: the renderer's and, unless `error` is one
+    of those, `more` (see `main`: a function of the layer above may import JAX)."""
+    from ._errors import MeshError, OutputError, SceneError
+
+    own = (CliError, SceneError, MeshError, OutputError)
+    return own if isinstance(error, own) else own + tuple(more() if callable(more) else more)
 
 
 if __name__ == "__main__":

@@ -195,7 +195,7 @@ def test_a_bad_size_bound_is_refused_clearly(tmp_path):
 
 @pytest.mark.parametrize("value", ["0", "-5"])
 def test_size_bound_must_be_positive(value, monkeypatch):
-    from jaxphong import _cache
+    from jaxphong._compile import cache as _cache
     monkeypatch.setenv("JAXPHONG_CACHE_MAX_MB", value)
     with pytest.raises(ValueError, match="positive"):
         _cache._max_bytes()
@@ -256,7 +256,7 @@ def test_a_new_process_loads_the_kept_traces_and_gets_the_same_fit(tmp_path):
 def test_a_kept_trace_is_keyed_by_the_code_and_versions(tmp_path, monkeypatch):
     import jax.numpy as jnp
 
-    from jaxphong import _kept
+    from jaxphong._compile import kept as _kept
     fun = lambda x, k: (x * k,)
     leaves, treedef = jax_flatten((jnp.arange(3.0), 2))
     keys = tuple(_kept._leaf_key(x) for x in leaves)
@@ -270,6 +270,9 @@ def test_a_kept_trace_is_keyed_by_the_code_and_versions(tmp_path, monkeypatch):
     other = jax_flatten((jnp.arange(3.0), 3))  # a static value: part of the key
     _kept._load_or_export(str(tmp_path), "t", fun, other[0], other[1], tuple(_kept._leaf_key(x) for x in other[0]))
     assert len(traces()) == 3
+    # What the caller passes as `key` (fitting: its solver libraries' versions) keys it too.
+    _kept._load_or_export(str(tmp_path), "t", fun, leaves, treedef, keys, (("optimistix", "9.9"),))
+    assert len(traces()) == 4
 
 
 def jax_flatten(tree):
@@ -296,7 +299,7 @@ def _unique() -> int:
 @pytest.fixture
 def kept_folder(tmp_path, monkeypatch):
     """`kept_call` keeping its programs in `tmp_path`, with an in-process table of its own."""
-    from jaxphong import _cache, _kept
+    from jaxphong._compile import cache as _cache, kept as _kept
     os.chmod(tmp_path, 0o700)
     monkeypatch.setitem(_cache._state, "path", str(tmp_path))
     monkeypatch.setattr(_kept, "_memory", {})
@@ -311,7 +314,7 @@ def test_swapped_kept_traces_are_misses_and_the_values_right(kept_folder):
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxphong import _kept
+    from jaxphong._compile import kept as _kept
     x, k = jnp.arange(5.0), _unique()
     plus, times = _kept.kept_call("p", _plus, x, k)[0], _kept.kept_call("q", _times_two, x, k)[0]
     (a,) = kept_folder.glob("trace-p-*")
@@ -331,7 +334,7 @@ def test_swapped_kept_traces_are_misses_and_the_values_right(kept_folder):
 def test_a_kept_trace_others_could_write_is_not_loaded(kept_folder):
     import jax.numpy as jnp
 
-    from jaxphong import _kept
+    from jaxphong._compile import kept as _kept
     _kept.kept_call("g", _plus, jnp.arange(4.0), _unique())
     (path,) = kept_folder.glob("trace-g-*")
     key = path.read_bytes().split(b"\n", 1)[0][len(_kept._TRACE_MAGIC):].decode()
@@ -373,7 +376,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_part_of_an_entry(tmp_path):
 
 
 def test_a_part_entry_left_by_a_crash_is_removed_at_start(tmp_path):
-    from jaxphong import _cache
+    from jaxphong._compile import cache as _cache
     (tmp_path / "abc-cache").write_bytes(b"cut sho")
     (tmp_path / "def-cache").write_bytes(b"whole")
     (tmp_path / "def-atime").write_bytes(b"12345678")

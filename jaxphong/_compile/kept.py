@@ -9,15 +9,19 @@ tracing, then lowers it and finds XLA's compiled code in the compilation cache.
 What keys a kept program, so that a different computation can never be loaded in its
 place: the function's name; the structure of its arguments (the pytree definition, with
 the values of every static field and every non-array leaf); each array's shape, dtype and
-weak type; JAX's float64 setting; the versions of jax, jaxlib, equinox, lineax, optimistix
-and optax; and a hash of the source files of `jaxphong` and of the package that defines
-the kept function (`fitting`, for the solver's programs), so that any edit of the code
-traces afresh. The file's name holds a hash of that key and its first line the whole
+weak type; JAX's float64 setting; the versions of jax, jaxlib, equinox and NumPy, which
+jaxphong's own programs are traced with; what the caller passes as `key` (the versions of
+any other library the kept function calls into: `fitting` passes optimistix's, lineax's
+and optax's); and a hash of the source files of `jaxphong` and of the package that
+defines the kept function, so that any edit of the code traces afresh. The file's name holds a hash of that key and its first line the whole
 hash: a file whose line is another key's (renamed, or copied over another) is a miss,
 removed and traced again. Files are read only if they are plain files of this user's
-that no one else can write (`jaxphong._cache.open_private`). Without an enabled cache,
+that no one else can write (`jaxphong._compile.cache.open_private`). Without an enabled cache,
 or with any traced argument (inside `jit`, `grad`, `vmap`), `kept_call` is a plain
 `jp.filter_jit` call.
+
+`kept_call` decides that for a caller of its own (fitting); the eager entry points of
+the compile layer (`jaxphong._compile.eager`) have decided already and call `run`.
 """
 
 from __future__ import annotations
@@ -31,11 +35,12 @@ import re
 import jax
 import numpy as np
 
-from . import _cache
-from ._arrays import is_traced
-from ._io import atomic_write_bytes
-from ._jit import filter_jit, jit, options_key
-from ._versions import package_versions
+from .. import _io
+from .._arrays import is_traced
+from . import cache as _cache
+from . import notice
+from .jit import filter_jit, jit, options_key
+from .versions import package_versions
 
 _ADDRESS = re.compile(r" at 0x[0-9a-fA-F]+")
 
@@ -47,19 +52,31 @@ _LAPACK = [f"lapack_{p}{op}_ffi" for p in "sdcz" for op in ("geqrf", "ormqr", "o
                                                                 "syevd", "trsm")]
 
 
+# What jaxphong's own programs are traced with; a caller's other libraries come as `key`.
+_TRACED_WITH = ("jax", "jaxlib", "equinox", "numpy")
+_PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # jaxphong/
+
+
+def _sources(folder: str):
+    """(relative path, bytes) of every .py file under `folder`, in a fixed order."""
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(root, name)
+                with open(path, "rb") as f:
+                    yield os.path.relpath(path, folder), f.read()
+
+
 @functools.cache
 def _environment(package_dir: str) -> str:
     """Versions and the source hash of jaxphong and of `package_dir` (where the kept
     function is defined): what makes a kept program stale."""
-    versions = [f"{name}={version or '?'}" for name, version in package_versions(
-        ("jax", "jaxlib", "equinox", "lineax", "optimistix", "optax", "numpy")).items()]
+    versions = [f"{name}={version or '?'}" for name, version in package_versions(_TRACED_WITH).items()]
     digest = hashlib.sha256()
-    here = os.path.dirname(os.path.abspath(__file__))
-    for folder in sorted({here, package_dir}):
-        for name in sorted(os.listdir(folder)):
-            if name.endswith(".py"):
-                with open(os.path.join(folder, name), "rb") as f:
-                    digest.update(name.encode() + b"\0" + f.read() + b"\0")
+    for folder in sorted({_PACKAGE, package_dir}):
+        for name, text in _sources(folder):
+            digest.update(name.encode() + b"\0" + text + b"\0")
     flags = {k: jax.config.values.get(k) for k in ("jax_enable_x64", "jax_default_matmul_precision",
                                                   "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")}
     return " ".join(versions) + f" {sorted(flags.items())} src={digest.hexdigest()}"
@@ -96,28 +113,47 @@ def _memory_key(x):
     return (type(x), x)
 
 
-def kept_call(name: str, fun, *args):
+def kept_call(name: str, fun, *args, key=()):
     """`fun(*args)` as one compiled program (compiled with `jp.jit`'s options), its
     traced form kept on disk while the compilation cache is enabled.
 
     `fun` must return a tuple of arrays. Arguments are pytrees; array leaves are the
     program's inputs, everything else (static fields, numbers, functions) is fixed in it.
+    `key`: anything else the traced program depends on, by its `repr` (e.g. the versions
+    of the libraries `fun` calls beyond JAX and equinox: `jp.package_versions(...)`); it
+    keys the kept trace. Inside `jit`, `grad` or `vmap` (a traced argument) it is
+    `jp.filter_jit(fun)(*args)`, compiled by the caller's trace.
     """
+    if is_traced(args):
+        return _plain_call(name, fun, args)
+    return run(name, fun, args, key=key)
+
+
+def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
+    """`kept_call(name, fun, *args, key=key)` for arguments known not to be traced.
+    `what` says what is compiled in the first-compile notice (`notice`), e.g. "the
+    renderer for 256x256 phong"."""
     leaves, treedef = jax.tree.flatten(args)
     folder = _cache._state["path"]
-    if folder is None or name in _failed or is_traced(leaves):
-        return _plain_call(name, fun, args)
-    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key())
+    if folder is None or name in _failed:
+        if not notice.wanted():
+            return _plain_call(name, fun, args)
+        with notice.compiling(what or name, (name, treedef, tuple(_memory_key(x) for x in leaves),
+                                             options_key())) as start:
+            start()  # nothing is kept: a first call compiles
+            return _plain_call(name, fun, args)
+    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key(), repr(key))
     arrays = [x for x in leaves if _is_array(x)]
     program = _memory.get(signature)
     if program is None:
-        try:
-            keys = tuple(_leaf_key(x) for x in leaves)
-            program = _load_or_export(folder, name, fun, leaves, treedef, keys)
-            out = program(*arrays)
-        except Exception:  # noqa: BLE001  (export or its first call refused something: trace as usual)
-            _failed.add(name)
-            return _plain_call(name, fun, args)
+        with notice.compiling(what or name, signature) as start:
+            try:
+                keys = tuple(_leaf_key(x) for x in leaves)
+                program = _load_or_export(folder, name, fun, leaves, treedef, keys, key, on_miss=start)
+                out = program(*arrays)
+            except Exception:  # noqa: BLE001  (export or its first call refused something: trace as usual)
+                _failed.add(name)
+                return _plain_call(name, fun, args)
         _memory[signature] = program
         return out
     return program(*arrays)
@@ -143,10 +179,10 @@ def _plain_call(name, fun, args):
     return _plain[name](*args)
 
 
-def _trace_text(name, fun, treedef, keys) -> str:
+def _trace_text(name, fun, treedef, keys, key) -> str:
     """What keys a kept trace (see the module's docstring)."""
     source = os.path.dirname(os.path.abspath(inspect.getfile(fun)))
-    return repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment(source)))
+    return repr((name, _ADDRESS.sub("", str(treedef)), keys, _environment(source), _ADDRESS.sub("", repr(key))))
 
 
 _TRACE_MAGIC = b"jaxphong kept trace 2 "
@@ -171,11 +207,14 @@ def _read_trace(path: str, key: str):
         return None
 
 
-def _load_or_export(folder, name, fun, leaves, treedef, keys):
-    key = hashlib.sha256(_trace_text(name, fun, treedef, keys).encode()).hexdigest()
+def _load_or_export(folder, name, fun, leaves, treedef, keys, extra=(), on_miss=lambda: None):
+    """The kept program for this key: loaded from `folder`, else traced, exported and
+    written there (`on_miss()` called first: it will be compiled, too)."""
+    key = hashlib.sha256(_trace_text(name, fun, treedef, keys, extra).encode()).hexdigest()
     path = os.path.join(folder, f"trace-{name}-{key[:40]}.jaxexport")
     exported = _read_trace(path, key)
     if exported is None:
+        on_miss()
         is_array = [_is_array(x) for x in leaves]
         static = [x for x, a in zip(leaves, is_array) if not a]
 
@@ -195,7 +234,7 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys):
         exported = jax.export.deserialize(bytearray(serialized))
         try:
             _evict(folder)
-            atomic_write_bytes(path, _TRACE_MAGIC + key.encode() + b"\n" + serialized)
+            _io.atomic_write_bytes(path, _TRACE_MAGIC + key.encode() + b"\n" + serialized)
         except OSError as e:  # the folder went away or filled up: the program still runs
             _cache.write_failed(folder, e.strerror or str(e))
     # (Named apart from the traced function: JAX's events then tell a process that traced

@@ -38,7 +38,7 @@ def pad_mesh(mesh):
 
     Returns the mesh itself when both counts are already on the ladder.
     """
-    from ._mesh import Mesh
+    from .._mesh import Mesh
 
     n_v, n_f = int(mesh.vertices.shape[0]), int(mesh.faces.shape[0])
     v_to, f_to = bucket_size(n_v), bucket_size(n_f)

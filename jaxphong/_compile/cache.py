@@ -43,7 +43,7 @@ class CacheInfo:
 
     Fields: root (the jaxphong cache directory), path (this machine's and JAX version's
     folder inside it), entries (compiled programs in `path`), kept (traced programs kept
-    there, see `jaxphong._kept`), bytes (size on disk of all folders under root), enabled
+    there, see `jaxphong._compile.kept`), bytes (size on disk of all folders under root), enabled
     (whether this process uses it), reason (why not, when not).
     """
 

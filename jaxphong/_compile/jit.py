@@ -28,8 +28,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._arrays import is_traced
-
 _WANTED = {"xla_cpu_experimental_ynn_fusion_type": ""}  # no library fusions on the CPU
 _added: contextvars.ContextVar[tuple] = contextvars.ContextVar("jaxphong_compiler_options", default=())
 
@@ -100,17 +98,3 @@ def filter_jit(fun):
 
     return call
 
-
-def compiled_when_eager(fun):
-    """`fun`, run as one compiled program (`filter_jit`: per input shapes and static
-    values) when called with no traced argument, and as itself inside `jit`, `grad` or
-    `vmap`, where the caller's trace compiles it. Eagerly, JAX would otherwise compile
-    and dispatch each of its operations on its own (a first eager shade compiled ~100
-    small programs)."""
-    compiled = filter_jit(fun)
-
-    @functools.wraps(fun)
-    def call(*args, **kwargs):
-        return fun(*args, **kwargs) if is_traced((args, kwargs)) else compiled(*args, **kwargs)
-
-    return call

@@ -1,0 +1,171 @@
+"""The command answers at once where it can: --help, --version and every refusal of bad
+input that needs no JAX come before JAX is loaded (one line, exit 2), and a slow first
+compilation says what it is doing, once."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+import jaxphong as jp
+
+# The command in a new process, saying at the end on stderr whether JAX was imported (and
+# how much CPU time the process used: a bound that a busy machine does not break).
+_PROBE = ("import resource, sys\n"
+          "from fitting.cli import main\n"
+          "try:\n"
+          "    code = main(sys.argv[1:])\n"
+          "except SystemExit as e:\n"
+          "    code = e.code\n"
+          "usage = resource.getrusage(resource.RUSAGE_SELF)\n"
+          "print(f'PROBE jax={\"jax\" in sys.modules} cpu={usage.ru_utime + usage.ru_stime:.3f}', file=sys.stderr)\n"
+          "sys.exit(code)\n")
+
+
+def _probe(*args, cwd, env=None, terminal=False):
+    """(the process, its stderr lines before the probe's, whether JAX was loaded, CPU
+    seconds); `terminal`: stderr is a terminal (a pseudo-terminal), as a user's is."""
+    command = [sys.executable, "-c", _PROBE, *args]
+    env = {**os.environ, **(env or {})}
+    if not terminal:
+        r = subprocess.run(command, check=False, capture_output=True, text=True, timeout=300, cwd=cwd, env=env)
+    else:
+        import pty
+        import select
+
+        master, slave = pty.openpty()
+        try:
+            r = subprocess.run(command, check=False, stdout=subprocess.PIPE, stderr=slave, text=True, timeout=300,
+                               cwd=cwd, env=env)
+        finally:
+            os.close(slave)
+        chunks = []
+        while select.select([master], [], [], 0.5)[0]:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # (the other end closed: all is read)
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        os.close(master)
+        r.stderr = b"".join(chunks).decode().replace("\r\n", "\n")
+    *lines, probe = r.stderr.strip().splitlines()
+    jax_loaded = probe.split()[1] == "jax=True"
+    return r, lines, jax_loaded, float(probe.split("cpu=")[1])
+
+
+@pytest.mark.parametrize("args", [["--help"], ["--version"], ["fit", "--help"], ["render", "--help"]])
+def test_help_and_version_answer_without_jax(tmp_path, args):
+    r, lines, jax_loaded, cpu = _probe(*args, cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout and not lines, r.stderr
+    assert not jax_loaded
+    assert cpu < 1.0, cpu  # the whole process: well under a second of CPU time
+
+
+def _bad_inputs(tmp_path):
+    scene = jp.example_path("spot.json")
+    target = tmp_path / "target.png"
+    target.write_bytes(b"\x89PNG\r\n\x1a\n")  # (never read: a refusal comes first)
+    (tmp_path / "not-json.json").write_text("{\"mesh\": ")
+    (tmp_path / "a-file").write_text("x")
+    (tmp_path / "folder").mkdir()
+    fit = lambda *more: ["fit", "--scene", scene, "--target", str(target), "--free", "kd",
+                         "--out", "result.json", *more]
+    return [
+        (["render", "missing.json", "--out", "x.png"], "missing.json: scene file not found"),
+        (["render", "not-json.json", "--out", "x.png"], "not-json.json: not valid JSON"),
+        (["render", "folder", "--out", "x.png"], "is a directory, not a scene file"),
+        (["render", "--out", "x.jpg"], "must end in .png"),
+        (["render", "--out", "x.png", "--size", "12by4"], "--size: expected WIDTHxHEIGHT"),
+        (["render", "--out", "x.png", "--size", "99999x4"], "must be at most 16384"),
+        (["render", "--out", "x.png", "--shading", "toon"], "--shading: expected one of"),
+        (["render", "--out", "nodir/x.png"], "does not exist"),
+        (["export", "missing.json", "--obj", "x.obj"], "missing.json: scene file not found"),
+        (["export", scene, "--obj", "x.stl"], "must end in .obj"),
+        (["fit", "--scene", "missing.json", "--target", str(target), "--free", "kd", "--out", "r.json"],
+         "missing.json: scene file not found"),
+        (["fit", "--scene", scene, "--target", "missing.png", "--free", "kd", "--out", "r.json"],
+         "missing.png: file not found"),
+        (["fit", "--scene", scene, "--target", "folder", "--free", "kd", "--out", "r.json"],
+         "folder: is a directory"),
+        (fit("--scene", scene), "2 scenes but 1 targets"),
+        (fit("--starts", "0"), "--starts: must be at least 1"),
+        (fit("--mask", "missing-mask.png"), "missing-mask.png: file not found"),
+        (fit("--mtl", "result.json"), "--mtl: result.json is also --out"),
+        (fit("--picture", "fit.jpg"), "--picture: fit.jpg: must end in .png"),
+        (["fit", "--scene", scene, "--target", str(target), "--free", "kd", "--out", "nodir/r.json"],
+         "does not exist"),
+        (["fit", "--scene", scene, "--target", str(target), "--free", "kd", "--out", scene],
+         "is an input of this command"),
+        (["demo", "--out", "a-file"], "--out: a-file exists and is not a directory"),
+    ]
+
+
+def test_bad_input_is_refused_before_jax_is_loaded(tmp_path):
+    for args, message in _bad_inputs(tmp_path):
+        r, lines, jax_loaded, _ = _probe(*args, cwd=tmp_path)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(lines) == 1 and message in lines[0] and "error:" in lines[0], (args, lines)
+        assert not jax_loaded, args
+    assert not (tmp_path / "result.json").exists()
+
+
+def test_a_usage_error_is_refused_before_jax_is_loaded(tmp_path):
+    r, lines, jax_loaded, _ = _probe("render", "--out", "x.png", "--no-such-option", cwd=tmp_path)
+    assert r.returncode == 2 and "unrecognized arguments: --no-such-option" in lines[-1]
+    assert not jax_loaded
+
+
+def test_a_first_compile_says_so_once_and_a_warm_run_says_nothing(tmp_path):
+    # At a terminal, on an empty cache folder: one line, then nothing on a warm run.
+    env = {"JAXPHONG_CACHE_DIR": str(tmp_path / "cache")}
+    render = lambda out, **kw: _probe("render", "--out", out, "--size", "40x24", "--shading", "phong",
+                                      cwd=tmp_path, env=env, **kw)
+    first, lines, _, _ = render("a.png", terminal=True)
+    assert first.returncode == 0, first.stderr
+    assert lines == ["jaxphong: compiling the renderer for 40x24 phong (first run; later runs reuse it and "
+                     "start in seconds)"], lines
+    second, lines, _, _ = render("b.png", terminal=True)
+    assert second.returncode == 0 and lines == [], lines
+    # Piped, stderr holds only what went wrong.
+    (tmp_path / "cache").rename(tmp_path / "old")
+    third, lines, _, _ = render("c.png")
+    assert third.returncode == 0 and lines == [], lines
+
+
+def test_the_library_is_quiet_unless_asked(capsys):
+    from jaxphong._compile import notice
+
+    assert notice._state["stream"] is None  # nothing in this process asked for it
+    scene = jp.simplify(jp.load_scene(jp.example_path("spot.json")).replace(width=24, height=16))
+    jp.render(scene)
+    assert "compiling" not in capsys.readouterr().err
+
+
+def test_the_notice_comes_once_and_only_for_a_slow_new_program(monkeypatch):
+    import io
+
+    from jaxphong._compile import notice
+
+    stream = io.StringIO()
+    monkeypatch.setattr(notice, "_state", {"stream": stream, "said": False})
+    monkeypatch.setattr(notice, "_seen", set())
+    monkeypatch.setattr(notice, "DELAY_S", 0.05)
+    import time
+
+    with notice.compiling("something quick", 1) as start:
+        start()
+    with notice.compiling("a kept program (no start: it was on disk)", 2):
+        time.sleep(0.2)
+    assert stream.getvalue() == ""
+    with notice.compiling("something slow", 3) as start:
+        start()
+        time.sleep(0.3)
+    with notice.compiling("something else slow", 4) as start:
+        start()
+        time.sleep(0.3)
+    assert stream.getvalue().count("\n") == 1 and "jaxphong: compiling something slow (" in stream.getvalue()
