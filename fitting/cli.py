@@ -274,9 +274,8 @@ def _check_fit(args) -> None:
     _check_picture(args)
     for path in args.scene:
         check_scene_file(path)
-    for flag, paths in (("--target", args.target), ("--mask", masks)):
-        for path in paths:
-            check_input_file(path, flag)
+    for path in [*args.target, *masks]:
+        check_input_file(path)
 
 
 def _check_demo(args) -> None:

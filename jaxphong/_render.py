@@ -153,6 +153,9 @@ def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> F
     most a quarter of an image of 128x128 or more, they are packed into a buffer that size
     (phong, suzanne: 3.1 -> 2.1 ms at 128x128, 160 -> 66 ms at 1024x1024). It is a
     `lax.switch`; under `jax.vmap` both branches run.
+
+    `jp.render` called outside any transformation runs this as compiled programs, kept
+    between processes, on the mesh padded to its size bucket (the compilation page).
     """
     vis, order, n_covered = visibility_stage(scene.mesh, scene.camera, scene.width, scene.height)
     n_pix = order.shape[0]

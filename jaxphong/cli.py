@@ -7,7 +7,8 @@
     jaxphong cache [--clear]
 
 Compiled programs are kept on disk between runs (see `jaxphong cache`); `--no-cache` or
-JAXPHONG_CACHE=off turns that off. Errors in the input are one readable line on stderr and exit code 2.
+JAXPHONG_CACHE=off turns that off. Errors in the input are one readable line on stderr and exit code 2,
+before JAX is loaded wherever they can be found without it (each command's `check`).
 """
 
 from __future__ import annotations
@@ -94,9 +95,10 @@ def check_scene_file(path: str) -> None:
     read_scene_json(path)
 
 
-def check_input_file(path: str, flag: str, what: str = "an image file") -> None:
-    """An input file must be there, not a folder, and readable (CliError, the messages of
-    the readers themselves): checked without JAX, before any work."""
+def check_input_file(path: str, what: str = "an image file") -> None:
+    """An input file must be there, not a folder, and readable (CliError, in the words of
+    the readers themselves): checked without JAX, before any work. What it holds is
+    checked as it is read."""
     if os.path.isdir(path):
         raise CliError(f"{path}: is a directory, not {what}")
     if not os.path.lexists(path):

@@ -15,6 +15,7 @@ alone (`rasterize`, `rasterize_scene`, `scene_surface`, `shade_scene`,
 from __future__ import annotations
 
 import functools
+import textwrap
 
 from .. import _raster, _render, _shading
 from .._arrays import is_traced
@@ -29,7 +30,8 @@ def _public(pure, note: str):
     """`pure`'s name, signature and docstring, with `note` (what an eager call does) added."""
     def wrap(eager):
         functools.update_wrapper(eager, pure)
-        eager.__doc__ = (pure.__doc__ or "").rstrip() + "\n\n    " + note
+        eager.__doc__ = (pure.__doc__ or "").rstrip() + "\n\n" + textwrap.fill(
+            note, 92, initial_indent="    ", subsequent_indent="    ")
         eager.__module__ = "jaxphong"
         return eager
     return wrap
