@@ -384,3 +384,16 @@ def test_a_part_entry_left_by_a_crash_is_removed_at_start(tmp_path):
     (tmp_path / "def-atime").write_bytes(b"12345678")
     assert _cache.remove_partial_entries(str(tmp_path)) == 1
     assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == ["def-atime", "def-cache"]
+
+
+def test_kept_call_inside_jit_is_the_function_itself():
+    # (A compiled program of its own there would be a nested jit with XLA options, which
+    # JAX refuses.)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    double = jax.jit(lambda x: jp.kept_call("inside-jit", lambda y: (y * 2,), x)[0])
+    np.testing.assert_array_equal(np.asarray(double(jnp.arange(3.0))), [0.0, 2.0, 4.0])
+    grad = jax.grad(lambda x: jp.kept_call("inside-grad", lambda y: (jnp.sum(y ** 2),), x)[0])
+    np.testing.assert_array_equal(np.asarray(grad(jnp.arange(3.0))), [0.0, 2.0, 4.0])

@@ -16,9 +16,9 @@ and optax's); and a hash of the source files of `jaxphong` and of the package th
 defines the kept function, so that any edit of the code traces afresh. The file's name holds a hash of that key and its first line the whole
 hash: a file whose line is another key's (renamed, or copied over another) is a miss,
 removed and traced again. Files are read only if they are plain files of this user's
-that no one else can write (`jaxphong._compile.cache.open_private`). Without an enabled cache,
-or with any traced argument (inside `jit`, `grad`, `vmap`), `kept_call` is a plain
-`jp.filter_jit` call.
+that no one else can write (`jaxphong._compile.cache.open_private`). Without an enabled
+cache, `kept_call` is a plain `jp.filter_jit` call; with any traced argument (inside `jit`,
+`grad`, `vmap`), the function itself, traced into the caller's program.
 
 `kept_call` decides that for a caller of its own (fitting); the eager entry points of
 the compile layer (`jaxphong._compile.eager`) have decided already and call `run`.
@@ -113,7 +113,7 @@ def _memory_key(x):
     return (type(x), x)
 
 
-def kept_call(name: str, fun, *args, key=()):
+def kept_call(name: str, fun, *args, key=(), what: str | None = None):
     """`fun(*args)` as one compiled program (compiled with `jp.jit`'s options), its
     traced form kept on disk while the compilation cache is enabled.
 
@@ -121,12 +121,14 @@ def kept_call(name: str, fun, *args, key=()):
     program's inputs, everything else (static fields, numbers, functions) is fixed in it.
     `key`: anything else the traced program depends on, by its `repr` (e.g. the versions
     of the libraries `fun` calls beyond JAX and equinox: `jp.package_versions(...)`); it
-    keys the kept trace. Inside `jit`, `grad` or `vmap` (a traced argument) it is
-    `jp.filter_jit(fun)(*args)`, compiled by the caller's trace.
+    keys the kept trace. `what`: what the line of `jp.announce_compilation` says is
+    compiling (default `name`), e.g. "the fit for 256x256". Inside `jit`, `grad` or
+    `vmap` (a traced argument) it is `tuple(fun(*args))`, compiled by the caller's trace
+    (a program of its own there would be a nested jit, which may not carry XLA options).
     """
     if is_traced(args):
-        return _plain_call(name, fun, args)
-    return run(name, fun, args, key=key)
+        return tuple(fun(*args))
+    return run(name, fun, args, key=key, what=what)
 
 
 def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
