@@ -21,6 +21,7 @@ import optimistix as optx
 
 import jaxphong as jp
 
+from ._kept import kept_call
 from ._checks import NOISE_FLOOR
 from ._interrupts import keep
 from ._loop import STALLED, _init_parts, _Parts, _step_parts, stalled
@@ -82,11 +83,11 @@ _PER_DEVICE = {}
 
 
 def _call(name, n_devices, program, *args):
-    """`program(*args)` compiled: on one device kept on disk (`jaxphong._kept`: a new
+    """`program(*args)` compiled: on one device kept on disk (`jaxphong._compile.kept`: a new
     process skips tracing); split over several a plain compiled call (placed where its
     inputs are: one compilation per device)."""
     if n_devices == 1:
-        return jp.kept_call(name, program, *args)
+        return kept_call(name, program, *args)
     if name not in _PER_DEVICE:
         _PER_DEVICE[name] = jp.filter_jit(program)
     return _PER_DEVICE[name](*args)
@@ -330,5 +331,5 @@ def _natural_values(params, u: np.ndarray) -> list[np.ndarray]:
     `Problem.natural` (elementwise: the same numbers as one row at a time)."""
     rows = _ladder(len(u))
     padded = np.concatenate([u, np.repeat(u[:1], rows - len(u), axis=0)])
-    return [np.asarray(v)[:len(u)] for v in jp.kept_call("fit-many-natural", _natural_program,
+    return [np.asarray(v)[:len(u)] for v in kept_call("fit-many-natural", _natural_program,
                                                       Problem([], params), jax.device_put(padded))]

@@ -16,6 +16,7 @@ import optimistix as optx
 
 import jaxphong as jp
 
+from ._kept import kept_call
 from ._checks import NOISE_FLOOR
 from ._interrupts import keep
 from ._problem import Problem, _named, _natural
@@ -60,8 +61,8 @@ def _init_parts(solver, problem, u):
 
 def _init(solver, problem, u):
     """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
-    there, in one program (kept: see `jaxphong._kept`)."""
-    loss, *state = jp.kept_call("fit-init", _init_parts, solver, problem, u)
+    there, in one program (kept: see `jaxphong._compile.kept`)."""
+    loss, *state = kept_call("fit-init", _init_parts, solver, problem, u)
     return tuple(state), loss
 
 
@@ -94,7 +95,7 @@ _RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
 
 def _step(solver, problem, u, state):
     """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
-    new_u, done, result, succeeded, loss, kept, *state = jp.kept_call("fit-step", _step_parts, solver, problem,
+    new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
                                                                    u, tuple(state))
     return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
 
@@ -118,7 +119,7 @@ def _state_jacobian(solver, problem, u, state):
     with, from the Jacobian in the state; None where it cannot be used."""
     if not isinstance(solver, optx.AbstractGaussNewton):
         return None
-    jac, usable = jax.device_get(jp.kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
+    jac, usable = jax.device_get(kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
                                            tuple(state)))
     return jac if usable else None
 

@@ -13,6 +13,7 @@ import numpy as np
 
 import jaxphong as jp
 
+from ._kept import kept_call
 from ._params import from_unconstrained, to_unconstrained
 from ._target import _residual
 
@@ -77,15 +78,15 @@ def _residuals(problem: Problem, u: jax.Array) -> jax.Array:
 
 
 def _loss(problem, u):
-    return jp.kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
+    return kept_call("fit-loss", lambda problem, u: (jnp.sum(problem.residuals(u) ** 2),), problem, u)[0]
 
 
 def _initial(problem):
-    return jp.kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
+    return kept_call("fit-initial", lambda problem: (problem.initial(),), problem)[0]
 
 
 def _natural(problem, u):
-    return list(jp.kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
+    return list(kept_call("fit-natural", lambda problem, u: tuple(problem.natural(u)), problem, u))
 
 
 def _named(problem, values) -> dict:

@@ -11,6 +11,7 @@ import numpy as np
 
 import jaxphong as jp
 
+from ._kept import kept_call
 from ._checks import NOISE_FLOOR
 from ._interrupts import keep
 from ._loop import DEFAULT_MAX_STEPS, _Parts, _Run, _state_jacobian
@@ -225,7 +226,7 @@ def _jacobian_parts(problem, flat, sizes):
 
 def _jacobian(problem, flat, sizes):
     """d residuals / d parameters in scene units, (n_residuals, n_parameters)."""
-    return jp.kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
+    return kept_call("fit-jacobian", _jacobian_parts, problem, flat, tuple(int(n) for n in sizes))[0]
 
 
 def identifiability(problem: Problem, values, ssr: float, n_res: int, noise: float | None = None) -> dict:
