@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-import jaxphong as jp
 
 from ._kept import kept_call
 from ._checks import NOISE_FLOOR

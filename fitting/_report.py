@@ -9,7 +9,6 @@ import math
 import jax
 import numpy as np
 
-import jaxphong as jp
 
 from ._kept import kept_call
 from ._checks import NOISE_FLOOR
