@@ -37,6 +37,8 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._shading import shade_surface_both as shade_surface_both
     from ._shading import select_pixels as select_pixels, surface as surface
     from ._examples import example_path as example_path
+    from ._texture import Texture as Texture, TextureError as TextureError, sample as sample_texture
+    from ._texture import read_texels as read_texels, write_texels as write_texels
     from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
     from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache
     from ._jit import compiled_with as compiled_with, compiler_options as compiler_options
@@ -56,7 +58,8 @@ _WHERE = {
     "shade_surface": "._shading", "shade_surface_both": "._shading", "select_pixels": "._shading",
     "surface": "._shading", "example_path": "._examples", "bucket_size": "._buckets", "pad_mesh": "._buckets",
     "pad_scene": "._buckets", "cache_info": "._cache", "clear_cache": "._cache", "enable_cache": "._cache",
-    "compiled_with": "._jit", "compiler_options": "._jit", "filter_jit": "._jit", "jit": "._jit",
+    "Texture": "._texture", "TextureError": "._texture",
+    "read_texels": "._texture", "write_texels": "._texture", "compiled_with": "._jit", "compiler_options": "._jit", "filter_jit": "._jit", "jit": "._jit",
 }
 
 __all__ = sorted(_WHERE)

@@ -11,7 +11,9 @@ What is padded is inert by construction:
 - padded triangles are degenerate (all three corners vertex 0): zero area, so the
   rasteriser never covers a pixel with them, and they come after the real ones, so face
   indices and OpenGL's first-drawn-wins ties are unchanged;
-- padded vertices sit at the first vertex with a zero normal, and no real face uses them;
+- padded vertices sit at the first vertex with a zero normal (and a zero colour), and no
+  real face uses them; padded texture coordinates are (0, 0) and padded faces read the
+  first;
 - a fit's padded pixels repeat a real pixel with weight 0, so their residual is exactly 0
   (and so is its derivative).
 """
@@ -34,7 +36,8 @@ def bucket_size(n: int) -> int:
 
 
 def pad_mesh(mesh):
-    """`mesh` with its triangle and vertex counts rounded up to `bucket_size`, renders equal.
+    """`mesh` with its triangle, vertex and texture coordinate counts rounded up to
+    `bucket_size`, renders equal.
 
     Returns the mesh itself when both counts are already on the ladder.
     """
@@ -42,7 +45,9 @@ def pad_mesh(mesh):
 
     n_v, n_f = int(mesh.vertices.shape[0]), int(mesh.faces.shape[0])
     v_to, f_to = bucket_size(n_v), bucket_size(n_f)
-    if (v_to, f_to) == (n_v, n_f):
+    n_t = 0 if mesh.texcoords is None else int(mesh.texcoords.shape[0])
+    t_to = bucket_size(n_t) if n_t else 0
+    if (v_to, f_to, t_to) == (n_v, n_f, n_t):
         return mesh
     vertices = np.asarray(mesh.vertices)
     normals = np.asarray(mesh.normals)
@@ -54,7 +59,18 @@ def pad_mesh(mesh):
     if face_material is not None:  # padded faces cover no pixel: any material will do
         face_material = np.asarray(face_material)
         face_material = np.concatenate([face_material, np.zeros(f_to - n_f, face_material.dtype)])
-    return Mesh(vertices, faces, normals, face_material)
+    texcoords, face_texcoords = mesh.texcoords, mesh.face_texcoords
+    if texcoords is not None:  # padded faces read texture coordinate 0; padded ones are (0, 0)
+        texcoords = np.asarray(texcoords)
+        n_t = texcoords.shape[0]
+        texcoords = np.concatenate([texcoords, np.zeros((bucket_size(n_t) - n_t, 2), texcoords.dtype)])
+        face_texcoords = np.asarray(face_texcoords)
+        face_texcoords = np.concatenate([face_texcoords, np.zeros((f_to - n_f, 3), face_texcoords.dtype)])
+    colors = mesh.vertex_colors
+    if colors is not None:  # padded vertices: no face uses them
+        colors = np.asarray(colors)
+        colors = np.concatenate([colors, np.zeros((v_to - n_v, 4), colors.dtype)])
+    return Mesh(vertices, faces, normals, face_material, texcoords, face_texcoords, colors)
 
 
 def pad_scene(scene):

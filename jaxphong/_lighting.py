@@ -98,8 +98,11 @@ def _smoothstep(t):
 def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
                        material: Material, light: Light, *, local_viewer: bool,
                        specular_model: str, spot_edge_deg: float = 0.0,
-                       terms: Terms = Terms()) -> Float[Array, "3"]:
+                       terms: Terms = Terms(), separate: bool = False) -> Float[Array, "3"]:
     """One light's term att * spot * (ambient + diffuse + specular) at one point, RGB.
+
+    `separate` (static): return (att * spot * (ambient + diffuse), att * spot * specular),
+    the light's parts of the primary and secondary colours of GL_SEPARATE_SPECULAR_COLOR.
 
     Args:
         point: (3,) eye-space position of the lit point.
@@ -162,14 +165,19 @@ def light_contribution(point: Float[Array, "3"], normal: Float[Array, "3"],
             reflected = 2.0 * n_dot_l * normal - L
             cos_spec = dot3(E, reflected)
         spec = jnp.where(lit, gl_pow(cos_spec, material.shininess), 0.0)
-        colour = colour + spec * material.specular[:3] * light.specular[:3]
+        specular = spec * material.specular[:3] * light.specular[:3]
+        if separate:
+            return factor * colour, factor * specular
+        colour = colour + specular
+    if separate:
+        return factor * colour, jnp.zeros_like(colour)
     return factor * colour
 
 
 def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Material,
              lights: Light, global_ambient: Float[Array, "4"], *, local_viewer: bool,
              specular_model: str = "blinn", spot_edge_deg: float = 0.0,
-             terms: Terms = Terms()) -> Float[Array, "4"]:
+             terms: Terms = Terms(), separate: bool = False) -> Float[Array, "4"]:
     """The unclamped OpenGL colour of one point lit by all `lights` (eye coordinates).
 
     Args:
@@ -183,6 +191,9 @@ def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Mate
         specular_model: "blinn" (OpenGL's half vector) or "phong" (reflection vector).
         spot_edge_deg: width in degrees of an optional smooth spot edge; 0 is OpenGL.
         terms: the parts of the equation to build (`Terms`); the default is all of them.
+        separate: static; True returns the two colours of GL_SEPARATE_SPECULAR_COLOR,
+            (primary (4,): emission, ambient and diffuse, alpha the diffuse alpha;
+            secondary (3,): the specular sum), whose sum is the colour.
 
     Returns:
         (4,) RGBA, not clamped; alpha is the material's diffuse alpha.
@@ -191,8 +202,13 @@ def lighting(point: Float[Array, "3"], normal: Float[Array, "3"], material: Mate
         lambda light: light_contribution(point, normal, material, light,
                                          local_viewer=local_viewer,
                                          specular_model=specular_model,
-                                         spot_edge_deg=spot_edge_deg, terms=terms))(lights)
-    rgb = material.emission[:3] + material.ambient[:3] * global_ambient[:3] + per_light.sum(0)
+                                         spot_edge_deg=spot_edge_deg, terms=terms,
+                                         separate=separate))(lights)
+    base = material.emission[:3] + material.ambient[:3] * global_ambient[:3]
+    if separate:
+        primary, secondary = per_light
+        return jnp.concatenate([base + primary.sum(0), material.diffuse[3:4]]), secondary.sum(0)
+    rgb = base + per_light.sum(0)
     return jnp.concatenate([rgb, material.diffuse[3:4]])
 
 

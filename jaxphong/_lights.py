@@ -165,6 +165,12 @@ class Material(eqx.Module):
         ambient, diffuse, specular, emission: (4,) RGBA; the result's alpha is diffuse's.
         shininess: () specular exponent, OpenGL accepts [0, 128] (ValueError outside
             it, or for a value that is not finite; not looked at inside `jit`).
+        diffuse_map: the material's texture (an MTL's `map_Kd`), a `Texture`, or None
+            (no texturing: the image is today's, bit for bit). For a stacked material
+            (M materials) a tuple of M entries, each a `Texture` or None. Drawn with
+            GL_MODULATE and GL_SEPARATE_SPECULAR_COLOR: see docs/textures.md. On a
+            two-sided mesh back faces are textured by the front material's map (OpenGL
+            has one texture state for both sides); `back_material.diffuse_map` is unused.
     """
 
     ambient: Float[Array, "4"]
@@ -172,12 +178,26 @@ class Material(eqx.Module):
     specular: Float[Array, "4"]
     emission: Float[Array, "4"]
     shininess: Float[Array, ""]
+    diffuse_map: object = None  # Texture | tuple[Texture | None, ...] | None
 
     def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), diffuse=(0.8, 0.8, 0.8, 1.0),
-                 specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0), shininess=0.0):
+                 specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0), shininess=0.0,
+                 diffuse_map=None):
         self.ambient = _rgba(finite(ambient, "Material.ambient"), "Material.ambient")
         self.diffuse = _rgba(finite(diffuse, "Material.diffuse"), "Material.diffuse")
         self.specular = _rgba(finite(specular, "Material.specular"), "Material.specular")
         self.emission = _rgba(finite(emission, "Material.emission"), "Material.emission")
         self.shininess = as_float(finite(shininess, "Material.shininess"))
         in_range(self.shininess, "Material.shininess", 0, MAX_SHININESS, what="OpenGL's range")
+        from ._texture import Texture
+        maps = diffuse_map if isinstance(diffuse_map, tuple) else (diffuse_map,)
+        if not all(m is None or isinstance(m, Texture) for m in maps):
+            raise ValueError("Material.diffuse_map must be a Texture, None, or (stacked materials) a tuple of those")
+        if isinstance(diffuse_map, tuple):
+            m = self.shininess.shape[0] if self.shininess.ndim == 1 else None
+            if m != len(diffuse_map):
+                raise ValueError(f"Material.diffuse_map: a tuple of {len(diffuse_map)} maps needs a stack of as "
+                                 f"many materials, got shininess of shape {self.shininess.shape}")
+            if all(t is None for t in diffuse_map):
+                diffuse_map = None
+        self.diffuse_map = diffuse_map

@@ -27,6 +27,15 @@ class Mesh(eqx.Module):
             (every triangle has the scene's one material). In gouraud shading a vertex is
             lit once, with one material, so the faces around it must share theirs (OBJ
             files are split so by `load_obj_groups`).
+        texcoords: (T, 2) float texture coordinates (s, t) (an OBJ's `vt`; s = 0 is the
+            left of the picture, t = 0 its bottom), or None.
+        face_texcoords: (F, 3) int, the texture coordinates of each triangle's corners
+            (indices into `texcoords`, face-varying as an OBJ's `f v/vt`), or None; given
+            together with `texcoords`.
+        vertex_colors: (V, 4) float RGBA per vertex (an OBJ's `v x y z r g b`; (V, 3) is
+            taken with alpha 1), or None. Drawn as glColorMaterial(GL_FRONT_AND_BACK,
+            GL_AMBIENT_AND_DIFFUSE): each vertex's colour replaces the material's ambient
+            and diffuse (and so the result's alpha).
 
     Raises ValueError, naming the entry, for a wrong shape, a position or normal that is
     not finite, a face index that is not a whole number in [0, V), or a negative
@@ -37,8 +46,12 @@ class Mesh(eqx.Module):
     faces: Int[Array, "F 3"]
     normals: Float[Array, "V 3"]
     face_material: Int[Array, " F"] | None
+    texcoords: Float[Array, "T 2"] | None = None
+    face_texcoords: Int[Array, "F 3"] | None = None
+    vertex_colors: Float[Array, "V 4"] | None = None
 
-    def __init__(self, vertices, faces, normals=None, face_material=None):
+    def __init__(self, vertices, faces, normals=None, face_material=None, texcoords=None,
+                 face_texcoords=None, vertex_colors=None):
         if not is_traced((vertices, faces, normals, face_material)):
             _check_values(vertices, faces, normals, face_material)
         vertices = as_float(vertices)
@@ -63,6 +76,55 @@ class Mesh(eqx.Module):
         self.faces = faces
         self.normals = normals
         self.face_material = face_material
+        self.texcoords, self.face_texcoords = _texcoord_fields(texcoords, face_texcoords, faces.shape[0])
+        self.vertex_colors = _color_field(vertex_colors, vertices)
+
+
+def _texcoord_fields(texcoords, face_texcoords, n_faces: int):
+    """(T, 2) float and (F, 3) int32 texture coordinates of a `Mesh`, checked: ValueError
+    for one given without the other, a wrong shape, a value that is not finite or an
+    index outside [0, T) (values only when concrete)."""
+    if texcoords is None and face_texcoords is None:
+        return None, None
+    if texcoords is None or face_texcoords is None:
+        raise ValueError("Mesh texcoords and face_texcoords are given together (or neither)")
+    concrete = not is_traced((texcoords, face_texcoords))
+    texcoords, face_texcoords = as_float(texcoords), as_int32(face_texcoords)
+    if texcoords.ndim != 2 or texcoords.shape[1] != 2 or texcoords.shape[0] < 1:
+        raise ValueError(f"Mesh texcoords must have shape (T, 2), T >= 1, got {texcoords.shape}")
+    if face_texcoords.shape != (n_faces, 3):
+        raise ValueError(f"Mesh face_texcoords must have the faces' shape ({n_faces}, 3), got {face_texcoords.shape}")
+    if concrete:
+        t, ft = np.asarray(texcoords), np.asarray(face_texcoords)
+        if not np.all(np.isfinite(t)):
+            i, j = _first_bad(~np.isfinite(t))
+            raise ValueError(f"Mesh texcoords: texture coordinate {i} is not finite (component {j})")
+        outside = (ft < 0) | (ft >= t.shape[0])
+        if outside.any():
+            i, j = _first_bad(outside)
+            raise ValueError(f"Mesh face_texcoords: face {i} has texture coordinate index {int(ft[i, j])}, "
+                             f"outside [0, {t.shape[0]})")
+    return texcoords, face_texcoords
+
+
+def _color_field(vertex_colors, vertices):
+    """(V, 4) float vertex colours of a `Mesh` ((V, 3) gets alpha 1), or None: ValueError
+    for a wrong shape or (when concrete) a value that is not finite."""
+    if vertex_colors is None:
+        return None
+    concrete = not is_traced(vertex_colors)
+    c = as_float(vertex_colors, vertices.dtype)
+    if c.ndim != 2 or c.shape[0] != vertices.shape[0] or c.shape[1] not in (3, 4):
+        raise ValueError(f"Mesh vertex_colors must have shape (V, 3) or (V, 4) with V = {vertices.shape[0]}, "
+                         f"got {c.shape}")
+    if concrete and not np.all(np.isfinite(np.asarray(c))):
+        i, j = _first_bad(~np.isfinite(np.asarray(c)))
+        raise ValueError(f"Mesh vertex_colors: vertex {i} has a colour that is not finite (component {j})")
+    if c.shape[1] == 3:
+        import jax.numpy as jnp
+        c = jnp.concatenate([c, jnp.ones((c.shape[0], 1), c.dtype)], axis=1) if not concrete else \
+            as_float(np.concatenate([np.asarray(c), np.ones((c.shape[0], 1))], axis=1), c.dtype)
+    return c
 
 
 def _first_bad(bad: np.ndarray) -> tuple:

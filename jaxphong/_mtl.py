@@ -9,7 +9,10 @@ A key the file omits takes glMaterial's default (ambient 0.2, diffuse 0.8, specu
 emission 0, shininess 0; alpha 1). `illum 1` is "no highlight": specular 0. `illum 0` is
 "colour, no lighting": emission = Kd, ambient = diffuse = specular = 0. `illum 2` is
 Phong's model as written; any other `illum` (reflection, refraction, ray tracing) is drawn
-as 2, with a warning. Texture maps (`map_Kd`, `bump`, ...) are ignored with a warning.
+as 2, with a warning. `map_Kd` is the material's texture (`MtlMaterial.diffuse_map`,
+drawn with GL_MODULATE; `-clamp on` is GL_CLAMP_TO_EDGE, else GL_REPEAT; its other
+options are ignored with a warning). Other maps (`map_Ks`, `bump`, ...) are ignored with
+a warning.
 Ni (optical density), Tf (transmission filter) and sharpness have no OpenGL counterpart
 and are ignored without one.
 """
@@ -47,12 +50,19 @@ class MtlMaterial:
             (4 floats, RGBA) and "shininess" (float in [0, 128]).
         illum: the file's illumination model, or None when it gives none.
         line: the line of its `newmtl` (for messages).
+        diffuse_map: the image file its `map_Kd` names, resolved against the .mtl's
+            folder, or None. The file is read by whoever uses the material.
+        diffuse_map_wrap: "clamp" (`-clamp on`) or "repeat".
+        diffuse_map_line: the line of its `map_Kd` (for messages), 0 without one.
     """
 
     name: str
     values: dict
     illum: int | None = None
     line: int = 0
+    diffuse_map: str | None = None
+    diffuse_map_wrap: str = "repeat"
+    diffuse_map_line: int = 0
 
 
 def _known(key: str) -> bool:
@@ -83,6 +93,50 @@ def _numbers(path, line, key, words, counts):
     if any(abs(v) > _FLOAT32_MAX for v in values):
         _fail(path, line, key, "a value past float32's range")
     return values
+
+
+# Options of a map statement and how many numbers or words follow each (-o, -s, -t take
+# one to three numbers).
+_MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1,
+                "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1, "-type": 1}
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+        return True
+    except ValueError:
+        return False
+
+
+def _diffuse_map(path, line, material, words, warnings) -> None:
+    """Read `map_Kd [options] file` into `material` (see `MtlMaterial.diffuse_map`)."""
+    wrap, ignored, i = "repeat", [], 0
+    while i < len(words) and words[i] in _MAP_OPTIONS:
+        option, take = words[i], _MAP_OPTIONS[words[i]]
+        args = words[i + 1:i + 1 + take]
+        if option in ("-o", "-s", "-t"):
+            n = 0
+            while n < len(args) and _is_number(args[n]):
+                n += 1
+            args = args[:max(n, 1)]
+        if len(args) < 1 or i + 1 + len(args) > len(words):
+            _fail(path, line, "map_Kd", f"option {option} without its value")
+        if option == "-clamp":
+            if args[0] not in ("on", "off"):
+                _fail(path, line, "map_Kd", "-clamp takes on or off")
+            wrap = "clamp" if args[0] == "on" else "repeat"
+        else:
+            ignored.append(option)
+        i += 1 + len(args)
+    if i >= len(words):
+        _fail(path, line, "map_Kd", "no image file named")
+    name = " ".join(words[i:])  # a name with spaces is read whole
+    if ignored:
+        warnings.append(f"{path}:{line}: map_Kd of material {material.name}: options "
+                        f"{' '.join(sorted(set(ignored)))} are ignored (OpenGL's texture is drawn as it is)")
+    material.diffuse_map = os.path.join(os.path.dirname(os.path.abspath(path)), name)
+    material.diffuse_map_wrap, material.diffuse_map_line = wrap, line
 
 
 def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
@@ -158,6 +212,8 @@ def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
             if current.illum > 2:
                 warnings.append(f"{path}:{number}: illum {current.illum} of material {current.name}: "
                                 "reflection and refraction are not OpenGL's; drawn as illum 2")
+        elif key == "map_Kd":
+            _diffuse_map(path, number, current, words, warnings)
         elif key in _MAPS or key.startswith("map_"):
             if (current.name, key) not in ignored_maps:
                 ignored_maps.add((current.name, key))

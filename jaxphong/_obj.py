@@ -12,6 +12,7 @@ from typing import Iterator, NamedTuple, NoReturn
 import numpy as np
 
 from ._mesh import Mesh, MeshError, smooth_normals
+from ._obj_write import obj_text as obj_text  # (written where it was always imported from)
 
 # --- Reading OBJ files -------------------------------------------------------------------
 #
@@ -48,6 +49,11 @@ class _ObjData(NamedTuple):
         group_names: the `usemtl` names, in order of first use.
         mtllibs: (line, file name) of each `mtllib` library named, in order.
         group_lines: the line of each group name's first `usemtl`.
+        texcoords: (T, 2) float64 (u, v) of the file's `vt` (v = 0 where a `vt` gives only
+            u), or None unless every face corner gives a `vt`.
+        face_texcoords: (F, 3) int64 the `vt` of each triangle's corners, or None.
+        vertex_colors: (V, 3) float64 the `v x y z r g b` colours (copies of a vertex share
+            its colour), or None unless every `v` gives one.
     """
 
     vertices: np.ndarray
@@ -57,6 +63,9 @@ class _ObjData(NamedTuple):
     group_names: tuple[str, ...]
     mtllibs: tuple[tuple[int, str], ...] = ()
     group_lines: tuple[int, ...] = ()
+    texcoords: np.ndarray | None = None
+    face_texcoords: np.ndarray | None = None
+    vertex_colors: np.ndarray | None = None
 
 
 def _fail(path: str, line: int | None, problem: str) -> NoReturn:
@@ -303,13 +312,14 @@ def _split_by_normal(vertices, corner_v, corner_n):
         corner_n: (C, 3) unit-or-zero normal of each face corner.
 
     Returns:
-        vertices (V', 3), corner_v (C,) into them, normals (V', 3).
+        vertices (V', 3), corner_v (C,) into them, normals (V', 3), copies (V' - V,) the
+        original vertex of each copy.
     """
     corner_new, pair_new, pair_corner, copies = _split_vertices(corner_v, corner_n, len(vertices))
     vertices = np.concatenate([vertices, vertices[copies]])
     normals = np.zeros_like(vertices)
     normals[pair_new] = corner_n[pair_corner]
-    return vertices, corner_new, normals
+    return vertices, corner_new, normals, copies
 
 
 class _ObjReader:
@@ -410,9 +420,17 @@ class _ObjReader:
     def finish(self) -> _ObjData:
         path = self.path
         vertices = _floats(path, self.v, "vertex coordinate", _MAX_COORDINATE).reshape(-1, 3)
-        _floats(path, self.v_extra, "vertex coordinate")
+        extra = _floats(path, self.v_extra, "vertex coordinate")
+        colors = None
+        if len(self.v_extra.lines) == len(self.v.lines) and set(self.v_extra.counts) == {3}:
+            colors = extra.reshape(-1, 3)  # every vertex `v x y z r g b` (MeshLab's colours)
         file_normals = _floats(path, self.vn, "normal component").reshape(-1, 3)
-        _floats(path, self.vt, "texture coordinate")
+        vt = _floats(path, self.vt, "texture coordinate", _MAX_COORDINATE)
+        starts = np.cumsum([0] + self.vt.counts[:-1]).astype(np.int64)
+        file_uv = np.zeros((len(self.vt.counts), 2))  # u [v [w]]: v = 0 when absent, w unused
+        file_uv[:, 0] = vt[starts] if len(starts) else 0
+        two = np.asarray(self.vt.counts, np.int64) >= 2
+        file_uv[two, 1] = vt[starts[two] + 1]
         if not self.corners.lines:
             _fail(path, None, "no faces found (an empty mesh)")
         if len(vertices) > _MAX_VERTICES:
@@ -425,21 +443,27 @@ class _ObjReader:
         corner_v = _indices(path, self.corners.tokens, lines, defined[:, 0], len(vertices),
                             "face", "vertices")
         vt_at = np.asarray(self.vt_at, dtype=np.int64)
-        _indices(path, self.corner_vt, lines[vt_at], defined[vt_at, 1], len(self.vt.lines),
-                 "texture coordinate", "texture coordinates")  # checked; not used yet
+        corner_vt = _indices(path, self.corner_vt, lines[vt_at], defined[vt_at, 1], len(self.vt.lines),
+                             "texture coordinate", "texture coordinates")
         vn_at = np.asarray(self.vn_at, dtype=np.int64)
         corner_vn = _indices(path, self.corner_vn, lines[vn_at], defined[vn_at, 2],
                              len(file_normals), "normal", "normals")
         normals = None
         if len(vn_at) == len(corner_v):  # every corner has a normal (vn_at is then 0..C-1)
             corner_n = _unit(file_normals[corner_vn])
-            vertices, corner_v, normals = _split_by_normal(vertices, corner_v, corner_n)
+            vertices, corner_v, normals, copies = _split_by_normal(vertices, corner_v, corner_n)
+            if colors is not None:
+                colors = np.concatenate([colors, colors[copies]])
             if len(vertices) > _MAX_VERTICES:
                 _fail(path, None, f"{len(vertices)} vertices once split where normals differ, "
                       "more than int32 face indices can address")
-        faces = corner_v[_fan(arity)]
+        fan = _fan(arity)
+        faces = corner_v[fan]
+        texcoords = face_texcoords = None
+        if len(vt_at) == len(corner_v):  # every corner has a vt, in corner order
+            texcoords, face_texcoords = file_uv, corner_vt[fan]
         return _ObjData(vertices, faces, normals, self._groups(arity), tuple(self.group_names),
-                        tuple(self.mtllibs), tuple(self.group_lines))
+                        tuple(self.mtllibs), tuple(self.group_lines), texcoords, face_texcoords, colors)
 
     def _groups(self, arity: np.ndarray) -> np.ndarray:
         """(F,) the group of each triangle: that of the last usemtl before its face, or -1."""
@@ -459,7 +483,9 @@ def _read_obj(path: str | os.PathLike) -> _ObjData:
 def load_obj(path: str | os.PathLike) -> Mesh:
     """Load a Wavefront OBJ polygon mesh into a `Mesh`.
 
-    Reads `v` (x y z, optionally w or r g b, both ignored), `vn`, `vt` and `f` with corners
+    Reads `v` (x y z, optionally w (ignored) or r g b: `Mesh.vertex_colors` when every
+    vertex gives one), `vn`, `vt` (`Mesh.texcoords` and `face_texcoords` when every face
+    corner gives one; u [v [w]], v = 0 when absent, w ignored) and `f` with corners
     `v`, `v/vt`, `v//vn` or `v/vt/vn`; indices count from 1, or back from -1 (the latest
     element before the line). Comments, `\\` line continuations, and o/g/s/mtllib/usemtl
     and point or line statements are allowed and change nothing; all faces form one mesh.
@@ -480,7 +506,7 @@ def load_obj(path: str | os.PathLike) -> Mesh:
     normals = data.normals
     if normals is None:
         normals = smooth_normals(data.vertices, data.faces)
-    return Mesh(data.vertices, data.faces, normals)
+    return Mesh(data.vertices, data.faces, normals, None, data.texcoords, data.face_texcoords, data.vertex_colors)
 
 
 def _split_by_group(vertices, normals, faces, face_groups):
@@ -496,7 +522,8 @@ def _split_by_group(vertices, normals, faces, face_groups):
 
     Returns:
         vertices (V', 3), normals (V', 3) or None, faces (F, 3), vertex_group (V',) (the
-        group of each vertex; -2 for a vertex no face uses).
+        group of each vertex; -2 for a vertex no face uses), copies (V' - V,) the
+        original vertex of each copy.
     """
     corner_g = np.repeat(face_groups, 3)
     corner_new, pair_new, pair_corner, copies = _split_vertices(faces.reshape(-1), corner_g[:, None],
@@ -506,7 +533,7 @@ def _split_by_group(vertices, normals, faces, face_groups):
         normals = np.concatenate([normals, normals[copies]])
     vertex_group = np.full(len(vertices), -2, dtype=np.int64)
     vertex_group[pair_new] = corner_g[pair_corner]
-    return vertices, normals, corner_new.reshape(-1, 3), vertex_group
+    return vertices, normals, corner_new.reshape(-1, 3), vertex_group, copies
 
 
 class ObjGroups(NamedTuple):
@@ -543,14 +570,17 @@ def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
     libs = tuple((line, os.path.join(base, name)) for line, name in data.mtllibs)
     if not names:
         normals = data.normals if data.normals is not None else smooth_normals(data.vertices, data.faces)
-        return ObjGroups(Mesh(data.vertices, data.faces, normals), (), libs, ())
+        return ObjGroups(Mesh(data.vertices, data.faces, normals, None, data.texcoords, data.face_texcoords,
+                              data.vertex_colors), (), libs, ())
     if np.any(groups < 0):  # faces before the first usemtl: a group of their own, last
         groups = np.where(groups < 0, len(names), groups)
         names, lines = names + ("",), lines + (0,)
-    vertices, normals, faces, vertex_group = _split_by_group(data.vertices, data.normals, data.faces, groups)
+    vertices, normals, faces, vertex_group, copies = _split_by_group(data.vertices, data.normals, data.faces, groups)
     if normals is None:
         normals = smooth_normals(vertices, faces, vertex_group)
-    return ObjGroups(Mesh(vertices, faces, normals, groups), names, libs, lines)
+    colors = None if data.vertex_colors is None else np.concatenate([data.vertex_colors, data.vertex_colors[copies]])
+    return ObjGroups(Mesh(vertices, faces, normals, groups, data.texcoords, data.face_texcoords, colors),
+                     names, libs, lines)
 
 
 def mtllib_paths(path: str | os.PathLike) -> list[str]:
@@ -564,28 +594,3 @@ def mtllib_paths(path: str | os.PathLike) -> list[str]:
         if words and words[0] == "mtllib":
             found += [os.path.join(base, name) for name in words[1:]]
     return found
-
-
-def obj_text(vertices, normals, faces, face_material=None, names=("material",), mtllib: str | None = None,
-             header: str = "written by jaxphong") -> str:
-    """A Wavefront OBJ of a triangle mesh: `v` and `vn` per vertex (one normal index per
-    vertex index), `f v//vn` per triangle in order, and `usemtl NAME` before each run of
-    triangles of one material (`names[face_material]`), `mtllib` naming a material
-    library when given. Numbers are written with 9 significant digits, so that float32
-    values read back exactly.
-
-    Args:
-        vertices, normals: (V, 3); faces: (F, 3) 0-based; face_material: (F,) int or None
-            (every face `names[0]`).
-    """
-    fmt = lambda tag, rows: "\n".join(f"{tag} {a:.9g} {b:.9g} {c:.9g}" for a, b, c in np.asarray(rows, np.float64).tolist())
-    faces = np.asarray(faces, np.int64) + 1
-    face_material = np.zeros(len(faces), np.int64) if face_material is None else np.asarray(face_material)
-    out = [f"# {header}"] + ([f"mtllib {mtllib}"] if mtllib else [])
-    out += [fmt("v", vertices), fmt("vn", normals)]
-    starts = np.flatnonzero(np.r_[True, face_material[1:] != face_material[:-1]]) if len(faces) else []
-    ends = np.r_[starts[1:], len(faces)] if len(faces) else []
-    for a, b in zip(starts, ends):
-        out.append(f"usemtl {names[int(face_material[a])]}")
-        out.append("\n".join(f"f {i}//{i} {j}//{j} {k}//{k}" for i, j, k in faces[a:b].tolist()))
-    return "\n".join(out) + "\n"

@@ -129,8 +129,9 @@ def _shade_parts(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge
 
 def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: str):
     surf = surface(_picked(vis, mesh.faces, pixels, width, height), mesh, camera, shading)
+    optional = (surf.material_index, surf.texcoords, surf.colors)  # each there or not, as the mesh says
     return (surf.points, surf.normals, surf.pixel_vertices, surf.pixel_weights, surf.front_facing,
-            surf.coverage, surf.view) + (() if surf.material_index is None else (surf.material_index,))
+            surf.coverage, surf.view) + tuple(x for x in optional if x is not None)
 
 
 def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, shading: str) -> Surface:
@@ -148,7 +149,9 @@ def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, s
         The `Surface` of those N pixels, as an (N, 1) image.
     """
     out = kept_call("surface", _surface_parts, mesh, camera, vis, pixels, int(width), int(height), str(shading))
-    return Surface(*out[:7], shading, *out[7:])
+    rest = iter(out[7:])
+    has = (mesh.face_material, mesh.texcoords, mesh.vertex_colors)
+    return Surface(*out[:7], shading, *(None if x is None else next(rest) for x in has))
 
 
 def render(scene: Scene, *, clamp: bool = True, spot_edge_deg: float = 0.0) -> Float[Array, "H W 4"]:

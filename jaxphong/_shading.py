@@ -8,6 +8,8 @@ in "phong" and "flat" shading its cost does not depend on the triangle count at 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -19,6 +21,7 @@ from ._lights import Light, LightModel, Material
 from ._math import normalize, safe_normalize, weighted3
 from ._mesh import Mesh
 from ._raster import Fragments
+from ._texture import sample
 
 SHADINGS = ("flat", "gouraud", "phong")
 
@@ -40,6 +43,12 @@ class Surface(eqx.Module):
         shading: static, one of "flat", "gouraud", "phong".
         material_index: (N,) int, which of the scene's materials each point has (its
             face's, `Mesh.face_material`), or None for a mesh of one material.
+        texcoords: (H * W, 2) perspective-correct texture coordinates (s, t) of each pixel
+            (`Mesh.texcoords` interpolated with the pixel's barycentrics; zero where
+            nothing is drawn), or None for a mesh without texture coordinates.
+        colors: (N, 4) the vertex colour at each lit point (`Mesh.vertex_colors`: per
+            vertex in gouraud, interpolated per pixel in phong, the provoking vertex's in
+            flat), or None.
     """
 
     points: Float[Array, "N 3"]
@@ -51,6 +60,8 @@ class Surface(eqx.Module):
     view: Float[Array, "4 4"]
     shading: str = eqx.field(static=True)
     material_index: Int[Array, " N"] | None = None
+    texcoords: Float[Array, "P 2"] | None = None
+    colors: Float[Array, "N 4"] | None = None
 
 
 def select_pixels(surf: Surface, pixels) -> Surface:
@@ -65,14 +76,17 @@ def select_pixels(surf: Surface, pixels) -> Surface:
     """
     pixels = jnp.asarray(pixels, jnp.int32)
     flat = lambda x: x.reshape((-1,) + x.shape[2:])[pixels][:, None]
-    index = surf.material_index
+    index, colors = surf.material_index, surf.colors
     if surf.shading == "gouraud":
         points, normals = surf.points, surf.normals
     else:
         points, normals = surf.points[pixels], surf.normals[pixels]
         index = None if index is None else index[pixels]
+        colors = None if colors is None else colors[pixels]
+    texcoords = None if surf.texcoords is None else surf.texcoords[pixels]
     return Surface(points, normals, flat(surf.pixel_vertices), flat(surf.pixel_weights),
-                   flat(surf.front_facing), flat(surf.coverage), surf.view, surf.shading, index)
+                   flat(surf.front_facing), flat(surf.coverage), surf.view, surf.shading, index,
+                   texcoords, colors)
 
 
 def _clamp01(c):
@@ -101,6 +115,12 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
     face = jnp.where(covered, fragments.triangle, 0)
     corners = mesh.faces[face]  # (H, W, 3)
     weights = fragments.barycentric
+    h, w = face.shape
+    texcoords = None
+    if mesh.texcoords is not None:
+        # The barycentrics are perspective-correct: s and t interpolate as GL's s/q, t/q.
+        texcoords = weighted3(weights, mesh.texcoords[mesh.face_texcoords[face]]).reshape(h * w, 2)
+    colors = mesh.vertex_colors
     if shading == "gouraud":
         index = None
         if mesh.face_material is not None:
@@ -108,8 +128,7 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
             index = jnp.zeros(points.shape[0], jnp.int32).at[mesh.faces].set(
                 jnp.broadcast_to(mesh.face_material[:, None], mesh.faces.shape))
         return Surface(points, normals, corners, weights, fragments.front_facing, covered,
-                       view, shading, index)
-    h, w = face.shape
+                       view, shading, index, texcoords, colors)
     if shading == "phong":
         p = weighted3(weights, points[corners])
         n = safe_normalize(weighted3(weights, normals[corners]))
@@ -123,20 +142,44 @@ def surface(fragments: Fragments, mesh: Mesh, camera: Camera, shading: str = "go
         tri = mesh.vertices[mesh.faces]
         n = normalize(jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])) @ jnp.linalg.inv(rot)
         n = safe_normalize(n[face])
+    if colors is not None:  # phong: interpolated; flat: the provoking (last) vertex's
+        colors = (weighted3(weights, colors[corners]) if shading == "phong" else colors[corners][..., 2, :])
+        colors = colors.reshape(h * w, 4)
     zeros = jnp.zeros_like(corners)
     index = None if mesh.face_material is None else mesh.face_material[face].reshape(h * w)
     return Surface(p.reshape(h * w, 3), n.reshape(h * w, 3), zeros, jnp.zeros_like(weights),
-                   fragments.front_facing, covered, view, shading, index)
+                   fragments.front_facing, covered, view, shading, index, texcoords, colors)
+
+
+class _Colours(NamedTuple):
+    """A material's glMaterial colours without its texture: what `lighting` reads."""
+
+    ambient: Array
+    diffuse: Array
+    specular: Array
+    emission: Array
+    shininess: Array
+
+
+def _colours(m: Material) -> _Colours:
+    return _Colours(m.ambient, m.diffuse, m.specular, m.emission, m.shininess)
 
 
 def _light_points(points, normals, front, material, back_material, lights, light_model,
-                  specular_model, spot_edge_deg, terms, index=None):
+                  specular_model, spot_edge_deg, terms, index=None, colors=None, separate=False):
     """Unclamped RGBA (N, 4) at N points; `front` (N,) chooses material and normal side;
-    `index` (N,), for stacked materials (M, ...), which one each point has."""
-    def one(p, n, is_front, k):
+    `index` (N,), for stacked materials (M, ...), which one each point has; `colors`
+    (N, 4), vertex colours that replace ambient and diffuse (glColorMaterial(
+    GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE)). `separate` (static): (primary (N, 4),
+    secondary (N, 3)) instead, GL_SEPARATE_SPECULAR_COLOR's two colours."""
+    material, back_material = _colours(material), _colours(back_material)
+
+    def one(p, n, is_front, k, c):
         front_m, back_m = material, back_material
         if k is not None:
             front_m, back_m = (jax.tree.map(lambda f: f[k], m) for m in (material, back_material))
+        if c is not None:
+            front_m, back_m = (m._replace(ambient=c, diffuse=c) for m in (front_m, back_m))
         if light_model.two_side:
             mat = jax.tree.map(lambda f, b: jnp.where(is_front, f, b), front_m, back_m)
             n = jnp.where(is_front, n, -n)
@@ -144,10 +187,9 @@ def _light_points(points, normals, front, material, back_material, lights, light
             mat = front_m
         return lighting(p, n, mat, lights, light_model.ambient,
                         local_viewer=light_model.local_viewer,
-                        specular_model=specular_model, spot_edge_deg=spot_edge_deg, terms=terms)
-    if index is None:
-        return jax.vmap(lambda p, n, f: one(p, n, f, None))(points, normals, front)
-    return jax.vmap(one)(points, normals, front, index)
+                        specular_model=specular_model, spot_edge_deg=spot_edge_deg, terms=terms,
+                        separate=separate)
+    return jax.vmap(one)(points, normals, front, index, colors)
 
 
 def shade_surface(surf: Surface, lights: Light, material: Material, light_model: LightModel,
@@ -198,9 +240,12 @@ def shade_surface_both(surf: Surface, lights: Light, material: Material, light_m
     eye_lights = lights.to_eye(surf.view)
     background = jnp.asarray(background, dtype=surf.points.dtype)
     h, w = surf.coverage.shape
+    maps = _maps(material, surf)
+    separate = maps is not None
     light = lambda points, normals, front: _light_points(points, normals, front, material, back_material,
                                                          eye_lights, light_model, specular_model,
-                                                         spot_edge_deg, terms, surf.material_index)
+                                                         spot_edge_deg, terms, surf.material_index,
+                                                         surf.colors, separate)
     if surf.shading == "gouraud":
         n_vert = surf.points.shape[0]
         interpolate = lambda c: weighted3(surf.pixel_weights, c[surf.pixel_vertices])
@@ -215,16 +260,80 @@ def shade_surface_both(surf: Surface, lights: Light, material: Material, light_m
         # The vertex colours are computed once and then gathered: left to itself XLA fuses
         # the lighting into the gather, and lights each vertex again for every pixel
         # corner that reads it (~30x the vertices; in a Jacobian, for every tangent too).
-        front = jax.lax.optimization_barrier(light(surf.points, surf.normals, jnp.ones(n_vert, bool)))
-        images = [clamped(front), interpolate(front)]
-        if light_model.two_side:
-            back = jax.lax.optimization_barrier(light(surf.points, surf.normals, jnp.zeros(n_vert, bool)))
-            backs = [clamped(back), interpolate(back)]
-            images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
+        lit = lambda front: jax.lax.optimization_barrier(light(surf.points, surf.normals, front))
+        if separate:
+            # GL_SEPARATE_SPECULAR_COLOR: both colours clamped per vertex and interpolated;
+            # the texel per fragment (`_textured`).
+            pixel_index = None if surf.material_index is None else surf.material_index[surf.pixel_vertices[..., 0]]
+            texel = _texels(maps, surf.texcoords, pixel_index, (h, w))
+            both = lambda ps: _textured(*(interpolate(_clamp01(c)) for c in ps), *(interpolate(c) for c in ps),
+                                        texel, clamped(ps[0] + jnp.pad(ps[1], ((0, 0), (0, 1)))),
+                                        interpolate(ps[0] + jnp.pad(ps[1], ((0, 0), (0, 1)))))
+            images = list(both(lit(jnp.ones(n_vert, bool))))
+            if light_model.two_side:
+                backs = both(lit(jnp.zeros(n_vert, bool)))
+                images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
+        else:
+            front = lit(jnp.ones(n_vert, bool))
+            images = [clamped(front), interpolate(front)]
+            if light_model.two_side:
+                back = lit(jnp.zeros(n_vert, bool))
+                backs = [clamped(back), interpolate(back)]
+                images = [jnp.where(surf.front_facing[..., None], f, b) for f, b in zip(images, backs)]
+    elif separate:
+        primary, secondary = light(surf.points, surf.normals, surf.front_facing.reshape(-1))
+        texel = _texels(maps, surf.texcoords, surf.material_index, (h, w))
+        primary, secondary = primary.reshape(h, w, 4), secondary.reshape(h, w, 3)
+        summed = primary + jnp.pad(secondary, ((0, 0), (0, 0), (0, 1)))
+        images = _textured(_clamp01(primary), _clamp01(secondary), primary, secondary, texel,
+                           _clamp01(summed), summed)
     else:
         colour = light(surf.points, surf.normals, surf.front_facing.reshape(-1)).reshape(h, w, 4)
         images = [_clamp01(colour), colour]
     return tuple(jnp.where(surf.coverage[..., None], image, background) for image in images)
+
+
+def _maps(material: Material, surf: Surface):
+    """The material's texture maps as a tuple (one entry per material, `Texture` or None),
+    or None where nothing is textured: no map, or a mesh without texture coordinates."""
+    maps = material.diffuse_map
+    if maps is None or surf.texcoords is None:
+        return None
+    return maps if isinstance(maps, tuple) else (maps,)
+
+
+def _texels(maps, texcoords, pixel_index, shape):
+    """(H, W, 4) texel of each pixel, and (H, W, 1) whether its material has a map; a
+    pixel of a material without one gets texel 1 (unused: see `_textured`).
+
+    With several maps each is sampled at every pixel and the pixel's own is kept: a
+    gather of 4 texels per pixel and map, whose gradient is a scatter-add of as many."""
+    texel = jnp.ones(texcoords.shape[:1] + (4,), texcoords.dtype)
+    has = jnp.zeros(texcoords.shape[:1], bool)
+    for k, texture in enumerate(maps):
+        if texture is None:
+            continue
+        if pixel_index is None:
+            return sample(texture, texcoords).reshape(shape + (4,)), None
+        mine = pixel_index.reshape(-1) == k
+        texel = jnp.where(mine[:, None], sample(texture, texcoords), texel)
+        has = has | mine
+    return texel.reshape(shape + (4,)), has.reshape(shape + (1,))
+
+
+def _textured(primary_c, secondary_c, primary, secondary, texel_has, plain_c, plain):
+    """(clamped, unclamped) colours of GL_MODULATE and GL_SEPARATE_SPECULAR_COLOR:
+    clamp(clamp(primary) * texel + clamp(secondary)), alpha clamp(primary) alpha * texel
+    alpha, from the clamped colours (`primary_c` (..., 4), `secondary_c` (..., 3), already
+    interpolated in gouraud) and the unclamped ones; where the pixel's material has no map
+    (`texel_has`'s mask), the untextured colours `plain_c` and `plain` (the sum, as OpenGL
+    draws a material without texturing, in GL_SINGLE_COLOR)."""
+    texel, has = texel_has
+    modulate = lambda p, s: jnp.concatenate([p[..., :3] * texel[..., :3] + s, p[..., 3:] * texel[..., 3:]], -1)
+    out = [_clamp01(modulate(primary_c, secondary_c)), modulate(primary, secondary)]
+    if has is not None:
+        out = [jnp.where(has, o, c) for o, c in zip(out, (plain_c, plain))]
+    return out
 
 
 def shade(fragments: Fragments, mesh: Mesh, camera: Camera, lights: Light, material: Material,

@@ -7,6 +7,15 @@ gluLookAt / gluPerspective definitions, lighting is OpenGL's own fixed-function 
 vertex as GL_NORMALIZE does, interpolated, and normalised again per fragment). Colours are read back
 from a GL_RGBA32F framebuffer as float32.
 
+Textures (a material's `diffuse_map`) are drawn as fixed-function OpenGL draws an MTL's
+`map_Kd`: glTexImage2D of the float texels (GL_RGBA32F from GL_FLOAT), GL_LINEAR for
+both filters (no mipmaps), GL_REPEAT or GL_CLAMP_TO_EDGE, glTexEnv GL_MODULATE and
+GL_LIGHT_MODEL_COLOR_CONTROL = GL_SEPARATE_SPECULAR_COLOR, texture coordinates from a
+glTexCoordPointer per corner; a material without a map is drawn with texturing off and
+GL_SINGLE_COLOR. Vertex colours (`Mesh.vertex_colors`) are a glColorPointer with
+glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE). The phong shader does the same
+per fragment (texture2D, gl_Color as ambient and diffuse).
+
 A scene of several objects (a scene file's `meshes`) is drawn object by object, each from
 its OBJ file's own vertices and normals under its own modelview matrix (the view times
 glTranslate / glRotate / glScale or glMultMatrix of its `transform`, as the file writes
@@ -140,8 +149,17 @@ def scene_data(scene, objects=None) -> dict:
                   "front": [{k: v[i] for k, v in mat(scene.material).items()} for i in range(int(fm.max()) + 1)],
                   "back": [{k: v[i] for k, v in mat(scene.back_material or scene.material).items()}
                            for i in range(int(fm.max()) + 1)]}
+    maps = scene.material.diffuse_map
+    maps = maps if isinstance(maps, tuple) else (maps,)
+    maps = [None if t is None else {"texels": np.asarray(t.texels, np.float32), "wrap": t.wrap} for t in maps]
+    mesh = scene.mesh
+    texcoords = None
+    if mesh.texcoords is not None:
+        texcoords = np.asarray(mesh.texcoords, np.float64)[np.asarray(mesh.face_texcoords)]  # (F, 3, 2)
+    colors = None if mesh.vertex_colors is None else np.asarray(mesh.vertex_colors, np.float64)
     cam = scene.camera
     return {
+        "maps": maps, "corner_texcoords": texcoords, "vertex_colors": colors,
         "width": scene.width, "height": scene.height, "background": a(scene.background),
         "camera": {k: a(getattr(cam, k)) for k in ("eye", "target", "up", "fovy_deg", "near", "far")},
         "ambient": a(scene.light_model.ambient), "local_viewer": scene.light_model.local_viewer,
@@ -179,7 +197,10 @@ _PHONG_VS = """
 #version 120
 varying vec3 v_pos;
 varying vec3 v_normal;
+varying vec4 v_color;
 void main() {
+    v_color = gl_Color;
+    gl_TexCoord[0] = gl_MultiTexCoord0;
     vec4 eye = gl_ModelViewMatrix * gl_Vertex;
     v_pos = eye.xyz / eye.w;
     // Normalised per vertex, as GL_NORMALIZE does before fixed-function lighting (under a
@@ -197,8 +218,12 @@ uniform int n_lights;
 uniform bool local_viewer;
 uniform bool two_side;
 uniform bool reflect_model;
+uniform bool use_texture;
+uniform bool use_color;
+uniform sampler2D tex;
 varying vec3 v_pos;
 varying vec3 v_normal;
+varying vec4 v_color;
 
 float glpow(float x, float e) {
     // OpenGL's x^0 = 1; GLSL's pow(0, 0) is undefined (llvmpipe returns 0).
@@ -215,6 +240,8 @@ void main() {
     vec4 ks = back ? gl_BackMaterial.specular : gl_FrontMaterial.specular;
     vec4 ke = back ? gl_BackMaterial.emission : gl_FrontMaterial.emission;
     float shin = back ? gl_BackMaterial.shininess : gl_FrontMaterial.shininess;
+    if (use_color) { ka = v_color; kd = v_color; }  // glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE)
+    vec3 s = vec3(0.0);
     vec3 E = local_viewer ? normalize(-v_pos) : vec3(0.0, 0.0, 1.0);
     vec3 c = ke.rgb + ka.rgb * gl_LightModel.ambient.rgb;
     for (int i = 0; i < 8; i++) {
@@ -240,13 +267,20 @@ void main() {
         float nl = dot(n, L);
         vec3 term = ka.rgb * gl_LightSource[i].ambient.rgb
                   + max(nl, 0.0) * kd.rgb * gl_LightSource[i].diffuse.rgb;
+        vec3 sterm = vec3(0.0);
         if (nl > 0.0) {
             float cs = reflect_model ? dot(E, 2.0 * nl * n - L) : dot(n, normalize(L + E));
-            term += glpow(cs, shin) * ks.rgb * gl_LightSource[i].specular.rgb;
+            sterm = glpow(cs, shin) * ks.rgb * gl_LightSource[i].specular.rgb;
         }
         c += att * spot * term;
+        s += att * spot * sterm;
     }
-    gl_FragColor = clamp(vec4(c, kd.a), 0.0, 1.0);
+    if (use_texture) {  // GL_MODULATE, then GL_SEPARATE_SPECULAR_COLOR's colour sum
+        vec4 primary = clamp(vec4(c, kd.a), 0.0, 1.0) * texture2D(tex, gl_TexCoord[0].st);
+        gl_FragColor = clamp(primary + vec4(clamp(s, 0.0, 1.0), 0.0), 0.0, 1.0);
+    } else {
+        gl_FragColor = clamp(vec4(c + s, kd.a), 0.0, 1.0);
+    }
 }
 """
 
@@ -406,6 +440,47 @@ def _render_data(data, ids=False) -> np.ndarray:
                                          for o in objects])
         faces = np.arange(3 * len(verts)).reshape(-1, 3)
         verts = verts.reshape(-1, 3)
+        maps = data["maps"]
+        corner_uv = data["corner_texcoords"]
+        colors = data["vertex_colors"]
+        if (corner_uv is not None or colors is not None) and data["objects"]:
+            raise ValueError("the reference draws textures and vertex colours for a scene of one mesh")
+        textures = []
+        if not ids and corner_uv is not None:
+            for m in maps:
+                if m is None:
+                    textures.append(None)
+                    continue
+                t = GL.glGenTextures(1)
+                GL.glBindTexture(GL.GL_TEXTURE_2D, t)
+                h_t, w_t = m["texels"].shape[:2]
+                GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, GL.GL_RGBA32F, w_t, h_t, 0, GL.GL_RGBA, GL.GL_FLOAT,
+                                f32(m["texels"]))
+                # GL_LINEAR both ways: the default minification filter wants mipmaps, and a
+                # texture without them would be incomplete (texturing silently off).
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR)
+                wrap = GL.GL_CLAMP_TO_EDGE if m["wrap"] == "clamp" else GL.GL_REPEAT
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_WRAP_S, wrap)
+                GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_WRAP_T, wrap)
+                textures.append(t)
+            GL.glTexEnvi(GL.GL_TEXTURE_ENV, GL.GL_TEXTURE_ENV_MODE, GL.GL_MODULATE)
+            uv = f32(np.asarray(corner_uv).reshape(-1, 2))
+            GL.glEnableClientState(GL.GL_TEXTURE_COORD_ARRAY)
+            GL.glTexCoordPointer(2, GL.GL_FLOAT, 0, uv)
+
+        def use_texture(k):
+            t = textures[k] if k < len(textures) else None
+            if t is None:
+                GL.glDisable(GL.GL_TEXTURE_2D)
+                GL.glLightModeli(GL.GL_LIGHT_MODEL_COLOR_CONTROL, GL.GL_SINGLE_COLOR)
+            else:
+                GL.glBindTexture(GL.GL_TEXTURE_2D, t)
+                GL.glEnable(GL.GL_TEXTURE_2D)
+                GL.glLightModeli(GL.GL_LIGHT_MODEL_COLOR_CONTROL, GL.GL_SEPARATE_SPECULAR_COLOR)
+            if program:
+                GL.glUniform1i(GL.glGetUniformLocation(program, "use_texture"), int(t is not None))
+                GL.glUniform1i(GL.glGetUniformLocation(program, "tex"), 0)
         if scene.shading == "flat":
             tri = verts[faces]
             n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -439,6 +514,14 @@ def _render_data(data, ids=False) -> np.ndarray:
                            int(scene.specular_model == "phong"))
         elif scene.specular_model != "blinn":
             raise ValueError("fixed-function OpenGL has only the blinn specular model")
+        if colors is not None and not ids:
+            corner_colors = f32(np.asarray(colors)[np.asarray(scene.mesh.faces)].reshape(-1, 4))
+            GL.glColorMaterial(GL.GL_FRONT_AND_BACK, GL.GL_AMBIENT_AND_DIFFUSE)
+            GL.glEnable(GL.GL_COLOR_MATERIAL)
+            GL.glEnableClientState(GL.GL_COLOR_ARRAY)
+            GL.glColorPointer(4, GL.GL_FLOAT, 0, corner_colors)
+        if program:
+            GL.glUniform1i(GL.glGetUniformLocation(program, "use_color"), int(colors is not None))
         positions, normals = f32(positions), f32(normals)
         GL.glEnableClientState(GL.GL_VERTEX_ARRAY)
         GL.glEnableClientState(GL.GL_NORMAL_ARRAY)
@@ -452,6 +535,8 @@ def _render_data(data, ids=False) -> np.ndarray:
             _mult_transform(obj["transform"])
             GL.glFrontFace(GL.GL_CW if _mirrors() else GL.GL_CCW)
             if fm is None or ids:
+                if not ids:
+                    use_texture(0)
                 GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * first), int(3 * (last - first)))
             else:
                 # Runs of consecutive faces with one material, in file order, each drawn
@@ -462,6 +547,7 @@ def _render_data(data, ids=False) -> np.ndarray:
                 for a, b in zip(starts, ends):
                     g = int(fm[a])
                     set_materials(_NS(groups["front"][g]), _NS(groups["back"][g]))
+                    use_texture(g)
                     GL.glDrawArrays(GL.GL_TRIANGLES, int(3 * a), int(3 * (b - a)))
             GL.glPopMatrix()
         GL.glFrontFace(GL.GL_CCW)
@@ -469,6 +555,12 @@ def _render_data(data, ids=False) -> np.ndarray:
         GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
         GL.glDisableClientState(GL.GL_NORMAL_ARRAY)
         GL.glDisableClientState(GL.GL_COLOR_ARRAY)
+        GL.glDisableClientState(GL.GL_TEXTURE_COORD_ARRAY)
+        GL.glDisable(GL.GL_COLOR_MATERIAL)
+        GL.glDisable(GL.GL_TEXTURE_2D)
+        GL.glLightModeli(GL.GL_LIGHT_MODEL_COLOR_CONTROL, GL.GL_SINGLE_COLOR)
+        if textures and any(t is not None for t in textures):
+            GL.glDeleteTextures([t for t in textures if t is not None])
         if program:
             GL.glUseProgram(0)
         data = GL.glReadPixels(0, 0, W, H, GL.GL_RGBA, GL.GL_FLOAT)

@@ -1,0 +1,161 @@
+"""Texture maps as fixed-function OpenGL samples them: the `Texture` pytree, bilinear
+sampling (GL_LINEAR, no mipmaps) with GL_REPEAT or GL_CLAMP_TO_EDGE, and reading an image
+file into one.
+
+The state reproduced is glTexImage2D of float texels (GL_RGBA32F), GL_TEXTURE_MIN_FILTER
+and GL_TEXTURE_MAG_FILTER GL_LINEAR: at texture coordinates (s, t) the texel space point
+is x = s * width - 0.5, y = t * height - 0.5 (texel centres at half-integers of s * width),
+and the four texels around it are weighted bilinearly. Row 0 of the texels is t = 0, the
+first row glTexImage2D takes: the bottom row of an image file (whose row 0 is its top).
+"""
+
+from __future__ import annotations
+
+import os
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._arrays import as_float, is_traced
+
+WRAPS = ("repeat", "clamp")
+MAX_TEXTURE_SIDE = 16384  # llvmpipe's GL_MAX_TEXTURE_SIZE
+
+
+class TextureError(ValueError):
+    """An image file that cannot be used as a texture map (missing, unreadable, too large);
+    the message names the file, and the material file and line that named it."""
+
+
+class Texture(eqx.Module):
+    """One texture map, as glTexImage2D holds it.
+
+    Fields:
+        texels: (h, w, 4) float RGBA, the values the texture holds (an 8-bit file's k / 255,
+            a 16-bit one's k / 65535, no colour conversion). Row 0 is t = 0, the bottom of
+            the picture; column 0 is s = 0. Differentiable.
+        wrap: static "repeat" (GL_REPEAT, the default) or "clamp" (GL_CLAMP_TO_EDGE, an
+            MTL's `-clamp on`).
+
+    Raises ValueError for a wrong shape, a side outside [1, 16384], an unknown wrap, or
+    (when concrete) a texel that is not finite.
+    """
+
+    texels: Float[Array, "h w 4"]
+    wrap: str = eqx.field(static=True, default="repeat")
+
+    def __init__(self, texels, wrap: str = "repeat"):
+        if wrap not in WRAPS:
+            raise ValueError(f"Texture wrap must be one of {WRAPS}, got {wrap!r}")
+        texels = as_float(texels)
+        if texels.ndim == 3 and texels.shape[2] == 3:  # RGB: opaque, as glTexImage2D(GL_RGB)
+            texels = jnp.concatenate([texels, jnp.ones(texels.shape[:2] + (1,), texels.dtype)], axis=2)
+        if texels.ndim != 3 or texels.shape[2] != 4:
+            raise ValueError(f"Texture texels must have shape (h, w, 4) or (h, w, 3), got {texels.shape}")
+        if not all(1 <= n <= MAX_TEXTURE_SIDE for n in texels.shape[:2]):
+            raise ValueError(f"Texture sides must be in [1, {MAX_TEXTURE_SIDE}], got {texels.shape[:2]}")
+        if not is_traced(texels) and not bool(np.all(np.isfinite(np.asarray(texels)))):
+            raise ValueError("Texture texels must be finite")
+        self.texels = texels
+        self.wrap = wrap
+
+
+def _axis(coord, size: int, wrap: str):
+    """Texel indices (i0, i1) and the weight of i1 along one axis of `size` texels, for
+    texture coordinates `coord` (N,).
+
+    The coordinate is wrapped (repeat) or clipped to [-1, size] (clamp) in float before
+    the floor, so that no coordinate however large makes an index that overflows int32;
+    neither changes which texels are read or their weights (a multiple of `size` is taken
+    off, or every index beyond is clamped to the edge anyway)."""
+    x = coord * size - 0.5
+    if wrap == "repeat":
+        x = x - size * jnp.floor(x / size)
+        i0 = jnp.floor(x)
+        a = x - i0
+        i0 = i0.astype(jnp.int32) % size  # (x may round up to `size` itself)
+        return i0, (i0 + 1) % size, a
+    x = jnp.clip(x, -1.0, float(size))
+    i0 = jnp.floor(x)
+    a = x - i0
+    i0 = i0.astype(jnp.int32)
+    return jnp.clip(i0, 0, size - 1), jnp.clip(i0 + 1, 0, size - 1), a
+
+
+def sample(texture: Texture, uv: Float[Array, "N 2"]) -> Float[Array, "N 4"]:
+    """Bilinear (GL_LINEAR) samples of `texture` at texture coordinates `uv` (N, 2) = (s, t).
+
+    Each sample reads four texels (a gather): its gradient with respect to the texels is a
+    scatter-add of four weights per sample, (N, 4) values, never (N, h * w). The gradient
+    with respect to `uv` is that of the bilinear weights (zero along a clamped edge).
+    """
+    texels = texture.texels
+    h, w = texels.shape[:2]
+    uv = jnp.asarray(uv, texels.dtype)
+    i0, i1, a = _axis(uv[:, 0], w, texture.wrap)
+    j0, j1, b = _axis(uv[:, 1], h, texture.wrap)
+    a, b = a[:, None], b[:, None]
+    flat = texels.reshape(h * w, 4)
+    at = lambda j, i: flat[j * w + i]
+    return ((1 - a) * (1 - b) * at(j0, i0) + a * (1 - b) * at(j0, i1)
+            + (1 - a) * b * at(j1, i0) + a * b * at(j1, i1))
+
+
+# --- Reading image files ------------------------------------------------------------------
+
+def read_texels(path: str, where: str = "") -> np.ndarray:
+    """The texels (h, w, 4) float64 of a PNG (8 or 16 bit) or JPEG file: k / 255 or
+    k / 65535, no colour conversion; grey is copied to RGB, a missing alpha is 1. Row 0 is
+    the image's bottom row (t = 0), as glTexImage2D takes it.
+
+    Args:
+        path: the image file.
+        where: "file:line: " of the statement that named it, for messages.
+
+    Raises:
+        TextureError: one line naming the file (and `where`): missing, not an image this
+            reads, or a side larger than 16384. The file's contents are never quoted.
+    """
+    import imageio.v3 as iio
+
+    prefix = f"{where}map {path}"
+    if not os.path.isfile(path):
+        raise TextureError(f"{prefix}: texture file not found" if not os.path.exists(path)
+                           else f"{prefix}: is not a regular file")
+    try:
+        props = iio.improps(path)
+        shape = tuple(props.shape)
+        if len(shape) >= 2 and max(shape[:2]) > MAX_TEXTURE_SIDE:
+            raise TextureError(f"{prefix}: {shape[1]}x{shape[0]} texels, larger than {MAX_TEXTURE_SIDE} a side "
+                               "(OpenGL's largest texture here)")
+        image = np.asarray(iio.imread(path))
+    except TextureError:
+        raise
+    except Exception as e:  # imageio raises many kinds; the message is one line
+        raise TextureError(f"{prefix}: cannot read the texture image ({type(e).__name__})") from None
+    if image.ndim == 2:
+        image = image[..., None]
+    if image.ndim != 3 or image.shape[2] not in (1, 2, 3, 4) or image.dtype.kind not in "ui" or min(image.shape[:2]) < 1:
+        raise TextureError(f"{prefix}: not a single image of 1 to 4 channels of 8 or 16 bits")
+    if max(image.shape[:2]) > MAX_TEXTURE_SIDE:
+        raise TextureError(f"{prefix}: {image.shape[1]}x{image.shape[0]} texels, larger than {MAX_TEXTURE_SIDE} "
+                           "a side (OpenGL's largest texture here)")
+    scale = 65535.0 if image.dtype.itemsize > 1 else 255.0
+    values = image.astype(np.float64) / scale
+    c = values.shape[2]
+    if c <= 2:  # grey (and alpha): luminance to RGB, as GL_LUMINANCE(_ALPHA) does
+        values = np.concatenate([np.repeat(values[..., :1], 3, axis=2), values[..., 1:]], axis=2)
+    if values.shape[2] == 3:
+        values = np.concatenate([values, np.ones(values.shape[:2] + (1,))], axis=2)
+    return np.ascontiguousarray(values[::-1])
+
+
+def write_texels(path: str, texels) -> None:
+    """Write texels (h, w, 4), row 0 at t = 0, as a 16-bit RGBA PNG (values clipped to
+    [0, 1] and rounded to k / 65535): `read_texels` reads it back to within 7.7e-6."""
+    import imageio.v3 as iio
+
+    t = np.clip(np.asarray(texels, np.float64), 0.0, 1.0)[::-1]
+    iio.imwrite(path, np.round(t * 65535).astype(np.uint16), extension=".png")
