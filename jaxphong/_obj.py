@@ -426,10 +426,11 @@ class _ObjReader:
             colors = extra.reshape(-1, 3)  # every vertex `v x y z r g b` (MeshLab's colours)
         file_normals = _floats(path, self.vn, "normal component").reshape(-1, 3)
         vt = _floats(path, self.vt, "texture coordinate", _MAX_COORDINATE)
-        starts = np.cumsum([0] + self.vt.counts[:-1]).astype(np.int64)
-        file_uv = np.zeros((len(self.vt.counts), 2))  # u [v [w]]: v = 0 when absent, w unused
-        file_uv[:, 0] = vt[starts] if len(starts) else 0
-        two = np.asarray(self.vt.counts, np.int64) >= 2
+        counts = np.asarray(self.vt.counts, np.int64)
+        starts = np.cumsum(counts) - counts
+        file_uv = np.zeros((len(counts), 2))  # u [v [w]]: v = 0 when absent, w unused
+        file_uv[:, 0] = vt[starts]
+        two = counts >= 2
         file_uv[two, 1] = vt[starts[two] + 1]
         if not self.corners.lines:
             _fail(path, None, "no faces found (an empty mesh)")

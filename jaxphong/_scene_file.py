@@ -33,14 +33,15 @@ _KEYS = {
             "light_model", "lights", "material"},
     "image": {"width", "height"},
     "camera": {"eye", "target", "up", "fovy_deg", "near", "far"},
-    "mesh": {"path"},
-    "object": {"path", "name", "transform", "material", "materials"},
+    "mesh": {"path", "vertex_colors"},
+    "object": {"path", "name", "transform", "material", "materials", "vertex_colors"},
     "transform": {"translate", "rotate_deg", "scale"},
     "light_model": {"ambient", "local_viewer", "two_side"},
     "light": {"ambient", "diffuse", "specular", "position", "spot_direction", "spot_exponent",
               "spot_cutoff", "constant_attenuation", "linear_attenuation",
               "quadratic_attenuation"},
-    "material": {"ambient", "diffuse", "specular", "emission", "shininess"},
+    "material": {"ambient", "diffuse", "specular", "emission", "shininess", "diffuse_map"},
+    "diffuse_map": {"path", "wrap"},
 }
 
 
@@ -118,8 +119,9 @@ def _depth(value, limit: int) -> int:
 
 
 class _Reader:
-    def __init__(self, source: str, dtype, allow_outside: bool = False):
+    def __init__(self, source: str, dtype, allow_outside: bool = False, base_dir: str = "."):
         self.source = source
+        self.base_dir = base_dir  # the scene file's folder: a diffuse_map's path is taken from it
         self.allow_outside = allow_outside  # files a mesh names (mtllib) may be outside its folder
         info = np.finfo(dtype)
         self.dtype = np.dtype(dtype)
@@ -204,7 +206,30 @@ class _Reader:
         m = {**MATERIAL_DEFAULTS, **self.table(value, key, "material")}
         out = {k: self.colour(m[k], f"{key}.{k}") for k in ("ambient", "diffuse", "specular", "emission")}
         out["shininess"] = self.number(m["shininess"], f"{key}.shininess", 0, MAX_SHININESS)
+        if m.get("diffuse_map") is not None:
+            out["diffuse_map"] = self.diffuse_map(m["diffuse_map"], f"{key}.diffuse_map")
         return out
+
+    def diffuse_map(self, value, key: str):
+        """A material's `diffuse_map`: "file.png" or {"path": ..., "wrap": "repeat" |
+        "clamp"}, the path taken from the scene file's folder (and, unless allow_outside,
+        in it or below), as (path, wrap, where) for `_scene_meshes._texture`. A value
+        already read (from an .mtl's map_Kd, a tuple) is kept."""
+        if isinstance(value, tuple):
+            return value
+        spec = self.table(value, key, "diffuse_map") if isinstance(value, dict) else {"path": value}
+        path, wrap = spec.get("path"), spec.get("wrap", "repeat")
+        if not isinstance(path, str) or not path:
+            self.fail(f"{key}" + (".path" if isinstance(value, dict) else ""),
+                      f"expected the path of an image file (PNG or JPEG), or null for none, got {_show(path)}")
+        wrap = self.choice(wrap, f"{key}.wrap", ("repeat", "clamp"))
+        full = os.path.abspath(path if os.path.isabs(path) else os.path.join(self.base_dir, path))
+        real, base = os.path.realpath(full), os.path.realpath(self.base_dir)
+        if not self.allow_outside and not (real == base or real.startswith(base.rstrip(os.sep) + os.sep)):
+            self.fail(key, f"{path}: names a file outside the scene file's folder; texture maps are read from "
+                           "its folder and below (to read others: load_scene(..., allow_outside=True), "
+                           "jaxphong --allow-outside-files)")
+        return (full, wrap, f"{self.source}: {key}: ")
 
     def sides(self, value, key: str, base: dict | None = None) -> tuple[dict, dict | None]:
         """(front, back) glMaterial values of a material: its keys, or {"front": {...},
@@ -354,7 +379,7 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
     from ._scene_meshes import _material_stack, _read_mesh, _read_objects  # (they use this module's reader)
 
     dt = np.dtype(dtype or float_dtype())
-    r = _Reader(source, dt, allow_outside)
+    r = _Reader(source, dt, allow_outside, base_dir)
     if _depth(data, _MAX_JSON_DEPTH) > _MAX_JSON_DEPTH:
         r.fail("the file's top level", f"nested more than {_MAX_JSON_DEPTH} levels deep (a scene needs 4)")
     top = r.table(data, "", "top", label="the file's top level")
@@ -390,9 +415,12 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         geometry = _read_mesh(r, top, base_dir, mesh)
     arr = lambda x: as_float(x, dt)
     g = geometry
-    mesh = Mesh(arr(g.vertices), g.faces, arr(g.normals), g.face_material)
+    mesh = Mesh(arr(g.vertices), g.faces, arr(g.normals), g.face_material,
+                None if g.texcoords is None else arr(g.texcoords), g.face_texcoords,
+                None if g.vertex_colors is None else arr(g.vertex_colors))
     stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
-    material, back_material = _material_stack(arr, g.fronts, g.backs, stacked=g.names is not None)
+    material, back_material = _material_stack(arr, g.fronts, g.backs, stacked=g.names is not None,
+                                              textured=g.texcoords is not None, r=r)
     return Scene(
         mesh=mesh,
         camera=Camera(**{k: arr(v) for k, v in camera.items()}),

@@ -14,7 +14,7 @@ import numpy as np
 from ._lights import Material
 from ._mesh import Mesh, MeshError, transform_mesh
 from ._obj import load_obj, load_obj_groups
-from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneObject,
+from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
                      SceneWarning)
 from ._scene_file import _interval, _Reader, _show
 
@@ -32,20 +32,51 @@ class _Geometry(NamedTuple):
     illum: tuple = ()
     objects: tuple = ()
     mesh_path: str | None = None
+    texcoords: np.ndarray | None = None  # (T, 2)
+    face_texcoords: np.ndarray | None = None  # (F, 3)
+    vertex_colors: np.ndarray | None = None  # (V, 4)
 
 
-def _material_stack(arr, fronts, backs, stacked: bool):
+def _material_stack(arr, fronts, backs, stacked: bool, textured: bool = False, r: _Reader | None = None):
     """(material, back_material or None) from glMaterial dicts: stacked (M, ...) for a
     scene of several materials (on the host: `jnp.stack` of concrete arrays would compile
     a program); a back material for all when any has one (the others' back is their
-    front, as when glMaterial set GL_FRONT_AND_BACK)."""
+    front, as when glMaterial set GL_FRONT_AND_BACK).
+
+    A front's "diffuse_map" (path, wrap, where) is read into its `Texture` when the mesh
+    has texture coordinates (`textured`), else dropped with a `SceneWarning` (one image
+    file used by several materials is read once); a back's is not used (OpenGL has one
+    texture for both sides)."""
     backs = [f if b is None else b for f, b in zip(fronts, backs)] if any(b is not None for b in backs) else None
+    read: dict = {}
+    maps = []
+    for m in fronts:
+        spec = m.get("diffuse_map")
+        if spec is not None and not textured:
+            warnings.warn(f"{spec[2]}map {spec[0]}: the mesh has no texture coordinates (vt at every face "
+                          "corner); the map is not used", SceneWarning, stacklevel=4)
+            spec = None
+        if spec is not None and spec[:2] not in read:
+            read[spec[:2]] = _texture(arr, r, spec)
+        maps.append(None if spec is None else read[spec[:2]])
     if not stacked:
-        one = lambda m: Material(**{k: arr(v) for k, v in m.items()})
-        return one(fronts[0]), None if backs is None else one(backs[0])
-    stack = lambda ms: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
-                                   for k in MATERIAL_DEFAULTS})
-    return stack(fronts), None if backs is None else stack(backs)
+        one = lambda m, t: Material(**{k: arr(m[k]) for k in MATERIAL_DEFAULTS}, diffuse_map=t)
+        return one(fronts[0], maps[0]), None if backs is None else one(backs[0], None)
+    stack = lambda ms, t: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
+                                      for k in MATERIAL_DEFAULTS}, diffuse_map=t)
+    return stack(fronts, tuple(maps)), None if backs is None else stack(backs, None)
+
+
+def _texture(arr, r: _Reader, spec):
+    """The `Texture` of a (path, wrap, where) map: SceneError naming the file (and the
+    .mtl line or scene key that named it) where it cannot be read."""
+    from ._texture import Texture, TextureError, read_texels
+
+    path, wrap, where = spec
+    try:
+        return Texture(arr(read_texels(path, where)), wrap)
+    except TextureError as e:
+        raise SceneError(str(e)) from None
 
 
 def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool = False) -> None:
@@ -84,12 +115,25 @@ def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geom
         r.fail("materials", "the mesh has no usemtl groups; give one material as material")
     _check_mesh(r, mesh.vertices, mesh.normals, "mesh.path", mesh_path)
     arrays = (np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), np.asarray(mesh.normals, np.float64))
+    extra = dict(mesh_path=mesh_path, **_surface_arrays(r, mesh, top["mesh"], "mesh"))
     if groups is None:
-        return _Geometry(arrays[0], arrays[1], arrays[2], None, None, [front], [back], mesh_path=mesh_path)
+        return _Geometry(arrays[0], arrays[1], arrays[2], None, None, [front], [back], **extra)
     mats = _group_materials(r, groups, materials_in, full)
     return _Geometry(arrays[0], arrays[1], arrays[2], np.asarray(mesh.face_material),
                      tuple(m[0] for m in mats), [m[1] for m in mats], [m[2] for m in mats],
-                     tuple(m[3] for m in mats), mesh_path=mesh_path)
+                     tuple(m[3] for m in mats), **extra)
+
+
+def _surface_arrays(r: _Reader, mesh: Mesh, spec: dict, key: str) -> dict:
+    """A mesh's texture coordinates and (unless its entry says `"vertex_colors": false`)
+    vertex colours, as host arrays for `_Geometry`."""
+    use_colors = r.flag(spec.get("vertex_colors", True), f"{key}.vertex_colors")
+    out = dict(texcoords=None, face_texcoords=None, vertex_colors=None)
+    if mesh.texcoords is not None:
+        out.update(texcoords=np.asarray(mesh.texcoords, np.float64), face_texcoords=np.asarray(mesh.face_texcoords))
+    if use_colors and mesh.vertex_colors is not None:
+        out["vertex_colors"] = np.asarray(mesh.vertex_colors, np.float64)
+    return out
 
 
 class _Stack:
@@ -156,6 +200,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
     names = _object_names(r, specs)
     stack = _Stack(r)
     vertices, normals, faces, face_material, objects = [], [], [], [], []
+    surfaces = []
     n_vertices = n_faces = 0
     for i, (spec, name) in enumerate(zip(specs, names)):
         key = f"meshes[{i}]"
@@ -185,6 +230,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         _check_mesh(r, v, n, f"{key}.transform", path, placed=True)
         vertices.append(v)
         normals.append(n)
+        surfaces.append(_surface_arrays(r, mesh, spec, key))
         faces.append(np.asarray(f, np.int64) + n_vertices)
         face_material.append(np.asarray([k for _, k in mapping], np.int64)[local])
         objects.append(SceneObject(name, full, tuple(float(x) for x in matrix.reshape(-1)),
@@ -194,7 +240,32 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         r.fail("meshes", f"{n_vertices} vertices in all, more than int32 face indices can address")
     return _Geometry(np.concatenate(vertices), np.concatenate(faces), np.concatenate(normals),
                      np.concatenate(face_material), tuple(stack.names), stack.fronts, stack.backs,
-                     tuple(stack.illum), tuple(objects))
+                     tuple(stack.illum), tuple(objects), **_joined_surfaces(r, surfaces, faces))
+
+
+def _joined_surfaces(r: _Reader, surfaces: list, faces: list) -> dict:
+    """The objects' texture coordinates and vertex colours as one mesh's. An object
+    without texture coordinates reads (0, 0) at every corner (what OpenGL draws without a
+    texture coordinate array: the current coordinate, 0); vertex colours are used only
+    when every object has them (else a `SceneWarning`)."""
+    out = dict(texcoords=None, face_texcoords=None, vertex_colors=None)
+    if any(s["texcoords"] is not None for s in surfaces):
+        uv, corners, n_t = [np.zeros((1, 2))], [], 1
+        for s, f in zip(surfaces, faces):
+            if s["texcoords"] is None:
+                corners.append(np.zeros((len(f), 3), np.int64))
+            else:
+                uv.append(s["texcoords"])
+                corners.append(np.asarray(s["face_texcoords"], np.int64) + n_t)
+                n_t += len(s["texcoords"])
+        out.update(texcoords=np.concatenate(uv), face_texcoords=np.concatenate(corners))
+    coloured = [s["vertex_colors"] is not None for s in surfaces]
+    if all(coloured):
+        out["vertex_colors"] = np.concatenate([s["vertex_colors"] for s in surfaces])
+    elif any(coloured):
+        warnings.warn(f"{r.source}: meshes: vertex colours are drawn only when every object has them; "
+                      f"meshes[{coloured.index(False)}] has none, so none are used", SceneWarning, stacklevel=4)
+    return out
 
 
 def _obj_mesh(path: str, one_material: bool):
@@ -238,7 +309,15 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
         for note in notes:
             warnings.warn(note, SceneWarning, stacklevel=4)
         for m in materials:
-            library.setdefault(m.name, m.values)
+            values = m.values
+            if m.diffuse_map is not None:
+                if not r.allow_outside and not _inside(m.diffuse_map, os.path.dirname(os.path.abspath(obj))):
+                    r.fail(path_key, f"{lib}:{m.diffuse_map_line}: map_Kd names a file outside the mesh's folder; "
+                                     "texture maps are read from the mesh's folder and below (to read others: "
+                                     "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
+                values = {**values, "diffuse_map": (m.diffuse_map, m.diffuse_map_wrap,
+                                                    f"{lib}:{m.diffuse_map_line}: ")}
+            library.setdefault(m.name, values)
             illum.setdefault(m.name, m.illum)
     names = tuple(n if n else _free_name("default", groups.names) for n in groups.names)
     unknown = sorted(set(overrides) - set(names))

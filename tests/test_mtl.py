@@ -35,10 +35,30 @@ def test_illumination_models(tmp_path):
 
 
 def test_clamped_shininess_maps_and_unknown_keys_are_warned_about(tmp_path):
-    (m,), warnings = read(tmp_path, "newmtl shiny\nNs 900\nmap_Kd wood.png\nmap_Kd again.png\nNi 1.5\nPr 0.3\nfoo 1\n")
+    (m,), warnings = read(tmp_path, "newmtl shiny\nNs 900\nmap_Ks wood.png\nmap_Ks again.png\nNi 1.5\nPr 0.3\nfoo 1\n")
     assert m.values["shininess"] == 128
     assert [w.split(": ", 1)[0] for w in warnings] == [f"{tmp_path / 'm.mtl'}:{n}" for n in (2, 3, 6, 7)]
     assert "outside OpenGL's [0, 128]; drawn as 128" in warnings[0] and "texture maps are ignored" in warnings[1]
+
+
+def test_map_kd_is_the_diffuse_map_with_its_wrap_and_other_options_warned_about(tmp_path):
+    (a, b, c), warnings = read(tmp_path, "newmtl a\nmap_Kd -clamp on wood.png\nnewmtl b\n"
+                                         "map_Kd -o 0.5 0.5 -bm 2 sub/my wood.png\nnewmtl c\nKd 1 1 1\n")
+    assert a.diffuse_map == str(tmp_path / "wood.png") and a.diffuse_map_wrap == "clamp" and a.diffuse_map_line == 2
+    assert b.diffuse_map == str(tmp_path / "sub" / "my wood.png") and b.diffuse_map_wrap == "repeat"
+    assert c.diffuse_map is None
+    assert len(warnings) == 1 and "m.mtl:4: map_Kd of material b: options -bm -o are ignored" in warnings[0]
+
+
+@pytest.mark.parametrize("line,message", [
+    ("map_Kd\n", ":2: map_Kd: no image file named"),
+    ("map_Kd -clamp\n", ":2: map_Kd: option -clamp without its value"),
+    ("map_Kd -clamp maybe a.png\n", ":2: map_Kd: -clamp takes on or off"),
+    ("map_Kd -clamp on\n", ":2: map_Kd: no image file named"),
+])
+def test_bad_map_kd_lines(tmp_path, line, message):
+    with pytest.raises(MaterialFileError, match=message):
+        read(tmp_path, "newmtl a\n" + line)
 
 
 @pytest.mark.parametrize("text,message", [
