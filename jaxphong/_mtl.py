@@ -238,7 +238,7 @@ def read_mtl(path: str | os.PathLike) -> tuple[list[MtlMaterial], list[str]]:
     return materials, warnings
 
 
-def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
+def mtl_text(materials, illum=None, header: str = "written by jaxphong", maps=None) -> str:
     """A .mtl file of `materials`: name -> glMaterial values (a dict as `MtlMaterial.values`),
     in the given order, each with Ka Kd Ks Ke Ns d and illum.
 
@@ -248,8 +248,11 @@ def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
     one are written as 1 where the specular colour is black, else 2. `d` is the diffuse
     alpha (a file's `Tr` is written as its `d`).
 
+    `maps`: name -> (image file name, wrap) of the materials that have a texture map,
+    written as `map_Kd` (with `-clamp on` for "clamp").
+
     Reading the text back with `read_mtl` gives the same values (to 9 significant digits)."""
-    illum = illum or {}
+    illum, maps = illum or {}, maps or {}
     out = [f"# {header}"]
     for name, m in materials.items():
         get = lambda k: np.asarray(m[k], np.float64)
@@ -262,6 +265,9 @@ def mtl_text(materials, illum=None, header: str = "written by jaxphong") -> str:
         out += ["", f"newmtl {name}", f"Ka {rgb('ambient')}", f"Kd {rgb('diffuse')}", f"Ks {rgb('specular')}",
                 f"Ke {rgb('emission')}", f"Ns {float(get('shininess')):.9g}", f"d {float(get('diffuse')[3]):.9g}",
                 f"illum {model}"]
+        if name in maps:
+            file, wrap = maps[name]
+            out.append(f"map_Kd {'-clamp on ' if wrap == 'clamp' else ''}{file}")
     return "\n".join(out) + "\n"
 
 

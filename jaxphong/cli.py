@@ -148,13 +148,36 @@ def cmd_export(args) -> int:
         warnings.warn(f"{args.scene}: the back material is not written (an .mtl material has one side)",
                       SceneWarning, stacklevel=2)
     m = scene.mesh
-    atomic_write_text(mtl, mtl_text(materials, illum, header=f"exported by jaxphong from {os.path.basename(args.scene)}"))
+    maps = _export_maps(scene, materials, mtl, [args.scene, *scene_inputs(scene, args.scene)])
+    atomic_write_text(mtl, mtl_text(materials, illum, header=f"exported by jaxphong from {os.path.basename(args.scene)}",
+                                    maps=maps))
     atomic_write_text(out, obj_text(m.vertices, m.normals, m.faces, m.face_material, list(materials),
                                     mtllib=os.path.basename(mtl),
-                                    header=f"exported by jaxphong from {os.path.basename(args.scene)}"))
+                                    header=f"exported by jaxphong from {os.path.basename(args.scene)}",
+                                    texcoords=m.texcoords, face_texcoords=m.face_texcoords,
+                                    vertex_colors=m.vertex_colors))
     print(f"wrote {out} and {mtl} ({m.faces.shape[0]} triangles, {len(materials)} material"
           f"{'' if len(materials) == 1 else 's'})")
     return 0
+
+
+def _export_maps(scene, materials, mtl: str, inputs) -> dict:
+    """Write each material's texture map beside the .mtl as a 16-bit PNG (MTL-NAME.png);
+    name -> (file name, wrap) for `mtl_text`."""
+    from jaxphong._io import atomic_write_bytes
+    from jaxphong._scene_save import diffuse_maps
+    from jaxphong._texture import png_bytes
+
+    out = {}
+    stem = os.path.splitext(mtl)[0]
+    for name, texture in zip(materials, diffuse_maps(scene)):
+        if texture is None:
+            continue
+        path = f"{stem}-{''.join(c if c.isalnum() or c in '-_.' else '_' for c in name)}.png"
+        check_not_an_input(path, "--obj", inputs)
+        atomic_write_bytes(path, png_bytes(texture.texels))
+        out[name] = (os.path.basename(path), texture.wrap)
+    return out
 
 
 def cmd_cache(args) -> int:
