@@ -43,6 +43,7 @@ nav:
       - Command line: cli.md
       - Scene files: scene-format.md
       - Lighting model: lighting-model.md
+      - Textures and vertex colours: textures.md
       - Differentiation: differentiation.md
       - Fitting: fitting.md
       - Compilation: compilation.md

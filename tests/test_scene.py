@@ -121,7 +121,9 @@ def test_scene_file_defaults_are_the_classes_defaults():
     from jaxphong import _scene
     for cls, table in ((jp.Material, _scene.MATERIAL_DEFAULTS), (jp.Light, _scene.LIGHT_DEFAULTS),
                        (jp.LightModel, _scene.LIGHT_MODEL_DEFAULTS)):
-        arguments = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+        # (A material's texture is no glMaterial value: the scene reader's `diffuse_map`.)
+        arguments = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()
+                     if k not in ("self", "diffuse_map")}
         assert arguments.keys() == table.keys(), cls
         for k, v in arguments.items():
             np.testing.assert_array_equal(np.asarray(v, float), np.asarray(table[k], float), err_msg=f"{cls.__name__}.{k}")
