@@ -37,7 +37,7 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._shading import shade_surface_both as shade_surface_both
     from ._shading import select_pixels as select_pixels, surface as surface
     from ._examples import example_path as example_path
-    from ._texture import Texture as Texture, TextureError as TextureError, sample as sample_texture
+    from ._texture import Texture as Texture, TextureError as TextureError
     from ._texture import read_texels as read_texels, write_texels as write_texels
     from ._buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
     from ._cache import cache_info as cache_info, clear_cache as clear_cache, enable_cache as enable_cache

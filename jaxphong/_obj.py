@@ -420,9 +420,10 @@ class _ObjReader:
     def finish(self) -> _ObjData:
         path = self.path
         vertices = _floats(path, self.v, "vertex coordinate", _MAX_COORDINATE).reshape(-1, 3)
-        extra = _floats(path, self.v_extra, "vertex coordinate")
+        coloured = len(self.v_extra.lines) == len(self.v.lines) and set(self.v_extra.counts) == {3}
+        extra = _floats(path, self.v_extra, "vertex coordinate", _MAX_COORDINATE if coloured else np.inf)
         colors = None
-        if len(self.v_extra.lines) == len(self.v.lines) and set(self.v_extra.counts) == {3}:
+        if coloured:
             colors = extra.reshape(-1, 3)  # every vertex `v x y z r g b` (MeshLab's colours)
         file_normals = _floats(path, self.vn, "normal component").reshape(-1, 3)
         vt = _floats(path, self.vt, "texture coordinate", _MAX_COORDINATE)
