@@ -126,7 +126,9 @@ def scene_objects(data: dict, base_dir: str, scene) -> list[dict]:
         mesh = jp.load_obj(path) if "material" in spec else load_obj_groups(path).mesh
         out.append({"vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces),
                     "normals": np.asarray(mesh.normals, np.float64), "transform": spec.get("transform"),
-                    "first_face": int(obj.faces[0])})
+                    "first_face": int(obj.faces[0]),
+                    # jaxphong turns a mirrored object's corners (0, 1, 2) into (1, 0, 2)
+                    "mirrored": bool(np.linalg.det(np.reshape(obj.transform, (4, 4))[:3, :3]) < 0)})
     assert sum(len(o["faces"]) for o in out) == scene.mesh.faces.shape[0]
     return out
 
@@ -443,8 +445,16 @@ def _render_data(data, ids=False) -> np.ndarray:
         maps = data["maps"]
         corner_uv = data["corner_texcoords"]
         colors = data["vertex_colors"]
-        if (corner_uv is not None or colors is not None) and data["objects"]:
-            raise ValueError("the reference draws textures and vertex colours for a scene of one mesh")
+        corner_colors = None if colors is None else np.asarray(colors)[np.asarray(scene.mesh.faces)]  # (F, 3, 4)
+        if data["objects"]:
+            # scene.mesh's faces are the objects' in drawing order, a mirrored object's corners
+            # (1, 0, 2): back to the object's own order, which is what is drawn here.
+            for o in objects:
+                if o.get("mirrored"):
+                    rows = slice(o["first_face"], o["first_face"] + len(o["faces"]))
+                    for a in (corner_uv, corner_colors):
+                        if a is not None:
+                            a[rows] = a[rows][:, [1, 0, 2]]
         textures = []
         if not ids and corner_uv is not None:
             for m in maps:
@@ -515,7 +525,7 @@ def _render_data(data, ids=False) -> np.ndarray:
         elif scene.specular_model != "blinn":
             raise ValueError("fixed-function OpenGL has only the blinn specular model")
         if colors is not None and not ids:
-            corner_colors = f32(np.asarray(colors)[np.asarray(scene.mesh.faces)].reshape(-1, 4))
+            corner_colors = f32(corner_colors.reshape(-1, 4))
             GL.glColorMaterial(GL.GL_FRONT_AND_BACK, GL.GL_AMBIENT_AND_DIFFUSE)
             GL.glEnable(GL.GL_COLOR_MATERIAL)
             GL.glEnableClientState(GL.GL_COLOR_ARRAY)

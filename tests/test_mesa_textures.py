@@ -4,6 +4,8 @@ and GL_SEPARATE_SPECULAR_COLOR, GL_REPEAT and GL_CLAMP_TO_EDGE, several material
 without maps, and glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE) vertex colours,
 in flat, gouraud and phong shading."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -101,3 +103,19 @@ def test_vertex_colours(mesa, shading):
 
 def test_vertex_colours_with_texture(mesa):
     assert_matches_mesa(mesa, _coloured("phong", texture=True))
+
+
+def test_textured_objects_one_mirrored(mesa, tmp_path):
+    # Each spot of objects.json textured from the scene file (one of them mirrored: its
+    # corners turned round, its texture coordinates with them), the Cornell box untextured.
+    from test_objects import _PerObject, load
+
+    with open(jp.example_path("objects.json")) as fh:
+        data = json.load(fh)
+    data["image"] = {"width": 96, "height": 96}
+    data["shading"] = "gouraud"
+    for entry in data["meshes"][1:3]:
+        entry["material"]["diffuse_map"] = {"path": "meshes/spot-texture.png", "wrap": "repeat"}
+    scene = load(data)
+    assert sum(t is not None for t in scene.material.diffuse_map) == 2
+    assert_matches_mesa(_PerObject(mesa, data), scene)
