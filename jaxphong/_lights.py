@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -158,6 +160,10 @@ class LightModel(eqx.Module):
         self.two_side = bool(two_side)
 
 
+if TYPE_CHECKING:
+    from ._texture import Texture
+
+
 class Material(eqx.Module):
     """One glMaterial face state.
 
@@ -178,7 +184,7 @@ class Material(eqx.Module):
     specular: Float[Array, "4"]
     emission: Float[Array, "4"]
     shininess: Float[Array, ""]
-    diffuse_map: object = None  # Texture | tuple[Texture | None, ...] | None
+    diffuse_map: "Texture | tuple[Texture | None, ...] | None" = None
 
     def __init__(self, ambient=(0.2, 0.2, 0.2, 1.0), diffuse=(0.8, 0.8, 0.8, 1.0),
                  specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0), shininess=0.0,

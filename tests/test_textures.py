@@ -281,3 +281,17 @@ def test_texel_gradient_forms_nothing_of_pixels_times_texels():
     assert max(sizes) <= 512 * 512 * 4, f"largest intermediate has {max(sizes)} elements"
     g = jax.jit(jax.grad(loss))(scene.material.diffuse_map.texels)
     assert np.all(np.isfinite(np.asarray(g))) and 0 < np.count_nonzero(np.asarray(g)) <= 4 * 4 * 24 * 20
+
+
+def test_the_shipped_textured_spot_and_a_texture_set_by_the_scene():
+    shipped = jp.load_scene(jp.example_path("spot-textured.json"))
+    (texture,) = shipped.material.diffuse_map
+    assert texture.texels.shape == (128, 128, 4) and shipped.mesh.texcoords is not None
+    with open(jp.example_path("spot.json")) as fh:
+        data = json.load(fh)
+    data["material"]["diffuse_map"] = "meshes/spot-texture.png"
+    scene = jp.scene_from_dict(data, base_dir=jp.example_path("."))
+    np.testing.assert_array_equal(np.asarray(scene.material.diffuse_map.texels), np.asarray(texture.texels))
+    data["material"]["diffuse_map"] = {"path": "meshes/spot-texture.png", "wrap": "mirror"}
+    with pytest.raises(jp.SceneError, match=r"material.diffuse_map.wrap: expected one of \['repeat', 'clamp'\]"):
+        jp.scene_from_dict(data, base_dir=jp.example_path("."))
