@@ -230,7 +230,11 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         _check_mesh(r, v, n, f"{key}.transform", path, placed=True)
         vertices.append(v)
         normals.append(n)
-        surfaces.append(_surface_arrays(r, mesh, spec, key))
+        surface = _surface_arrays(r, mesh, spec, key)
+        if surface["face_texcoords"] is not None and np.asarray(f).shape == surface["face_texcoords"].shape \
+                and np.linalg.det(matrix[:3, :3]) < 0:  # a mirror turned the corners round: their vt too
+            surface["face_texcoords"] = surface["face_texcoords"][:, [1, 0, 2]]
+        surfaces.append(surface)
         faces.append(np.asarray(f, np.int64) + n_vertices)
         face_material.append(np.asarray([k for _, k in mapping], np.int64)[local])
         objects.append(SceneObject(name, full, tuple(float(x) for x in matrix.reshape(-1)),

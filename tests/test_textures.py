@@ -295,3 +295,15 @@ def test_the_shipped_textured_spot_and_a_texture_set_by_the_scene():
     data["material"]["diffuse_map"] = {"path": "meshes/spot-texture.png", "wrap": "mirror"}
     with pytest.raises(jp.SceneError, match=r"material.diffuse_map.wrap: expected one of \['repeat', 'clamp'\]"):
         jp.scene_from_dict(data, base_dir=jp.example_path("."))
+
+
+def test_a_mirrored_object_shows_its_texture_mirrored():
+    # A mirroring transform turns each triangle's corners round ((0, 1, 2) -> (1, 0, 2));
+    # its texture coordinates must turn with them.
+    def image(scale):
+        data = {"image": {"width": 48, "height": 48}, "camera": {"eye": [0, 0.2, 3], "target": [0, 0.2, 0]},
+                "shading": "flat", "lights": [{"position": [0, 0, 1, 0]}],
+                "meshes": [{"path": "meshes/spot.obj", "transform": {"scale": scale},
+                            "material": {"diffuse": [1, 1, 1, 1], "diffuse_map": "meshes/spot-texture.png"}}]}
+        return np.asarray(jp.render(jp.scene_from_dict(data, base_dir=jp.example_path("."))))
+    np.testing.assert_allclose(image([-1, 1, 1]), image([1, 1, 1])[:, ::-1], atol=1e-5)
