@@ -176,7 +176,8 @@ class Material(eqx.Module):
             (M materials) a tuple of M entries, each a `Texture` or None. Drawn with
             GL_MODULATE and GL_SEPARATE_SPECULAR_COLOR: see docs/textures.md. On a
             two-sided mesh back faces are textured by the front material's map (OpenGL
-            has one texture state for both sides); `back_material.diffuse_map` is unused.
+            has one texture state for both sides); `back_material.diffuse_map` is unused,
+            and so is every map on a mesh without `texcoords`.
     """
 
     ambient: Float[Array, "4"]

@@ -4,6 +4,7 @@ gradients with respect to texels and vertex colours (central differences, NaN-fr
 sparse). The images themselves are compared with Mesa in test_mesa_textures.py."""
 
 import json
+import os
 
 import equinox as eqx
 import imageio.v3 as iio
@@ -307,3 +308,19 @@ def test_a_mirrored_object_shows_its_texture_mirrored():
                             "material": {"diffuse": [1, 1, 1, 1], "diffuse_map": "meshes/spot-texture.png"}}]}
         return np.asarray(jp.render(jp.scene_from_dict(data, base_dir=jp.example_path("."))))
     np.testing.assert_allclose(image([-1, 1, 1]), image([1, 1, 1])[:, ::-1], atol=1e-5)
+
+
+def test_export_writes_texture_coordinates_vertex_colours_and_the_map(tmp_path):
+    from jaxphong.cli import main
+
+    scene_path = _scene_files(tmp_path, "map_Kd -clamp on tex.png")
+    (tmp_path / "out").mkdir()
+    assert main(["export", str(scene_path), "--obj", str(tmp_path / "out" / "x.obj")]) == 0
+    scene = jp.load_scene(scene_path)
+    again = jp.load_obj(tmp_path / "out" / "x.obj")
+    np.testing.assert_allclose(np.asarray(again.vertex_colors), np.asarray(scene.mesh.vertex_colors))
+    uv = lambda m: np.asarray(m.texcoords)[np.asarray(m.face_texcoords)]
+    np.testing.assert_allclose(uv(again), uv(scene.mesh))
+    (m,), _ = read_mtl(tmp_path / "out" / "x.mtl")
+    assert m.diffuse_map_wrap == "clamp" and os.path.basename(m.diffuse_map) == "x-a.png"
+    np.testing.assert_allclose(read_texels(m.diffuse_map), np.asarray(scene.material.diffuse_map[0].texels), atol=8e-6)
