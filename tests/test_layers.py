@@ -14,9 +14,9 @@ PACKAGE = ROOT / "jaxphong"
 
 # The renderer's pipeline and the types it works on: plain JAX functions and pytrees.
 PIPELINE = ("_raster", "_shading", "_lighting", "_render", "_math", "_arrays", "_camera", "_lights", "_mesh",
-            "_scene")
+            "_scene", "_texture")
 COMPILE_LAYER = "_compile"
-FILE_FORMATS = ("_obj", "_mtl", "_scene_file", "_scene_meshes", "_scene_save", "_io", "files", "cli")
+FILE_FORMATS = ("_obj", "_obj_write", "_texture_file", "_mtl", "_scene_file", "_scene_meshes", "_scene_save", "_io", "files", "cli")
 
 
 def _imports(path: pathlib.Path, package: str) -> set[str]:

@@ -66,7 +66,8 @@ def _shade_parts(scene, vis, order, n_covered, size: int, clamp: bool, spot_edge
 def _surface_parts(mesh, camera, vis, pixels, width: int, height: int, shading: str):
     surf = _render.surface_at(mesh, camera, vis, pixels, width, height, shading)
     return (surf.points, surf.normals, surf.pixel_vertices, surf.pixel_weights, surf.front_facing,
-            surf.coverage, surf.view) + (() if surf.material_index is None else (surf.material_index,))
+            surf.coverage, surf.view) + tuple(x for x in (surf.material_index, surf.texcoords, surf.colors)
+                                              if x is not None)  # each there or not, as the mesh says
 
 
 @_public(_render.render, _KEPT_NOTE + " Two programs: visibility (per image size and mesh "
@@ -102,7 +103,9 @@ def surface_at(mesh, camera, vis: Visibility, pixels, width: int, height: int, s
         return _render.surface_at(mesh, camera, vis, pixels, width, height, shading)
     out = kept.run("surface", _surface_parts, (mesh, camera, vis, pixels, int(width), int(height), str(shading)),
                    what=_what(width, height, shading))
-    return Surface(*out[:7], shading, *out[7:])
+    rest = iter(out[7:])
+    return Surface(*out[:7], shading, *(None if x is None else next(rest)
+                                        for x in (mesh.face_material, mesh.texcoords, mesh.vertex_colors)))
 
 
 _rasterize = filter_jit(_raster.rasterize)
