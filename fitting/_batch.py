@@ -21,9 +21,7 @@ import optimistix as optx
 
 import jaxphong as jp
 
-from ._checks import NOISE_FLOOR
-from ._interrupts import keep
-from ._loop import STALLED, _init_parts, _Parts, _step_parts, stalled
+from ._loop import _RESULT_TREE, Track, _init_parts, _Parts, _step_parts, solve_loop
 from ._problem import Problem
 
 # Compaction moves the running rows of a batch of at least this many into one of half
@@ -157,66 +155,6 @@ def _stack(problems: Sequence[Problem], rows: Sequence[int]):
     return arrays, static
 
 
-_RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
-_DIVERGED = (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence)
-
-
-class _Rows:
-    """The host side of a batch: per problem, what `fit`'s loop keeps in its locals, and
-    its loop's rules, row by row."""
-
-    def __init__(self, loss0: np.ndarray, u0: np.ndarray, n_res: np.ndarray, max_steps: int,
-                 noise: float | None | bool = None):
-        """noise: the stated level for the stall rule (as `fit`'s), False for none."""
-        n = len(loss0)
-        self.history = None if noise is False else [[float(x)] for x in np.asarray(loss0, np.float64)]
-        self.level = max(noise or 0.0, NOISE_FLOOR)
-        self.max_steps = max_steps
-        self.loss0 = np.asarray(loss0, np.float64)
-        self.best_u, self.best_loss = np.array(u0), self.loss0.copy()
-        self.steps = np.zeros(n, int)
-        self.rejected = np.zeros(n, int)
-        self.status = ["max_steps"] * n
-        self.message = [f"stopped after {max_steps} steps without converging"] * n
-        # As `fit`: the sum of squares float rounding of the colours alone leaves.
-        self.floor = np.asarray(n_res, np.float64) * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
-
-    def advance(self, i: int, new_u, done, result, succeeded, loss, kept) -> bool:
-        """Problem i's step, taken as `fit`'s loop takes it; True when the problem stops."""
-        self.steps[i] += 1
-        loss, succeeded = float(loss), bool(succeeded)
-        self.rejected[i] = self.rejected[i] + 1 if bool(kept) else 0
-        if self.rejected[i] >= 2 and self.best_loss[i] <= self.floor[i] and succeeded:
-            self.status[i] = "converged"
-            self.message[i] = "converged (to float rounding: further steps are rejected)"
-            return True
-        if np.isfinite(loss) and loss <= self.best_loss[i]:
-            self.best_u[i], self.best_loss[i] = new_u, loss
-        if not succeeded:
-            code = jax.tree.unflatten(_RESULT_TREE, [np.asarray(result)])
-            self.status[i] = "diverged" if code in _DIVERGED else "failed"
-            self.message[i] = optx.RESULTS[code] or "solver error"
-            return True
-        if bool(done):
-            self.status[i], self.message[i] = "converged", "converged"
-            return True
-        if self.history is not None:
-            self.history[i].append(float(self.best_loss[i]))
-            if stalled(self.history[i], self.level):
-                self.status[i], self.message[i] = "converged", STALLED
-                return True
-        return self.steps[i] >= self.max_steps
-
-    def interrupt(self, i: int) -> None:
-        self.status[i], self.message[i] = "interrupted", f"interrupted after {self.steps[i]} steps"
-
-    def finish(self) -> None:
-        """`fit`'s last rule: a best loss not below the start is divergence."""
-        for i, (best, start) in enumerate(zip(self.best_loss, self.loss0)):
-            if not np.isfinite(best) or best > start * (1 + 1e-6):
-                self.status[i], self.message[i] = "diverged", "the loss never went below its starting value"
-
-
 @dataclasses.dataclass
 class _Outcome:
     """One row's solve: `fit`'s loop state at its end, and its values in scene units."""
@@ -232,9 +170,50 @@ class _Outcome:
     trace_seconds: float
 
 
+class _Batched:
+    """How `solve_loop` steps a batch: one vmapped call a step per device for every row,
+    rows that have stopped frozen, the batch compacted once few rows still run.
+
+    Rows map to tracks through `owner` (padding rows repeat track 0's row and are never
+    read); `real` marks the rows that are not padding.
+    """
+
+    def __init__(self, opt, static, arrays, u, state, owner: np.ndarray, n: int, *, shared: bool, devices: list,
+                 compact: bool, on_stop=None):
+        self.opt, self.static, self.arrays, self.u, self.state = opt, static, arrays, u, state
+        self.owner, self.n, self.shared, self.devices = owner, n, shared, devices
+        self.compact, self.on_stop = compact, on_stop
+        self.real = np.arange(len(owner)) < n
+
+    def step(self, running):
+        active = running[self.owner] & self.real
+        # Padding rows (copies of row 0, never read) step along with row 0, so that
+        # the program freezes rows only once a real one has stopped.
+        stepping = _split(active | (~self.real & active[0]), self.devices)
+        # One call per device, each dispatched before any result is read.
+        outs = [_call("fit-many-step", len(self.devices), _step_program, self.opt, self.static, self.shared, a, x,
+                      st, act)
+                for a, x, st, act in zip(self.arrays, self.u, self.state, stepping)]
+        self.u, self.state = [o[0] for o in outs], [tuple(o[6:]) for o in outs]
+        new_u, done, result, succeeded, loss, kept = _gather([o[:6] for o in outs])
+        return [(self.owner[r], (new_u[r], done[r], jax.tree.unflatten(_RESULT_TREE, [np.asarray(result[r])]),
+                                 succeeded[r], loss[r], kept[r]))
+                for r in np.flatnonzero(active)]
+
+    def after(self, running):
+        if self.on_stop is not None:
+            self.on_stop(self.n - int(running.sum()))
+        active = running[self.owner] & self.real
+        rows = len(self.owner)
+        if (self.compact and rows >= COMPACT_MIN_ROWS and active.any()
+                and _batch_size(int(active.sum()), len(self.devices)) <= rows // 2):
+            self.arrays, self.u, self.state, self.owner, self.real = _compacted(
+                self.arrays, self.u, self.state, self.owner, active, self.devices, self.shared)
+
+
 def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_steps: int, devices: list,
            compact: bool, on_stop=None, noise: float | None = None) -> list[_Outcome]:
-    """Run `fit`'s solver loop for every row of a batch at once.
+    """Run the solver loop (`solve_loop`) for every row of a batch at once.
 
     problems: the batch's problems (equal structure and shapes), one per row; or, with
         `shared`, one problem that every row fits (from its own start).
@@ -260,55 +239,31 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     arrays = _split(arrays, devices, shared)
     if u0 is None:
         u0 = _gather([_call("fit-many-initial", n_dev, _initial_program, static, a)[0] for a in arrays])[:n]
-    u = _split(np.asarray(u0)[owner], devices)
+    u0 = np.array(u0)
+    u = _split(u0[owner], devices)
     outs = [_call("fit-many-init", n_dev, _init_program, opt, static, shared, a, x) for a, x in zip(arrays, u)]
     loss0 = _gather([o[0] for o in outs])
     state = [tuple(o[1:]) for o in outs]
-    n_res = [p.n_residuals for p in problems]
-    host = _Rows(loss0[:n], np.asarray(u0), n_res if not shared else n_res * n, max_steps,
-                 noise if isinstance(opt, optx.AbstractGaussNewton) else False)
-    active = np.zeros(rows, bool)
-    active[:n] = True
-    real = active.copy()
-    interrupted = None
-    try:
-        while active.any():
-            # Padding rows (copies of row 0, never read) step along with row 0, so that
-            # the program freezes rows only once a real one has stopped.
-            stepping = _split(active | (~real & active[0]), devices)
-            # One call per device, each dispatched before any result is read.
-            outs = [_call("fit-many-step", n_dev, _step_program, opt, static, shared, a, x, st, act)
-                    for a, x, st, act in zip(arrays, u, state, stepping)]
-            u, state = [o[0] for o in outs], [tuple(o[6:]) for o in outs]
-            h = _gather([o[:6] for o in outs])
-            for r in np.flatnonzero(active):
-                if host.advance(owner[r], *(x[r] for x in h)):
-                    active[r] = False
-            if on_stop is not None:
-                on_stop(n - int(active.sum()))
-            if compact and rows >= COMPACT_MIN_ROWS and active.any() and _batch_size(int(active.sum()), n_dev) <= rows // 2:
-                arrays, u, state, owner, active = _compacted(arrays, u, state, owner, active, devices, shared)
-                rows, real = len(owner), active.copy()
-    except KeyboardInterrupt as e:
-        interrupted = e
-        keep(e)
-        for r in np.flatnonzero(active):
-            host.interrupt(owner[r])
-    host.finish()
+    n_res = [p.n_residuals for p in problems] if not shared else [problems[0].n_residuals] * n
+    stall = isinstance(opt, optx.AbstractGaussNewton)
+    tracks = [Track(loss0[i], u0[i], n_res[i], u0.dtype, max_steps, stall=stall, noise=noise) for i in range(n)]
+    batch = _Batched(opt, static, arrays, u, state, owner, n, shared=shared, devices=devices, compact=compact,
+                     on_stop=on_stop)
+    interrupted = solve_loop(tracks, batch.step, batch.after)
     solve = parts.lap()
-    values = _natural_values(static.params, host.best_u)
+    values = _natural_values(static.params, np.array([t.best_u for t in tracks], u0.dtype))
     share = 1.0 / n
-    out = [_Outcome(host.status[i], host.message[i], int(host.steps[i]), float(host.loss0[i]),
-                    float(host.best_loss[i]), [v[i] for v in values], solve * share,
-                    parts.compile * share, parts.trace * share) for i in range(n)]
-    if interrupted is not None:
+    out = [_Outcome(t.status, t.message, t.steps, t.loss0, t.best_loss, [v[i] for v in values], solve * share,
+                    parts.compile * share, parts.trace * share) for i, t in enumerate(tracks)]
+    if interrupted:
         raise KeyboardInterrupt(out)
     return out
 
 
 def _compacted(arrays, u, state, owner, active, devices, shared):
     """The running rows alone, in a batch of the smaller size they fit (padded with
-    stopped copies of the first), split over the devices again."""
+    stopped copies of the first), split over the devices again; and which rows are
+    real (not padding)."""
     keep = np.flatnonzero(active)
     rows = _batch_size(len(keep), len(devices))
     index = np.concatenate([keep, np.full(rows - len(keep), keep[0])])
@@ -316,9 +271,9 @@ def _compacted(arrays, u, state, owner, active, devices, shared):
     if not shared:
         arrays = take(arrays)
     u, state = take(u), [tuple(s) for s in take([list(s) for s in state])]
-    new_active = np.zeros(rows, bool)
-    new_active[:len(keep)] = True
-    return arrays, u, state, owner[index], new_active
+    real = np.zeros(rows, bool)
+    real[:len(keep)] = True
+    return arrays, u, state, owner[index], real
 
 
 def _natural_program(shell, u):

@@ -90,6 +90,7 @@ def _step_parts(solver, problem, u, state_arrays):
 
 
 _RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
+_DIVERGED = (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence)
 
 
 def _step(solver, problem, u, state):
@@ -232,6 +233,117 @@ STALLED = (f"converged: the sum of squares fell by less than the noise variance 
            "steps (what further steps change, the images do not determine)")
 
 
+class Track:
+    """One problem's run from one start, as the solver loop keeps it on the host: the
+    lowest loss seen and where, and the loop's stopping rules, applied step by step.
+
+    Attributes:
+        loss0: the sum of squared residuals at the start (linear colour units squared).
+        best_u: (p,) unconstrained values of the lowest loss seen; best_loss that loss.
+        steps: solver steps taken; status, message: how the run ended ("max_steps" and
+            its message until a rule stops it earlier; see `FitResult.status`).
+        losses: the sum of squares at the start, then after each step.
+
+    Args:
+        loss0, u0: the start's loss and (p,) unconstrained values.
+        n_res: the problem's residual channels (`Problem.n_residuals`), for the rounding
+            floor; dtype: the values' float type (its rounding sets the floor).
+        max_steps: the step limit (`step_limit`).
+        stall: apply the stall rule (`stalled`): for least-squares solvers only. Their
+            steps model the residual; a minimiser's slow stretch (Adam's fixed learning
+            rate) says nothing about being near a minimum.
+        noise: the images' stated level (linear units), for the stall rule.
+        callback: called as callback(steps, loss, new_u) after each step's best point
+            is kept (may raise KeyboardInterrupt to stop).
+    """
+
+    def __init__(self, loss0, u0, n_res: int, dtype, max_steps: int, *, stall: bool,
+                 noise: float | None = None, callback: Callable | None = None):
+        self.loss0 = float(loss0)
+        self.best_u, self.best_loss = u0, self.loss0
+        self.steps, self.rejected = 0, 0
+        self.max_steps = max_steps
+        self.status, self.message = "max_steps", f"stopped after {max_steps} steps without converging"
+        # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
+        # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
+        # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
+        self.floor = n_res * (16 * float(jnp.finfo(dtype).eps)) ** 2
+        self.history = [self.loss0] if stall else None
+        self.level = max(noise or 0.0, NOISE_FLOOR)
+        self.losses = [self.loss0]
+        self.callback = callback
+
+    def advance(self, new_u, done, result, succeeded, loss, kept) -> bool:
+        """Take one step's outcome (on the host: the new point, the solver's done flag and
+        result, whether it succeeded, the loss at the new point, whether the solver kept
+        the old point); True when a rule stops the run."""
+        self.steps += 1
+        loss, succeeded = float(loss), bool(succeeded)
+        self.losses.append(loss)
+        self.rejected = self.rejected + 1 if bool(kept) else 0
+        if self.rejected >= 2 and self.best_loss <= self.floor and succeeded:
+            return self._stop("converged", "converged (to float rounding: further steps are rejected)")
+        if np.isfinite(loss) and loss <= self.best_loss:
+            self.best_u, self.best_loss = new_u, loss
+        if self.callback is not None:
+            self.callback(self.steps, loss, new_u)
+        if not succeeded:
+            return self._stop("diverged" if result in _DIVERGED else "failed", optx.RESULTS[result] or "solver error")
+        if bool(done):
+            return self._stop("converged", "converged")
+        if self.history is not None:
+            self.history.append(self.best_loss)
+            if stalled(self.history, self.level):
+                return self._stop("converged", STALLED)
+        return self.steps >= self.max_steps
+
+    def _stop(self, status: str, message: str) -> bool:
+        self.status, self.message = status, message
+        return True
+
+    def interrupt(self) -> None:
+        self.status, self.message = "interrupted", f"interrupted after {self.steps} steps"
+
+    def finish(self) -> None:
+        """The last rule: a best loss not below the start is divergence."""
+        if not np.isfinite(self.best_loss) or self.best_loss > self.loss0 * (1 + 1e-6):
+            self.status, self.message = "diverged", "the loss never went below its starting value"
+
+
+def solve_loop(tracks: Sequence[Track], step: Callable, after: Callable | None = None) -> bool:
+    """The solver loop of every fit: `fit`, `fit_many` and `fit_multistart`, one problem or
+    a batch of them.
+
+    Args:
+        tracks: one per problem (or start), each with the loop's rules (`Track`).
+        step: how a step is taken: step(running), `running` a (len(tracks),) bool array of
+            the tracks still going, takes one solver step for each of them and returns
+            (index, outcome) pairs in index order, outcome as `Track.advance` takes it.
+        after: called as after(running) after each step (progress, compacting a batch).
+
+    Returns:
+        Whether a KeyboardInterrupt ended the loop: the tracks still going then have
+        status "interrupted". Every track has had its `finish` rule applied.
+    """
+    running = np.ones(len(tracks), bool)
+    interrupted = False
+    try:
+        while running.any():
+            for i, outcome in step(running):
+                if tracks[i].advance(*outcome):
+                    running[i] = False
+            if after is not None:
+                after(running)
+    except KeyboardInterrupt as e:
+        keep(e)  # (see `fitting._interrupts.keep`)
+        interrupted = True
+        for i in np.flatnonzero(running):
+            tracks[i].interrupt()
+    for track in tracks:
+        track.finish()
+    return interrupted
+
+
 @dataclasses.dataclass
 class _Run:
     """`fit`'s solver loop at its end, for one problem from one start.
@@ -254,64 +366,37 @@ class _Run:
     losses: list = dataclasses.field(default_factory=list)  # the sum of squares at the start, then each step
 
 
+class _One:
+    """How `solve_loop` steps one problem: its programs (`_step`), one call a step, the
+    solver's point and state kept here between steps."""
+
+    def __init__(self, opt, problem: Problem, u0, state):
+        self.opt, self.problem = opt, problem
+        self.u, self.previous, self.state = u0, u0, state
+        self.last_u = None  # the u the current state was returned with
+
+    def step(self, running):
+        new_u, self.state, done, result, succeeded, loss, kept = _step(self.opt, self.problem, self.u, self.state)
+        self.last_u, self.previous, self.u = new_u, self.u, new_u
+        # One transfer for the step's scalars (each float() or bool() waits on its own).
+        return [(0, (new_u, *jax.device_get((done, result, succeeded, loss, kept))))]
+
+
 def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Callable | None = None,
          noise: float | None = None) -> _Run:
-    """`fit`'s solver loop for a prepared problem from the unconstrained start `u0` (p,),
+    """`solve_loop` for one prepared problem from the unconstrained start `u0` (p,),
     `noise` the images' stated level (for the stall rule, `stalled`). A KeyboardInterrupt
     ends it with status "interrupted" (and `interrupted` set)."""
     state, loss0 = _init(opt, problem, u0)
-    loss0 = float(loss0)
-    u, best_u, best_loss = u0, u0, loss0
-    steps, status, message = 0, "max_steps", f"stopped after {max_steps} steps without converging"
-    # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
-    # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
-    # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
-    n_res = problem.n_residuals
-    rounding_floor = n_res * (16 * float(jnp.finfo(u0.dtype).eps)) ** 2
-    rejected = 0
-    losses = [loss0]
-    last_u = None  # the u the current state was returned with
-    interrupted = False
-    # The stall rule judges steps that model the residual (least squares): a minimiser's
-    # slow stretch (Adam's fixed learning rate) says nothing about being near a minimum.
-    history = [loss0] if isinstance(opt, optx.AbstractGaussNewton) else None
-    level = max(noise or 0.0, NOISE_FLOOR)
-    try:
-        while steps < max_steps:
-            new_u, state, done, result, succeeded, loss, kept = _step(opt, problem, u, state)
-            last_u = new_u
-            steps += 1
-            # One transfer for the step's scalars (each float() or bool() waits on its own).
-            done, result, succeeded, loss, kept = jax.device_get((done, result, succeeded, loss, kept))
-            loss, succeeded = float(loss), bool(succeeded)
-            losses.append(loss)
-            rejected = rejected + 1 if bool(kept) else 0
-            if rejected >= 2 and best_loss <= rounding_floor and succeeded:
-                status, message = "converged", "converged (to float rounding: further steps are rejected)"
-                break
-            if np.isfinite(loss) and loss <= best_loss:
-                best_u, best_loss = new_u, loss
-            if callback is not None:
-                callback(steps, loss, float(jnp.linalg.norm(new_u - u)),
-                         _named(problem, _natural(problem, new_u)))
-            u = new_u
-            if not succeeded:
-                text = optx.RESULTS[result] or "solver error"
-                status = "diverged" if result in (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence) else "failed"
-                message = text
-                break
-            if bool(done):
-                status, message = "converged", "converged"
-                break
-            if history is not None:
-                history.append(best_loss)
-                if stalled(history, level):
-                    status, message = "converged", STALLED
-                    break
-    except KeyboardInterrupt as e:
-        keep(e)  # (see `fitting._interrupts.keep`)
-        status, message, interrupted = "interrupted", f"interrupted after {steps} steps", True
+    one = _One(opt, problem, u0, state)
+    on_step = None
+    if callback is not None:
+        def on_step(steps, loss, new_u):
+            callback(steps, loss, float(jnp.linalg.norm(new_u - one.previous)),
+                     _named(problem, _natural(problem, new_u)))
+    track = Track(loss0, u0, problem.n_residuals, u0.dtype, max_steps,
+                  stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step)
+    interrupted = solve_loop([track], one.step)
     seconds = parts.lap()
-    if not np.isfinite(best_loss) or best_loss > loss0 * (1 + 1e-6):
-        status, message = "diverged", "the loss never went below its starting value"
-    return _Run(status, message, steps, loss0, best_u, best_loss, last_u, state, seconds, interrupted, losses)
+    return _Run(track.status, track.message, track.steps, track.loss0, track.best_u, track.best_loss, one.last_u,
+                one.state, seconds, interrupted, track.losses)

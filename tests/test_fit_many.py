@@ -83,6 +83,20 @@ def test_loop_is_fit_itself(six):
         fitting.fit_many(guesses[:1], targets[:1], FREE, batch="pmap")
 
 
+def test_one_loop_stops_fit_fit_many_and_multistart(six, monkeypatch):
+    guesses, targets, many = six
+    assert all(r.steps > 1 for r in many[:2])
+    # A stall rule that always fires, changed in the one loop: every entry point stops
+    # after its first step, stalled.
+    monkeypatch.setattr(fitting._loop, "stalled", lambda best_losses, noise: True)
+    results = [fitting.fit(guesses[0], targets[0], FREE),
+               *fitting.fit_many(guesses[:2], targets[:2], FREE, batch="vmap"),
+               *fitting.fit_many(guesses[:2], targets[:2], FREE, batch="loop"),
+               fitting.fit_multistart(guesses[0], targets[0], FREE, starts=2)]
+    for r in results:
+        assert (r.status, r.steps, r.message.split(" (start")[0]) == ("converged", 1, fitting._loop.STALLED), r
+
+
 def test_problems_of_one_mesh_and_camera_rasterise_once(six, monkeypatch):
     guesses, targets, _ = six
     calls = []
