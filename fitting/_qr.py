@@ -1,5 +1,6 @@
-"""Blocked (TSQR) QR of a tall matrix: the least-squares solvers' linear solves
-(`TallQR`, a lineax solver) and the identifiability report's R factor (`_r_factor`)."""
+"""Blocked (TSQR) QR of a tall matrix, one implementation (`tsqr`) for the least-squares
+solvers' linear solves (`TallQR`, a lineax solver, traced) and the identifiability
+report's R factor (`_r_factor`, float64 on the host)."""
 
 from __future__ import annotations
 
@@ -29,6 +30,40 @@ class _Layout(eqx.Module):
         return jax.tree.unflatten(self.treedef, out)
 
 
+# Rows per block: few enough that BLAS runs each block's QR on one thread.
+BLOCK_ROWS = 1024
+
+
+def blocked(m: int, n: int) -> bool:
+    """Whether an m x n matrix is factorised in blocks (`tsqr`): at least two blocks of
+    rows, each block at least 4n rows tall. Smaller ones take one QR."""
+    return m >= 2 * BLOCK_ROWS and n <= BLOCK_ROWS // 4
+
+
+def tsqr(xp, matrix):
+    """The blocked QR of a tall (m, n) matrix: the QR of each block of `BLOCK_ROWS` rows,
+    then the QR of their stacked R factors (a backward-stable factorisation, as one QR).
+
+    Args:
+        xp: the array library: `numpy` (on the host) or `jax.numpy` (traced).
+        matrix: (m, n), `blocked(m, n)`.
+
+    Returns:
+        (a, taus, top, top_taus), LAPACK's Householder form (geqrf's): a (blocks, BLOCK_ROWS,
+        n), per block R on and above the diagonal and the reflectors below, taus
+        (blocks, n) their scales; top (blocks * n, n) and top_taus (n,) the same for the
+        stack of the blocks' R factors. The R of the whole matrix is triu(top[:n]).
+    """
+    m, n = matrix.shape
+    blocks = -(-m // BLOCK_ROWS)
+    # Zero rows change neither the least-squares solution nor R.
+    matrix = xp.pad(matrix, ((0, blocks * BLOCK_ROWS - m), (0, 0)))
+    h, taus = xp.linalg.qr(matrix.reshape(blocks, BLOCK_ROWS, n), mode="raw")
+    a = xp.swapaxes(h, -1, -2)  # ("raw" is the transpose of LAPACK's column-major result)
+    top, top_taus = xp.linalg.qr(xp.triu(a[:, :n]).reshape(blocks * n, n), mode="raw")
+    return a, taus, xp.swapaxes(top, -1, -2), top_taus
+
+
 class TallQR(lx.AbstractLinearSolver):
     """Least squares for a tall operator by QR, as `lineax.QR`, in blocks of rows (TSQR).
 
@@ -37,28 +72,20 @@ class TallQR(lx.AbstractLinearSolver):
     matrix-vector products over all N rows, which LAPACK's BLAS splits over threads,
     and on a machine whose cores are busy (its own XLA threads, other processes) those
     threads wait for each other: 30-60 ms a solve where one thread takes 1 ms. QR of
-    blocks of BLOCK_ROWS rows (each small enough for BLAS to run on one thread), then QR
+    blocks of `BLOCK_ROWS` rows (each small enough for BLAS to run on one thread), then QR
     of their stacked R factors, is the same factorisation (backward stable like one QR;
     the solution equal up to rounding) at 1-2 ms on any load. Operators with fewer than
     two blocks of rows go to `lineax.QR`.
     """
 
-    BLOCK_ROWS = 1024
-
     def init(self, operator, options):
         matrix = operator.as_matrix()
         m, n = matrix.shape
-        if m < 2 * self.BLOCK_ROWS or n > self.BLOCK_ROWS // 4:
+        if not blocked(m, n):
             return None, lx.QR().init(operator, options)
         structure = jax.tree.leaves(operator.in_structure())
         layout = _Layout(jax.tree.structure(operator.in_structure()), tuple(x.shape for x in structure), m)
-        blocks = -(-m // self.BLOCK_ROWS)
-        # Zero rows change neither the least-squares solution nor R.
-        matrix = jnp.pad(matrix, ((0, blocks * self.BLOCK_ROWS - m), (0, 0)))
-        h, taus = jnp.linalg.qr(matrix.reshape(blocks, self.BLOCK_ROWS, n), mode="raw")
-        a = jnp.swapaxes(h, -1, -2)  # per block: R on and above the diagonal, reflectors below
-        top, top_taus = jnp.linalg.qr(jnp.triu(a[:, :n]).reshape(blocks * n, n), mode="raw")
-        return (a, taus, top.mT, top_taus, layout), None
+        return (*tsqr(jnp, matrix), layout), None
 
     def compute(self, state, vector, options):
         factors, fallback = state
@@ -84,22 +111,16 @@ class TallQR(lx.AbstractLinearSolver):
         return True
 
 
-QR_BLOCK_ROWS = 1024
-
-
 def _r_factor(a: np.ndarray) -> np.ndarray:
     """The p x p R of a QR of a tall N x p matrix, in float64: R^T R = a^T a, and a and R
     have the same singular values and right singular vectors.
 
-    In blocks of rows (the R of each block, then of their stack): for N ~ 50k, LAPACK's QR
-    or SVD of the whole matrix runs its matrix-vector products over threads that, on busy
-    cores, wait for each other (20-80 ms); the blocks take a few ms on any load.
+    In blocks of rows (`tsqr`): for N ~ 50k, LAPACK's QR or SVD of the whole matrix runs
+    its matrix-vector products over threads that, on busy cores, wait for each other
+    (20-80 ms); the blocks take a few ms on any load.
     """
+    a = np.asarray(a, np.float64)
     m, n = a.shape
-    if m < 2 * QR_BLOCK_ROWS or n > QR_BLOCK_ROWS // 4:
-        return np.linalg.qr(np.asarray(a, np.float64), mode="r")
-    blocks = -(-m // QR_BLOCK_ROWS)
-    padded = np.zeros((blocks * QR_BLOCK_ROWS, n), np.float64)  # zero rows leave R as it is
-    padded[:m] = a
-    r = np.linalg.qr(padded.reshape(blocks, QR_BLOCK_ROWS, n), mode="r")
-    return np.linalg.qr(r.reshape(blocks * n, n), mode="r")
+    if not blocked(m, n):
+        return np.linalg.qr(a, mode="r")
+    return np.triu(tsqr(np, a)[2][:n])
