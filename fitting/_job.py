@@ -26,13 +26,19 @@ import sys
 import time
 
 from jaxphong.cli import CliError
+from jaxphong.exit_codes import (
+    EXIT_BAD_INPUT,
+    EXIT_BAD_LINES,
+    EXIT_FLAGGED,
+    EXIT_INTERRUPTED,
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+)
 
+from ._exit import exit_code
+from ._inputs import read_inputs, result_json
 from ._interrupts import deferred, keep, stop_signals
 from ._results_file import BAD_INPUT, ResultsFile, done_results, merge, part_path
-from .cli import EXIT_FLAGGED, EXIT_INTERRUPTED, EXIT_NOT_CONVERGED, EXIT_OK, exit_code, read_inputs, result_json
-
-EXIT_BAD_INPUT = 2       # the command's own input (manifest, options, --out): nothing written
-EXIT_BAD_LINES = 5       # one or more manifest lines were bad input, reported and skipped
 
 # A result line's "outcome", and the per-problem exit code it stands for (`exit_code`'s).
 OUTCOMES = {EXIT_OK: "ok", EXIT_FLAGGED: "flagged", EXIT_NOT_CONVERGED: "not converged",

@@ -3,27 +3,24 @@
 
 from __future__ import annotations
 
-# Only what the interpreter has loaded already: `console` sets up the handling of Ctrl-C
-# before anything that takes time is imported.
+# Only what the interpreter has loaded already, and modules that import nothing more:
+# `console` sets up the handling of Ctrl-C before anything that takes time is imported.
 import os
 import sys
 
 
-# Exit codes of `jaxphong fit` and `jaxphong demo` (2, bad input, is the renderer's too):
-EXIT_OK = 0             # converged, every parameter determined, no warning: `result.ok`
-EXIT_NOT_CONVERGED = 3  # the solver did not converge (step limit, diverged, failed)
-EXIT_FLAGGED = 4        # converged, but the result is not to be trusted (see its report)
-EXIT_INTERRUPTED = 130  # Ctrl-C: the best values so far are written, marked "interrupted"
-EXIT_TERMINATED = 143   # SIGTERM (a batch system's stop, `kill`), handled as Ctrl-C is
+from jaxphong.exit_codes import (  # (the command's exit statuses, one table; imports nothing)
+    EXIT_BAD_INPUT,
+    EXIT_BAD_LINES,
+    EXIT_FLAGGED,
+    EXIT_INTERRUPTED,
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+)
 
-
-def exit_code(result) -> int:
-    """The exit code for a fit's result: 0 only for a result to trust (`result.ok`)."""
-    if result.status == "interrupted":
-        return EXIT_INTERRUPTED
-    if not result.converged:
-        return EXIT_NOT_CONVERGED
-    return EXIT_OK if result.ok else EXIT_FLAGGED
+from ._exit import exit_code
+from ._inputs import read_inputs, result_json
 
 
 def add_commands(sub, formatter=None) -> None:
@@ -33,10 +30,11 @@ def add_commands(sub, formatter=None) -> None:
     formatter = formatter or argparse.HelpFormatter
     f = sub.add_parser("fit", help="recover material / light parameters from target images",
                        formatter_class=formatter, epilog=(
-                           f"exit status: {EXIT_OK} a result to trust; 2 bad input (nothing written); "
-                           f"{EXIT_NOT_CONVERGED} not converged; {EXIT_FLAGGED} converged but flagged "
+                           f"exit status: {EXIT_OK} a result to trust; {EXIT_BAD_INPUT} bad input (nothing "
+                           f"written); {EXIT_NOT_CONVERGED} not converged; {EXIT_FLAGGED} converged but flagged "
                            f"(parameters the images do not determine, or a warning); {EXIT_INTERRUPTED} "
-                           "interrupted. RESULT.json is written in cases 0, 3, 4 and 130."))
+                           f"interrupted. RESULT.json is written in cases {EXIT_OK}, {EXIT_NOT_CONVERGED}, "
+                           f"{EXIT_FLAGGED} and {EXIT_INTERRUPTED}."))
     f.add_argument("--scene", action="append", required=True, help="scene JSON (repeat, one per target)")
     f.add_argument("--target", action="append", required=True,
                    help="target image: RGB(A) PNG (8 or 16 bit), JPEG, or float .npy (H x W x 3|4) in [0, 1]; "
@@ -81,11 +79,12 @@ def _add_fit_many(sub, formatter) -> None:
                            "the manifest's folder. Results: one JSON line a problem appended to --out, RESULT.json's "
                            "fields with the id, line and outcome; a re-run skips the ids it holds (bad-input lines "
                            "are tried again). "
-                           f"exit status: {EXIT_OK} every result to trust; 2 bad input of the command itself "
-                           f"(nothing written); {EXIT_NOT_CONVERGED} some fit did not converge; {EXIT_FLAGGED} "
-                           "some converged but flagged, the rest ok; 5 some manifest lines were bad input "
-                           f"(reported, skipped; this before 3 and 4); {EXIT_INTERRUPTED} interrupted (results so "
-                           "far kept); 143 stopped by SIGTERM (the same). Several processes (--coordinator, or "
+                           f"exit status: {EXIT_OK} every result to trust; {EXIT_BAD_INPUT} bad input of the "
+                           f"command itself (nothing written); {EXIT_NOT_CONVERGED} some fit did not converge; "
+                           f"{EXIT_FLAGGED} some converged but flagged, the rest ok; {EXIT_BAD_LINES} some manifest "
+                           f"lines were bad input (reported, skipped; this before {EXIT_NOT_CONVERGED} and "
+                           f"{EXIT_FLAGGED}); {EXIT_INTERRUPTED} interrupted (results so far kept); "
+                           f"{EXIT_TERMINATED} stopped by SIGTERM (the same). Several processes (--coordinator, or "
                            "JAX's environment): each fits its share into --out.process-I; process 0 merges them "
                            "and its status is the whole manifest's."))
     m.add_argument("manifest", help="MANIFEST.jsonl: one problem a line")
@@ -186,59 +185,6 @@ def _distributed(args) -> tuple[int, int]:
     except (ValueError, TypeError, RuntimeError) as e:
         raise CliError(f"--coordinator: cannot start JAX's multi-process runtime ({e})") from None
     return jax.process_index(), jax.process_count()
-
-
-def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label: str = "--free",
-                encoding="auto", srgb: bool = False, allow_outside: bool = False):
-    """(scenes, targets, masks) of one fit, every file read and checked before any work:
-    bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
-    `free_label` names where `free` came from in a message. Targets are
-    `fitting.TargetImage`s, read with `encoding` ("srgb" where `srgb` is set);
-    `allow_outside`: see `jaxphong.load_scene`."""
-    import jaxphong as jp
-
-    from . import FitError, ParameterError, resolve
-    from ._io import load_mask
-    from ._photo import read_target
-
-    scenes = [jp.load_scene(p, allow_outside=allow_outside) for p in scene_paths]
-    masks = list(mask_paths or [])
-    try:
-        targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
-        mask_images = [load_mask(m) for m in masks]
-        for path, scene, target in zip(target_paths, scenes, targets):
-            if target.shape[:2] != (scene.height, scene.width):
-                raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
-                               f"{scene.width}x{scene.height} (targets are not resized)")
-        if len(mask_images) == 1:
-            mask_images = mask_images * len(targets)
-        for m, path, scene in zip(mask_images, masks * len(targets), scenes):
-            if m.shape != (scene.height, scene.width):
-                raise FitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, scene renders {scene.width}x{scene.height}")
-        if free.strip() != "auto":
-            for s in scenes:
-                resolve(free, s)
-            if any(p.owner == "exposure" for p in resolve(free, scenes[0])):
-                from ._params import exposures
-                exposures(len(scenes))  # a gain a target after the first: two targets at least
-    except ParameterError as e:
-        from jaxphong.cli import CliError
-        raise CliError(f"{free_label}: {e}") from None
-    return scenes, targets, mask_images
-
-
-def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,
-                free_given: str, encoding="auto") -> dict:
-    """What RESULT.json holds for one fit (`fitting._io.result_to_dict`): the outcome, the
-    values, and the inputs that repeat it, the scenes naming their meshes by full path."""
-    from ._io import result_to_dict
-
-    record = {"command": list(command), "scenes": [os.path.abspath(p) for p in scene_paths],
-              "targets": [os.path.abspath(p) for p in target_paths],
-              "masks": [os.path.abspath(p) for p in mask_paths], "encoding": "srgb" if srgb else str(encoding),
-              "free_given": free_given}
-    return result_to_dict(result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in scene_paths],
-                          inputs=record)
 
 
 def _command(args) -> list:

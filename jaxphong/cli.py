@@ -17,10 +17,8 @@ import contextlib
 import os
 import sys
 
-EXIT_BAD_INPUT = 2
-
-
-from ._errors import CliError  # noqa: E402  (one class, also when run as __main__)
+from ._errors import CliError  # (one class, also when run as __main__)
+from .exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -278,7 +276,7 @@ def main(argv=None, more_commands=(), input_errors=(), catch_interrupt: bool = T
         if not catch_interrupt:
             raise
         print(f"jaxphong {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as e:
         if not isinstance(e, _bad_input_errors(input_errors)):
             raise
