@@ -1,6 +1,6 @@
 """Speed against accuracy of `fitting.fit` (issue 6, part 1): a sweep over solvers,
 resolutions, precisions, tolerances and coarse-to-fine, on the six problems of
-`fitting.suite` (known truths, targets rendered by jaxphong itself).
+`benchmarks.suite` (known truths, targets rendered by jaxphong itself).
 
     python -m benchmarks.speed_accuracy [--quick] [--out results] [--repeats 2] [--resume]
     python -m benchmarks.speed_accuracy --replot results/speed_accuracy.csv
@@ -40,7 +40,7 @@ What is timed (all from `fitting.FitResult`, through `suite.run`):
 Excluded: making the problem (rendering the targets, reported as make_s) and the image
 RMSE evaluation (a render of the fit, after `fitting.fit` returns).
 Accuracy: param_error = max over free components of |est - true| / max(|true|, 0.05)
-(`suite.Problem.error`); image_rmse = RMSE of the fitted render against the target over
+(`suite.Case.error`); image_rmse = RMSE of the fitted render against the target over
 covered pixels. On the charts and the Pareto front, errors below FLOOR (1e-9), exact zeros
 included, are drawn at FLOOR so that log axes show them (float64 fits reach 1e-15; no use
 of these images needs better than 1e-9, and the CSV keeps the exact values).
@@ -87,9 +87,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import fitting
-from fitting import suite
 
-from . import common
+from . import common, suite
 from .common import fmt, table
 
 FLOOR = 1e-9            # errors below this (exact zeros included) are drawn here on log axes

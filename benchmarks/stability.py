@@ -8,9 +8,9 @@ outcome: ok / flagged but accurate / flagged / silent failure). Then reruns the 
 reformulation fixed with the old formulation, for the before/after chart
 stability_fixes.png.
 
-Columns: every solver from the case's one guess, then `fitting.suite.MULTISTART`: a
+Columns: every solver from the case's one guess, then `benchmarks.suite.MULTISTART`: a
 solver from 4 spread starts (`fit(..., starts=4)`), the guess among them.
-Cases: `fitting.suite.STRESS`. Outcome: `fitting.suite.outcome` (accurate = largest
+Cases: `benchmarks.suite.STRESS`. Outcome: `benchmarks.suite.outcome` (accurate = largest
 relative parameter error below 2%).
 """
 
@@ -26,8 +26,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import fitting  # noqa: E402
-from fitting import _params, suite  # noqa: E402
+from fitting import _params  # noqa: E402
 
+from . import suite  # noqa: E402
 from .common import write_csv  # noqa: E402
 
 

@@ -37,7 +37,7 @@ def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate
     box's edge, a highlight barely seen), where optimistix's damping of every unknown
     alike crawls (the Cornell box with every material free: not converged in 100
     steps). Otherwise optimistix's own, which takes fewer steps on a few comparable
-    unknowns (the stress cases of `fitting.suite`: 8 steps against 11 on the baseline).
+    unknowns (the stress cases of `benchmarks.suite`: 8 steps against 11 on the baseline).
     """
     if name == "lm":
         if several_materials(params or ()):

@@ -12,7 +12,7 @@ takes its Gauss-Newton step damped by the same factor 1 / (1 + lambda) whatever 
 column's size, and a value heading for its bound gets there geometrically.
 
 `fitting.make_solver` uses it for "lm" when the free values belong to several materials;
-on a few comparable unknowns optimistix's own takes fewer steps (`fitting.suite`'s
+on a few comparable unknowns optimistix's own takes fewer steps (`benchmarks.suite`'s
 stress cases: 8 against 11 on the baseline, 12 against 21 from a guess 10x too large).
 """
 

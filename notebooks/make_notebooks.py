@@ -126,7 +126,7 @@ the documentation's fitting page, docs/fitting.md)."""),
 import numpy as np
 
 import jaxphong as jp
-from fitting import suite
+from benchmarks import suite  # the repository's problems with known answers (not installed)
 
 jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 
@@ -159,6 +159,13 @@ def code_sha256(nb) -> str:
     return hashlib.sha256("\0".join(c.source for c in nb.cells if c.cell_type == "code").encode()).hexdigest()
 
 
+def kernel_path() -> str:
+    """PYTHONPATH for a notebook's kernel: the repository root first (notebooks 02 and 03
+    import `benchmarks.suite`, which is not installed), then what this process has."""
+    root = os.path.dirname(HERE)
+    return os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+
+
 def write(name, cells):
     from nbclient import NotebookClient
 
@@ -166,6 +173,7 @@ def write(name, cells):
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
                 for kind, src in cells]
+    os.environ["PYTHONPATH"] = kernel_path()  # (the kernel is a process of its own, of this environment)
     with tempfile.TemporaryDirectory() as work:  # whatever the cells write stays out of the tree
         NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": work}}).execute()
     nb.metadata["code_sha256"] = code_sha256(nb)

@@ -1,8 +1,9 @@
 """Cells of notebooks/02_speed_vs_accuracy.ipynb, in the style of make_notebooks.py
 (which registers `SPEED_VS_ACCURACY` and writes the notebook).
 
-The notebook runs a reduced version of `python -m benchmarks.speed_accuracy` (it imports
-only jax, numpy, matplotlib, fitting and jaxphong: `benchmarks` is not installed), so that
+The notebook runs a reduced version of `python -m benchmarks.speed_accuracy` (its problem
+from `benchmarks.suite`, which is not installed: the kernel needs the repository root on
+its path, as `tests/test_notebooks.py` and `make_notebooks.py` give it), so that
 the test suite can execute it in well under two minutes on two cores.
 """
 
@@ -10,7 +11,7 @@ SPEED_VS_ACCURACY = [
     ("md", """# Speed against accuracy (reduced sweep)
 
 How fast, and how accurately, does each solver of `fitting.fit` recover a material? This
-notebook fits a problem with a known truth (`fitting.suite`: targets rendered by jaxphong
+notebook fits a problem with a known truth (`benchmarks.suite`: targets rendered by jaxphong
 from known parameters, the fit started from a guess far from them) with three solvers at
 two resolutions, and draws the parameter error against the solve time, log-log, one point
 per fit, with the Pareto front: the runs no other run beats in both time and error.
@@ -34,7 +35,7 @@ import numpy as np
 
 import fitting
 import jaxphong as jp
-from fitting import suite
+from benchmarks import suite  # the repository's problems with known answers (not installed)
 
 jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 print("jax", jax.__version__, jax.default_backend(), "| jaxphong", getattr(jp, "__version__", ""))"""),

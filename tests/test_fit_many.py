@@ -14,7 +14,8 @@ import pytest
 import fitting
 import jaxphong as jp
 import scenes
-from fitting import suite
+
+from benchmarks import suite
 
 FREE = "kd,ks,shininess"
 SIZE = (64, 64)

@@ -11,7 +11,11 @@ HERE = os.path.join(os.path.dirname(__file__), "..", "notebooks")
 
 @pytest.mark.parametrize("name", ["01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb",
                                   "03_where_methods_fail.ipynb"])
-def test_notebook_executes(name, tmp_path):
+def test_notebook_executes(name, tmp_path, monkeypatch):
+    # The kernel, a process of this environment, finds `benchmarks.suite` (not installed)
+    # in the repository root.
+    root = os.path.dirname(os.path.abspath(HERE))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])]))
     nb = nbformat.read(os.path.join(HERE, name), as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]

@@ -1,11 +1,11 @@
 """Where solvers fail, failures are reported: no fit claims success (`FitResult.ok`) with
 parameters off by more than `suite.ACCURATE`; and the default solver succeeds across the
-envelope the README documents. The cases are `fitting.suite.STRESS` (see
+envelope the README documents. The cases are `benchmarks.suite.STRESS` (see
 `python -m benchmarks.stability` for the whole matrix and its chart)."""
 
 import pytest
 
-from fitting import suite
+from benchmarks import suite
 
 SIZE = 96
 

@@ -6,7 +6,7 @@ initial guess; `make(name, size, dtype)` returns it ready to fit. Targets are re
 by jaxphong itself from the truth (noise-free float images unless a stress case says
 otherwise), so the parameter error against the truth is exact.
 
-    from fitting import suite
+    from benchmarks import suite
     problem = suite.make("spot-gouraud-point", size=128)
     record = suite.run(problem, solver="lm")      # one row: time, steps, errors
 
@@ -43,7 +43,7 @@ GUESS = {"diffuse": [0.3, 0.5, 0.5], "specular": [0.2, 0.25, 0.3], "shininess": 
 
 
 @dataclasses.dataclass
-class Problem:
+class Case:
     """A fit with a known answer.
 
     name: short label. free: the free-parameter names (for `fitting.fit`).
@@ -156,16 +156,16 @@ SPECS = {
 NAMES = tuple(SPECS)
 
 
-def make(name: str, size: int = 128, dtype=None) -> Problem:
-    """Problem `name` at `size` x `size` pixels; dtype jnp.float64 needs jax x64 enabled."""
+def make(name: str, size: int = 128, dtype=None) -> Case:
+    """Case `name` at `size` x `size` pixels; dtype jnp.float64 needs jax x64 enabled."""
     mesh, shading, kind, free, views = SPECS[name]
     base = _scene(mesh, size, shading, _light(mesh, kind), dtype=dtype)
     truth = [base] if views == 1 else [base, _moved(base, 2.2)]
     targets = [np.asarray(jp.render(s)) for s in truth]
-    return Problem(name, free, truth, [guessed(s, free) for s in truth], targets)
+    return Case(name, free, truth, [guessed(s, free) for s in truth], targets)
 
 
-def run(problem: Problem, solver: str = "lm", **fit_kwargs) -> dict:
+def run(problem: Case, solver: str = "lm", **fit_kwargs) -> dict:
     """Fit `problem` once and return one record: the settings, status, steps, solve and
     compile seconds, the largest relative parameter error against the truth, the image
     RMSE of the fitted render, and whether the result claims success (`FitResult.ok`)."""
@@ -220,7 +220,7 @@ STRESS = {
 STRESS_NAMES = tuple(STRESS)
 
 
-def stress(name: str, size: int = 96, seed: int = 0) -> tuple[Problem, dict]:
+def stress(name: str, size: int = 96, seed: int = 0) -> tuple[Case, dict]:
     """Stress case `name` (see `STRESS`) at `size` x `size`: the problem and the extra
     keyword arguments its fit needs (the noise level where the case states one)."""
     mesh, shading, kind, free = STRESS_BASE
@@ -282,7 +282,7 @@ def stress(name: str, size: int = 96, seed: int = 0) -> tuple[Problem, dict]:
         m = guess.material
         guess = guess.replace(material=eqx.tree_at(lambda m: m.specular, m, m.specular.at[:3].set(0.0)))
     compare = ("material.diffuse", "material.specular") if name == "blinn-target-phong-model" else None
-    problem = Problem(name, free, [true_scene], [guess], [target], compare)
+    problem = Case(name, free, [true_scene], [guess], [target], compare)
     return problem, fit_kw
 
 
