@@ -49,7 +49,7 @@ KEYS = ("id", "scene", "scenes", "target", "targets", "mask", "masks", "free", "
 
 
 @dataclasses.dataclass
-class Problem:
+class Entry:
     """One manifest line: the files (full paths, one scene per target) and options of one
     fit, or `error`, why the line cannot be fitted."""
 
@@ -84,7 +84,7 @@ class Problem:
 # The manifest
 
 
-def read_manifest(path: str, defaults: dict) -> list[Problem]:
+def read_manifest(path: str, defaults: dict) -> list[Entry]:
     """Every problem of the manifest, in order; a line that cannot be a problem has its
     `error` set (and is reported, not fitted). Blank lines are skipped.
 
@@ -111,7 +111,7 @@ def read_manifest(path: str, defaults: dict) -> list[Problem]:
     for number, raw in enumerate(text.splitlines(), start=1):
         if not raw.strip():
             continue
-        p = _problem(raw, number, base, defaults)
+        p = _entry(raw, number, base, defaults)
         if p.error is None and p.id in seen:
             p.error = f"id {p.id!r} is also line {seen[p.id]}'s; ids must be unique"
             p.duplicate = True
@@ -120,18 +120,18 @@ def read_manifest(path: str, defaults: dict) -> list[Problem]:
     return problems
 
 
-def _problem(raw: str, number: int, base: str, defaults: dict) -> Problem:
-    """The problem of one manifest line, or one with `error` saying what is wrong with it."""
+def _entry(raw: str, number: int, base: str, defaults: dict) -> Entry:
+    """The entry of one manifest line, or one with `error` saying what is wrong with it."""
     try:
         entry = json.loads(raw)
     except ValueError as e:
-        return Problem(number, str(number), entry=raw, error=f"not JSON ({e})")
+        return Entry(number, str(number), entry=raw, error=f"not JSON ({e})")
     if not isinstance(entry, dict):
-        return Problem(number, str(number), entry=entry,
+        return Entry(number, str(number), entry=entry,
                        error=f"expected a JSON object, got {type(entry).__name__}")
     given_id = entry.get("id", number)
     pid = str(given_id) if isinstance(given_id, (str, int)) and not isinstance(given_id, bool) else str(number)
-    p = Problem(number, pid, entry=entry)
+    p = Entry(number, pid, entry=entry)
     try:
         if pid != str(given_id) or not pid.strip():
             raise ValueError(f"id: expected a non-empty string, got {given_id!r}")
@@ -173,7 +173,7 @@ def _paths(entry: dict, key: str, base: str, required: bool) -> list[str]:
     return [os.path.normpath(os.path.join(base, v)) for v in values]
 
 
-def _options(p: Problem, entry: dict, defaults: dict) -> None:
+def _options(p: Entry, entry: dict, defaults: dict) -> None:
     """Set the line's options: its own, else the command's; ValueError for a bad one."""
     from ._checks import FitError, check_max_steps
     from ._fit import SOLVERS
@@ -407,7 +407,7 @@ def _run_chunk(job: Job, chunk, record) -> None:
         raise KeyboardInterrupt
 
 
-def _read(p: Problem, job: Job):
+def _read(p: Entry, job: Job):
     """(scenes, targets, masks) of a problem; also refuses a scene whose mesh (or a
     material library it names) is --out."""
     from jaxphong.cli import check_not_an_input, scene_inputs
@@ -429,7 +429,7 @@ def _bad_input_errors() -> tuple:
     return (CliError, jp.SceneError, MeshError, FitError, ParameterError, OSError)
 
 
-def result_line(p: Problem, result, job: Job) -> dict:
+def result_line(p: Entry, result, job: Job) -> dict:
     """A fit's result line: which problem, its outcome, then what RESULT.json holds."""
     code = exit_code(result)
     body = result_json(result, command=job.command, scene_paths=p.scenes, target_paths=p.targets,
@@ -439,7 +439,7 @@ def result_line(p: Problem, result, job: Job) -> dict:
             "problem": p.spec()}
 
 
-def bad_line(p: Problem, message: str, job: Job) -> dict:
+def bad_line(p: Entry, message: str, job: Job) -> dict:
     """The result line of a problem that could not be fitted, and its message on stderr."""
     print(f"jaxphong fit-many: {job.manifest}: line {p.line} (id {p.id!r}): bad input: {message}", file=sys.stderr)
     return {"id": p.id, "line": p.line, "outcome": OUTCOMES[EXIT_BAD_INPUT], "exit_code": EXIT_BAD_INPUT,
@@ -447,7 +447,7 @@ def bad_line(p: Problem, message: str, job: Job) -> dict:
             "inputs": {"command": list(job.command), "manifest": os.path.abspath(job.manifest), "entry": p.entry}}
 
 
-def _progress(p: Problem, line: dict, count: int, total: int) -> None:
+def _progress(p: Entry, line: dict, count: int, total: int) -> None:
     what = line["outcome"]
     if line["status"] != BAD_INPUT:
         what += f" ({line['status']}, {line['steps']} steps, rmse {line['rmse']:.3g})"
