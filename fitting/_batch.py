@@ -2,10 +2,10 @@
 along a leading axis, each solver step one vmapped call for all of them, split over the
 local devices.
 
-The per-problem logic of `fit` (best-so-far, the rounding-floor stop, divergence) runs on
-the host with one entry per problem; a problem that has stopped is frozen (its state no
-longer changes) while the rest go on, and the batch is compacted to a smaller one once
-at most half of it is still running.
+The loop is `fit`'s own (`fitting._loop.solve_loop`, one `Track` of its rules per
+problem, on the host); a problem that has stopped is frozen (its state no longer
+changes) while the rest go on, and the batch is compacted to a smaller one once at most
+half of it is still running.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ _PER_DEVICE = {}
 
 
 def _call(name, n_devices, program, *args):
-    """`program(*args)` compiled: on one device kept on disk (`jaxphong._kept`: a new
+    """`program(*args)` compiled: on one device kept on disk (`jaxphong.kept_call`: a new
     process skips tracing); split over several a plain compiled call (placed where its
     inputs are: one compilation per device)."""
     if n_devices == 1:

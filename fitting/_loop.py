@@ -1,6 +1,10 @@
-"""The solver loop of a fit: the solver's init and step as kept programs, the host loop
-over them and its stopping rules (step limit, rounding floor, stall), and the clock that
-tells the loop's time from tracing and compilation."""
+"""The solver loop of every fit: the solver's init and step as kept programs, the one host
+loop (`solve_loop`) that `fit`, `fit_many` and `fit_multistart` run, its stopping rules
+per problem (`Track`: step limit, rounding floor, the solver's own stop, stall,
+divergence), and the clock that tells the loop's time from tracing and compilation.
+
+How a step is taken is the loop's one parameter: one problem's programs (`_One`, here),
+or a vmapped batch of problems (`fitting._batch`)."""
 
 from __future__ import annotations
 
@@ -60,7 +64,7 @@ def _init_parts(solver, problem, u):
 
 def _init(solver, problem, u):
     """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
-    there, in one program (kept: see `jaxphong._kept`)."""
+    there, in one program (kept: see `jaxphong.kept_call`)."""
     loss, *state = jp.kept_call("fit-init", _init_parts, solver, problem, u)
     return tuple(state), loss
 
