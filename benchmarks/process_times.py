@@ -1,6 +1,6 @@
 """Whole-process wall times: what a user waits for, from the shell prompt back to the prompt.
 
-    python -m benchmarks.process_times [--out results] [--repeats 3] [--no-peers] [--timeout 900]
+    python -m benchmarks.process_times [--out results] [--repeats 3] [--no-peers] [--timeout 900] [--only TEXT]
 
 Every figure is one fresh subprocess timed from the outside (time.perf_counter around
 subprocess.run): interpreter start-up, imports, reading the inputs, tracing, XLA compilation
@@ -297,13 +297,16 @@ def peer_cases(tmp: str, log) -> list[dict]:
     return cases
 
 
-def run(out_dir: str, repeats: int = 3, peers: bool = True, timeout_s: float = TIMEOUT_S, log=print) -> list[dict]:
+def run(out_dir: str, repeats: int = 3, peers: bool = True, timeout_s: float = TIMEOUT_S, log=print,
+        only: str | None = None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="jaxphong-process-") as tmp:
         cases = jaxphong_cases(tmp, repeats, log)
         if peers:
             cases += peer_cases(tmp, log)
         for case in cases:
+            if only is not None and only not in case["what"]:
+                continue
             if case.get("skip"):
                 log(f"  {case['tool']} {case['what']}: skipped: {case['skip']}")
                 rows += [{"tool": case["tool"], "what": case["what"], "command": case["command"], "cache": c,
@@ -334,6 +337,7 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=3, help="timed processes per case and cache state (default 3)")
     p.add_argument("--no-peers", action="store_true", help="jaxphong only")
     p.add_argument("--timeout", type=float, default=TIMEOUT_S, help="seconds allowed to one process")
+    p.add_argument("--only", help="only the cases whose description contains this text (e.g. 'fit spot')")
     a = p.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
     log = Tee()
@@ -342,7 +346,7 @@ def main(argv=None) -> None:
     except Exception as e:  # noqa: BLE001 (the machine line is a courtesy)
         log(f"machine: unknown ({e})")
     t = time.perf_counter()
-    rows = run(a.out, max(1, a.repeats), not a.no_peers, a.timeout, log)
+    rows = run(a.out, max(1, a.repeats), not a.no_peers, a.timeout, log, a.only)
     write_csv(os.path.join(a.out, "process_times.csv"), rows)
     log("")
     log(report(rows))
