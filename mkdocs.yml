@@ -70,6 +70,7 @@ plugins:
           options:
             extensions:
               - docs/hooks/griffe_fields.py:FieldsAsAttributes
+              - docs/hooks/griffe_fields.py:CombinedArgsSplit
             docstring_style: google
             docstring_options:
               warn_unknown_params: false

@@ -14,11 +14,18 @@ def obj_text(vertices, normals, faces, face_material=None, names=("material",), 
     values read back exactly.
 
     Args:
-        vertices, normals: (V, 3); faces: (F, 3) 0-based; face_material: (F,) int or None
-            (every face `names[0]`).
-        texcoords (T, 2), face_texcoords (F, 3) 0-based: written as `vt` and `f v/vt/vn`.
-        vertex_colors: (V, 3) or (V, 4): written as `v x y z r g b` (alpha is not kept:
-            the format has none).
+        vertices: (V, 3) positions.
+        normals: (V, 3), one per vertex.
+        faces: (F, 3) vertex indices, 0-based.
+        face_material: (F,) int indices into `names`, or None (every face `names[0]`).
+        names: the material names.
+        mtllib: the material library to name (`mtllib NAME`), or None.
+        header: the comment on the first line.
+        texcoords: (T, 2) texture coordinates, written as `vt`, or None.
+        face_texcoords: (F, 3) 0-based indices into `texcoords` (with them), written as
+            `f v/vt/vn`.
+        vertex_colors: (V, 3) or (V, 4), written as `v x y z r g b` (alpha is not kept:
+            the format has none), or None.
     """
     fmt = lambda tag, rows: "\n".join(f"{tag} {a:.9g} {b:.9g} {c:.9g}" for a, b, c in np.asarray(rows, np.float64).tolist())
     faces = np.asarray(faces, np.int64) + 1

@@ -3,7 +3,8 @@ fields in a block of `name: description` lines (under "Fields:", "Fields (note):
 straight after the summary), which Google style does not know. Each described field
 becomes that attribute's own docstring, shown with it, and the block leaves the class
 docstring (a note in the heading, such as "L = number of lights", stays as a sentence).
-Combined names ("near, far: ...") describe each of them. Nothing in the code changes."""
+Combined names ("near, far: ...") describe each of them. A second extension writes
+combined argument entries as one per argument. Nothing in the code changes."""
 
 from __future__ import annotations
 
@@ -83,3 +84,62 @@ def _walk(obj):
             continue
         yield member
         yield from _walk(member)
+
+
+_ARGS = re.compile(r"^(Args|Arguments|Parameters)\s*:\s*$")
+
+
+def _split_args(text: str, params: set[str]) -> str:
+    """The docstring with each combined "a, b: description" entry of its Args section
+    written as one entry per name (each with the description), so that every argument
+    gets its own row, type and default from the signature (griffe matches an entry to a
+    parameter by its exact name; "a, b" matches none, and would show as required)."""
+    lines = text.split("\n")
+    out, i = [], 0
+    while i < len(lines):
+        out.append(lines[i])
+        if not _ARGS.match(lines[i].strip()):
+            i += 1
+            continue
+        base = _indent(lines[i])
+        i += 1
+        item_indent = None
+        while i < len(lines) and (not lines[i].strip() or _indent(lines[i]) > base):
+            line = lines[i]
+            if line.strip() and item_indent is None:
+                item_indent = _indent(line)
+            m = _ITEM.match(line.strip()) if line.strip() and _indent(line) == item_indent else None
+            names = [n.strip() for n in m["names"].split(",")] if m else []
+            if len(names) > 1 and all(n in params for n in names):
+                j = i + 1
+                while j < len(lines) and lines[j].strip() and _indent(lines[j]) > item_indent:
+                    j += 1
+                for n in names:
+                    out.append(" " * item_indent + f"{n}: {m['text']}")
+                    out.extend(lines[i + 1:j])
+                i = j
+                continue
+            out.append(line)
+            i += 1
+    return "\n".join(out)
+
+
+class CombinedArgsSplit(griffe.Extension):
+    """Combined argument entries ("solver, max_steps, rtol: as `fit`.") as one entry per
+    argument, for functions and for classes whose `__init__` is merged into them."""
+
+    def on_package(self, *, pkg, **kwargs) -> None:
+        for obj in _walk(pkg):
+            if obj.docstring is None:
+                continue
+            if obj.kind is griffe.Kind.FUNCTION:
+                params = {p.name for p in obj.parameters}
+            elif obj.kind is griffe.Kind.CLASS and "__init__" in obj.members \
+                    and not obj.members["__init__"].is_alias:
+                params = {p.name for p in obj.members["__init__"].parameters}
+            else:
+                continue
+            text = _split_args(obj.docstring.value, params)
+            if text != obj.docstring.value:
+                obj.docstring = griffe.Docstring(text, lineno=obj.docstring.lineno,
+                                                 endlineno=obj.docstring.endlineno, parent=obj)
