@@ -39,6 +39,7 @@ exclude_docs: |
 
 nav:
   - Home: index.md
+  - Installing: install.md
   - User guide:
       - Command line: cli.md
       - Scene files: scene-format.md
