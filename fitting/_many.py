@@ -217,8 +217,8 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
 
     Problems whose scenes have the same mesh, camera and image size (by value) are
     rasterised once, and those that also fit the same pixels share their surface: 16
-    targets of one scene at 128x128 set up in 3 ms a problem instead of 16 ms (a fit's
-    own setup, on a loaded machine), and the call ran 1.05-1.1x a loop of `fit`
+    targets of one scene at 128x128 set up in 3 ms a problem against 16 ms for a fit's
+    own setup (on a loaded machine), and the call runs in 1.05-1.1x a loop of `fit`'s time
     (`python -m benchmarks.fit_many_throughput --batches 16,32`).
 
     Calls on chunks of a longer list (32 problems at a time, say) reuse the compiled
