@@ -1,5 +1,6 @@
 """The README's quick start runs as pasted, and the front page and the documentation keep
-their promises (length, set-up commands, links, an API reference of every public name)."""
+their promises (length, set-up commands, the public stages, every exit status, links, no
+measurement history, an API reference of every public name)."""
 
 import os
 import re
@@ -58,6 +59,34 @@ def test_readme_is_short_and_keeps_its_set_up_commands():
         assert 'pip install -q ".[test]" && python -m pytest' in fh.read()
     # Nothing of this machine: no absolute paths.
     assert not re.search(r"(?<![\w.])/(work|tmp|home|root)/", text)
+
+
+def test_readme_quick_start_uses_the_public_stages_and_lists_every_exit_status():
+    text = _readme()
+    code = "\n".join(quick_start_blocks(text))
+    for name in ("jp.load_scene", "jp.render", "jp.visibility_stage", "jp.surface_at", "jp.shade_scene",
+                 "fitting.fit"):
+        assert name in code, name
+    from jaxphong import exit_codes
+    section = re.search(r"^## Exit status and limits\n(.*?)(?=^## )", text, re.S | re.M).group(1)
+    listed = {int(s) for row in re.findall(r"^\| ([\d, ]+) \|", section, re.M) for s in row.split(",")}
+    codes = {v for k, v in vars(exit_codes).items() if k.startswith("EXIT_")}
+    assert listed == codes, (sorted(listed), sorted(codes))
+
+
+# What reads as a measurement's history rather than what the code does now.
+_HISTORY = re.compile(r"\b(used to|no longer|any more|once took|before the change|after the change|an earlier "
+                      r"(run|version|jaxphong)|fell from|as it did before)\b", re.I)
+
+
+def test_readme_and_docs_state_no_measurement_history():
+    pages = [README] + [os.path.join(ROOT, "docs", f) for f in os.listdir(os.path.join(ROOT, "docs"))
+                        if f.endswith(".md")]
+    found = []
+    for page in pages:
+        with open(page, encoding="utf-8") as fh:
+            found += [(os.path.relpath(page, ROOT), m.group(0)) for m in _HISTORY.finditer(fh.read())]
+    assert not found
 
 
 def _local_links(path: str) -> list[str]:
