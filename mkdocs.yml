@@ -39,6 +39,7 @@ exclude_docs: |
 
 nav:
   - Home: index.md
+  - Installing: install.md
   - User guide:
       - Command line: cli.md
       - Scene files: scene-format.md
@@ -70,6 +71,7 @@ plugins:
           options:
             extensions:
               - docs/hooks/griffe_fields.py:FieldsAsAttributes
+              - docs/hooks/griffe_fields.py:CombinedArgsSplit
             docstring_style: google
             docstring_options:
               warn_unknown_params: false
