@@ -4,8 +4,7 @@ the error it raises, and the noise level below which image differences mean noth
 from __future__ import annotations
 
 import math
-
-import numpy as np
+import numbers  # (not NumPy: the command line checks with these before it loads anything heavy)
 
 # The noise level below which image differences are taken as meaningless when deciding
 # identifiability: half an 8-bit step. A noise-free synthetic target still has this.
@@ -35,13 +34,13 @@ def check_max_steps(max_steps) -> int | None:
     FitError: the one rule of `fit`, its relatives and the command line's --max-steps."""
     if max_steps is None:
         return None
-    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps < 1:
         raise FitError(f"max_steps: expected a whole number >= 1, got {max_steps!r}")
     return int(max_steps)
 
 
 def check_starts(starts) -> int:
     """The number of starting points as an int >= 1 (else FitError)."""
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+    if isinstance(starts, bool) or not isinstance(starts, numbers.Integral) or starts < 1:
         raise FitError(f"starts: expected a whole number >= 1, got {starts!r}")
     return int(starts)

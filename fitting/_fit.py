@@ -17,13 +17,12 @@ import jaxphong as jp
 from ._checks import FitError, check_max_steps, check_noise, check_starts
 from ._loop import _Parts, _run, step_limit
 from ._marquardt import ScaledLevenbergMarquardt, several_materials
+from ._names import SOLVERS as SOLVERS  # (the spelling, checked before JAX loads)
 from ._params import exposures, resolve, split_names, terms_for
 from ._problem import Problem, _initial, _loss
 from ._qr import TallQR
 from ._report import FitResult, _result
 from ._target import _make_target, _visibility
-
-SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "adam")
 
 
 def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,

@@ -4,7 +4,6 @@ unconstrained form the optimiser works in."""
 from __future__ import annotations
 
 import dataclasses
-import re
 
 import equinox as eqx
 import jax
@@ -13,11 +12,15 @@ import numpy as np
 
 import jaxphong as jp
 
+from ._names import LIGHT_FIELDS as _LIGHT_FIELDS
+from ._names import LIGHT_NAME as _LIGHT_RE
+from ._names import MATERIAL_FIELDS as _MATERIAL_FIELDS
+from ._names import SHORTHANDS as SHORTHANDS
+from ._names import ParameterError as ParameterError
+from ._names import check_names
+from ._names import split_names as split_names
+
 MAX_SHININESS = jp.MAX_SHININESS  # OpenGL's bound for GL_SHININESS
-
-
-class ParameterError(ValueError):
-    """A free-parameter name that is unknown, or names something the scene does not have."""
 
 
 # How each kind of value is kept unconstrained: colours and attenuations are >= 0
@@ -27,18 +30,9 @@ class ParameterError(ValueError):
 TRANSFORMS = ("softplus", "logit128", "identity")
 SOFTPLUS_START = 0.02
 
-_MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
-                    "emission": "colour", "shininess": "shininess"}
-_LIGHT_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
-                 "position": "position", "spot_direction": "direction", "spot_exponent": "exponent",
-                 "constant_attenuation": "attenuation", "linear_attenuation": "attenuation",
-                 "quadratic_attenuation": "attenuation"}
 _KIND = {"colour": ("softplus", slice(0, 3)), "shininess": ("logit128", ()), "attenuation": ("softplus", ()),
          "exponent": ("softplus", ()), "position": ("identity", slice(0, 3)),
          "direction": ("identity", slice(0, 3))}
-
-SHORTHANDS = {"kd": "material.diffuse", "ks": "material.specular", "ka": "material.ambient",
-              "ke": "material.emission", "shininess": "material.shininess"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,40 +159,13 @@ def from_unconstrained(param: Param, u):
     return u
 
 
-_LIGHT_RE = re.compile(r"^lights\[(\d+)\]\.(\w+)$")
-
-
-def split_names(names) -> list[str]:
-    """The names of a `free` argument ("kd,ks,shininess" or a list of names), stripped.
-
-    Raises:
-        ParameterError: on no names at all, or an empty one ("kd,", ",kd", "kd,,ks"):
-            a stray comma is a typing slip, not a request to free less.
-    """
-    if isinstance(names, str):
-        given, names = names, [n.strip() for n in names.split(",")]
-        if not any(names):
-            raise ParameterError(f"no free parameters given ({given!r})")
-        if not all(names):
-            raise ParameterError(f"{given!r}: an empty parameter name (names are separated by single "
-                                 "commas, as in 'kd,ks,shininess')")
-        return names
-    names = list(names)
-    if not names:
-        raise ParameterError("no free parameters given ([])")
-    for n in names:
-        if not isinstance(n, str) or not n.strip():
-            raise ParameterError(f"{names!r}: {n!r} is not a parameter name (expected names such as 'kd')")
-    return [n.strip() for n in names]
-
-
 def resolve(names, scene) -> list[Param]:
     """Turn user-facing names (with shorthands) into `Param`s for `scene`.
 
     Raises:
         ParameterError: naming the unknown name, or the part the scene lacks.
     """
-    names = split_names(names)
+    names = check_names(names)  # the spelling (`fitting._names`); here, what the scene has
     params: list[Param] = []
     for raw in names:
         name = SHORTHANDS.get(raw, raw)
@@ -290,8 +257,6 @@ def _named_material_param(raw: str, name: str, scene) -> Param:
 
 
 def _light_param(name, i, field, scene) -> Param:
-    if field not in _LIGHT_FIELDS:
-        raise ParameterError(f"{name}: unknown light field (expected one of {sorted(_LIGHT_FIELDS)})")
     if i >= scene.lights.count:
         raise ParameterError(f"{name}: the scene has {scene.lights.count} light(s)")
     w = float(scene.lights.position[i, 3])

@@ -12,84 +12,14 @@ import struct
 import numpy as np
 
 from ._checks import FitError
+from ._encoding import GAMMA_RANGE as GAMMA_RANGE
+from ._encoding import LINEAR as LINEAR
+from ._encoding import SRGB as SRGB
+from ._encoding import Encoding as Encoding
+from ._encoding import parse_encoding as parse_encoding
+from ._image_kind import FORMATS as FORMATS
+from ._image_kind import file_kind as file_kind
 from ._target import check_target
-
-_PNG = b"\x89PNG\r\n\x1a\n"
-_NPY = b"\x93NUMPY"
-_JPEG = b"\xff\xd8\xff"
-# Other formats a user may hand us by mistake, by their first bytes, for the message.
-_OTHER_FORMATS = ((b"GIF8", "GIF"), (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"BM", "BMP"),
-                  (b"RIFF", "WebP"), (b"\x00\x00\x00\x0cjP", "JPEG 2000"))
-FORMATS = "PNG (8 or 16 bit), JPEG or NumPy .npy"
-
-
-# -- encodings ---------------------------------------------------------------------------
-
-@dataclasses.dataclass(frozen=True)
-class Encoding:
-    """How a file's values map to linear light: "linear", "srgb" (IEC 61966-2-1) or
-    "gamma" (linear = value ** gamma). `str()` is the name `parse_encoding` reads back."""
-
-    name: str
-    gamma: float | None = None
-
-    def __str__(self) -> str:
-        return f"{self.gamma:g}" if self.name == "gamma" else self.name
-
-    def decode(self, v: np.ndarray) -> np.ndarray:
-        """Encoded values in [0, 1] -> linear values in [0, 1] (float64)."""
-        v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
-        if self.name == "srgb":
-            return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
-        if self.name == "gamma":
-            return v ** self.gamma
-        return v
-
-    def encode(self, x: np.ndarray) -> np.ndarray:
-        """Linear values in [0, 1] -> encoded values in [0, 1] (float64): `decode`'s inverse."""
-        x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
-        if self.name == "srgb":
-            return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
-        if self.name == "gamma":
-            return x ** (1 / self.gamma)
-        return x
-
-
-LINEAR, SRGB = Encoding("linear"), Encoding("srgb")
-# Gammas accepted: wider than any real display or camera curve (1.0 to 2.8), narrow enough
-# that decoding an 8-bit file does not collapse it to a few levels.
-GAMMA_RANGE = (0.2, 5.0)
-
-
-def parse_encoding(value, where: str = "encoding"):
-    """"auto", or an `Encoding`, from "auto", "linear", "srgb", a gamma ("2.2", 2.2) or an
-    `Encoding`; else a FitError naming `where` and the value."""
-    if isinstance(value, Encoding):
-        return value
-    expected = "auto, linear, srgb or a gamma (a positive number such as 2.2)"
-    if isinstance(value, bool) or value is None:
-        raise FitError(f"{where}: expected {expected}, got {value!r}")
-    if isinstance(value, str):
-        text = value.strip().lower()
-        if text in ("auto", "linear", "srgb"):
-            return "auto" if text == "auto" else Encoding(text)
-        if text.startswith("gamma"):
-            text = text[5:].strip(" =")
-        try:
-            gamma = float(text)
-        except ValueError:
-            raise FitError(f"{where}: expected {expected}, got {value[:40]!r}") from None
-    elif isinstance(value, (int, float, np.integer, np.floating)):
-        gamma = float(value)
-    else:
-        raise FitError(f"{where}: expected {expected}, got {type(value).__name__}")
-    if not math.isfinite(gamma) or gamma <= 0:
-        raise FitError(f"{where}: a gamma must be a positive finite number, got {value!r}")
-    if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
-        raise FitError(f"{where}: a gamma from {GAMMA_RANGE[0]:g} to {GAMMA_RANGE[1]:g} is expected "
-                       f"(2.2 is usual), got {value!r}")
-    return LINEAR if gamma == 1.0 else Encoding("gamma", gamma)
-
 
 # -- reading files -----------------------------------------------------------------------
 
@@ -138,28 +68,6 @@ class TargetImage:
         if noise is not None:
             out["noise"] = noise
         return out
-
-
-def file_kind(path: str) -> str:
-    """"png", "jpeg" or "npy", from the file's first bytes (not its name); else a FitError."""
-    if os.path.isdir(path):
-        raise FitError(f"{path}: is a directory, not an image file")
-    if not os.path.lexists(path):
-        raise FitError(f"{path}: file not found")
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(12)
-    except OSError as e:
-        raise FitError(f"{path}: cannot open ({e.strerror or e})") from None
-    if head.startswith(_PNG):
-        return "png"
-    if head.startswith(_NPY):
-        return "npy"
-    if head.startswith(_JPEG):
-        return "jpeg"
-    kind = next((name for magic, name in _OTHER_FORMATS if head.startswith(magic)), None)
-    what = f"a {kind} file" if kind else ("an empty file" if not head else f"not a {FORMATS} file")
-    raise FitError(f"{path}: {what}; images are read from {FORMATS} files")
 
 
 def png_colour_chunks(path: str) -> dict:

@@ -103,7 +103,7 @@ def _add_fit_many(sub, formatter) -> None:
                    help="several processes: process 0's address (jax.distributed; also JAX_COORDINATOR_ADDRESS)")
     m.add_argument("--num-processes", type=int, help="several processes: how many")
     m.add_argument("--process-id", type=int, help="several processes: this one's, 0 to N-1")
-    m.set_defaults(func=cmd_fit_many)
+    m.set_defaults(func=cmd_fit_many, check=_check_fit_many)
 
 
 def _add_encoding(parser) -> None:
@@ -117,11 +117,11 @@ def _add_encoding(parser) -> None:
 
 
 def _check_encoding(args) -> None:
-    """--encoding as `fitting.read_target` reads it (CliError naming the option)."""
+    """--encoding as `fitting.read_target` reads it (CliError naming the option); no JAX."""
     from jaxphong.cli import CliError
 
     from ._checks import FitError
-    from ._photo import parse_encoding
+    from ._encoding import parse_encoding
 
     try:
         parse_encoding(args.encoding, "--encoding")
@@ -130,11 +130,11 @@ def _check_encoding(args) -> None:
 
 
 def _check_solver_options(args) -> None:
-    """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError)."""
+    """--solver, --noise and --max-steps, as `fit` and `fit-many` share them (CliError); no JAX."""
     from jaxphong.cli import CliError
 
     from ._checks import FitError, check_max_steps, check_noise
-    from ._fit import SOLVERS
+    from ._names import SOLVERS
 
     if args.solver not in SOLVERS:
         raise CliError(f"--solver: expected one of {list(SOLVERS)}, got {args.solver!r}")
@@ -148,15 +148,34 @@ def _check_solver_options(args) -> None:
         raise CliError(f"--max-steps: must be at least 1, got {args.max_steps}") from None
 
 
-def cmd_fit_many(args) -> int:
+def _check_fit_many(args) -> None:
+    """What of `jaxphong fit-many`'s own options can be checked before JAX is loaded
+    (CliError); the manifest's lines are each checked as the job reads them."""
     from jaxphong.cli import CliError
-
-    from . import _job
 
     _check_solver_options(args)
     _check_encoding(args)
+    if args.free is not None:
+        _check_free(args.free)
     if args.chunk < 1:
         raise CliError(f"--chunk: must be at least 1, got {args.chunk}")
+
+
+def _check_free(free: str) -> None:
+    """--free's names as any scene could have them (`fitting._names`; CliError); no JAX."""
+    from jaxphong.cli import CliError
+
+    from ._names import ParameterError, check_names
+
+    try:
+        check_names(free)
+    except ParameterError as e:
+        raise CliError(f"--free: {e}") from None
+
+
+def cmd_fit_many(args) -> int:
+    from . import _job
+
     process, processes = _distributed(args)
     defaults = {"free": args.free, "solver": args.solver, "max_steps": args.max_steps, "noise": args.noise,
                 "encoding": args.encoding}
@@ -202,7 +221,7 @@ def _check_fit(args) -> None:
     """What of `jaxphong fit`'s arguments can be checked before JAX is loaded (CliError,
     SceneError): counts, outputs, and that every input file is there, scenes as JSON."""
     from jaxphong.cli import CliError
-    from jaxphong.cli import check_input_file, check_not_an_input, check_out_dir, check_scene_file, same_file
+    from jaxphong.cli import check_not_an_input, check_out_dir, check_scene_file, same_file
 
     if len(args.scene) != len(args.target):
         raise CliError(f"--scene and --target: {len(args.scene)} scenes but {len(args.target)} targets "
@@ -219,10 +238,28 @@ def _check_fit(args) -> None:
     if args.mtl and same_file(args.out, args.mtl):
         raise CliError(f"--mtl: {args.mtl} is also --out; give them different names")
     _check_picture(args)
+    _check_solver_options(args)
+    _check_encoding(args)
+    _check_free(args.free)
     for path in args.scene:
         check_scene_file(path)
-    for path in [*args.target, *masks]:
-        check_input_file(path)
+    _check_images(args.target, "image")
+    _check_images(masks, "mask")
+
+
+def _check_images(paths, what: str) -> None:
+    """Each image file there and of a structure its reader decodes (CliError); no JAX.
+    What its pixels hold is checked as it is read (`fitting.read_target`)."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._image_kind import check_image_file
+
+    for path in paths:
+        try:
+            check_image_file(path, what)
+        except FitError as e:
+            raise CliError(str(e)) from None
 
 
 def _check_demo(args) -> None:
@@ -246,8 +283,6 @@ def cmd_fit(args) -> int:
     from ._interrupts import current, deferred
     from ._io import write_mtl
 
-    _check_solver_options(args)
-    _check_encoding(args)
     masks = args.mask or []
     outputs = _outputs(args)
     try:

@@ -95,3 +95,33 @@ def test_what_the_command_line_checks_before_jax_imports_no_jax():
         assert not {m.split(".")[0] for m in imports} & heavy, name
         assert not [m for m in imports if m.startswith("jaxphong.") and m.split(".")[1] not in
                     ("_errors", "_limits", "_scene_json", "_compile")], name
+
+
+def test_what_fit_checks_before_jax_imports_no_jax():
+    # fitting's modules that `jaxphong fit`'s checks read before loading JAX: none imports
+    # JAX or what imports it; NumPy only inside a function that decodes values
+    # (`Encoding.decode`), never at import.
+    heavy = {"jax", "jaxlib", "equinox", "jaxtyping", "optimistix", "lineax", "optax", "PIL", "png"}
+    allowed = {"_checks", "_names", "_encoding", "_image_kind", "_exit", "_inputs"}
+    for name in sorted(allowed):
+        path = ROOT / "fitting" / f"{name}.py"
+        tree = ast.parse(path.read_text(), str(path))
+        top = _imports(path, "fitting") if name != "_inputs" else set()
+        assert not {m.split(".")[0] for m in top} & heavy, name
+        if name in ("_checks", "_names", "_image_kind"):
+            assert "numpy" not in {m.split(".")[0] for m in top}, name
+        at_import = {m for node in tree.body if isinstance(node, (ast.Import, ast.ImportFrom))
+                     for m in _imports_of(node, "fitting")}
+        assert not {m.split(".")[0] for m in at_import} & (heavy | {"numpy"}), name
+        assert not [m for m in at_import if m.startswith("fitting.") and m.split(".")[1] not in allowed], name
+
+
+def _imports_of(node, package: str) -> set[str]:
+    """The modules one import statement names (as `_imports` reads them)."""
+    if isinstance(node, ast.Import):
+        return {a.name for a in node.names}
+    if node.level:
+        module = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([node.module] if node.module else []))
+    else:
+        module = node.module or ""
+    return {module} | {f"{module}.{a.name}" for a in node.names}

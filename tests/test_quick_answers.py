@@ -69,7 +69,7 @@ def test_help_and_version_answer_without_jax(tmp_path, args):
 def _bad_inputs(tmp_path):
     scene = jp.example_path("spot.json")
     target = tmp_path / "target.png"
-    target.write_bytes(b"\x89PNG\r\n\x1a\n")  # (never read: a refusal comes first)
+    _write_png(target)
     (tmp_path / "not-json.json").write_text("{\"mesh\": ")
     (tmp_path / "a-file").write_text("x")
     (tmp_path / "folder").mkdir()
@@ -102,7 +102,100 @@ def _bad_inputs(tmp_path):
         (["fit", "--scene", scene, "--target", str(target), "--free", "kd", "--out", scene],
          "is an input of this command"),
         (["demo", "--out", "a-file"], "--out: a-file exists and is not a directory"),
-    ]
+        (fit("--solver", "newton"), "--solver: expected one of ['lm', 'gauss-newton'"),
+        (fit("--encoding", "rec709"), "--encoding: expected auto, linear, srgb or a gamma"),
+        (fit("--encoding", "9"), "--encoding: a gamma from 0.2 to 5 is expected"),
+        (fit("--noise", "-1"), "--noise: must be a positive finite number, got -1.0"),
+        (fit("--noise", "nan"), "--noise: must be a positive finite number, got nan"),
+        (fit("--max-steps", "0"), "--max-steps: must be at least 1, got 0"),
+        (fit("--free", "kd,,ks"), "--free: 'kd,,ks': an empty parameter name"),
+        (fit("--free", ","), "--free: no free parameters given"),
+        (fit("--free", "diffuse"), "--free: diffuse: unknown parameter (expected kd, ks"),
+        (fit("--free", "lights[0].colour"), "--free: lights[0].colour: unknown light field"),
+        (fit("--free", "materials.steel.glow"), "--free: materials.steel.glow: unknown material field 'glow'"),
+        (fit("--free", "material.back.glow"), "--free: material.back.glow: unknown parameter (material fields"),
+        (["fit-many", "m.jsonl", "--out", "r.jsonl", "--solver", "newton"], "--solver: expected one of"),
+        (["fit-many", "m.jsonl", "--out", "r.jsonl", "--free", "kd,shine"], "--free: shine: unknown parameter"),
+        (["fit-many", "m.jsonl", "--out", "r.jsonl", "--encoding", "x"], "--encoding: expected auto"),
+        (["fit-many", "m.jsonl", "--out", "r.jsonl", "--chunk", "0"], "--chunk: must be at least 1"),
+    ] + [(fit("--target", str(tmp_path / name), "--scene", scene), f"{name}: {message}")
+         for name, message in _bad_images(tmp_path)]
+
+
+def _write_png(path, depth: int = 8, colour: int = 2, width: int = 3, height: int = 2, body=None) -> None:
+    """A PNG written by hand (so that its header can be wrong): `body` the raw IDAT bytes."""
+    import struct
+    import zlib
+
+    chunk = lambda kind, data: (struct.pack(">I", len(data)) + kind + data
+                                + struct.pack(">I", zlib.crc32(kind + data)))
+    planes = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}[colour]
+    if body is None:
+        body = zlib.compress(b"".join(b"\0" + bytes((width * planes * depth + 7) // 8) for _ in range(height)))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0))
+                     + chunk(b"IDAT", body) + chunk(b"IEND", b""))
+
+
+def _bad_images(tmp_path) -> list:
+    """(file name, what the refusal says) of target files that no reader decodes."""
+    import zlib
+
+    good = tmp_path / "target.png"
+    whole = good.read_bytes()
+    (tmp_path / "half.png").write_bytes(whole[:-14])  # (into the image data)
+    (tmp_path / "flipped.png").write_bytes(whole[:20] + bytes([whole[20] ^ 1]) + whole[21:])
+    (tmp_path / "empty.png").write_bytes(b"")
+    (tmp_path / "text.png").write_text("not an image")
+    _write_png(tmp_path / "depth3.png", depth=3)
+    _write_png(tmp_path / "short.png", body=zlib.compress(b"\0\0"))
+    _write_png(tmp_path / "zero.png", width=0)
+    (tmp_path / "cut.jpg").write_bytes(b"\xff\xd8\xff\xe0\x00\x10JFIF\x00")
+    (tmp_path / "bad.npy").write_bytes(b"\x93NUMPY\x01\x00\x10\x00{'descr': oops}  ")
+    damaged = "cannot read image, damaged"
+    return [("half.png", f"{damaged} png file? (the file ends inside its 'IDAT' chunk)"),
+            ("flipped.png", f"{damaged} png file? (the 'IHDR' chunk's checksum is wrong)"),
+            ("empty.png", "an empty file; images are read from PNG"),
+            ("text.png", "not a PNG (8 or 16 bit), JPEG or NumPy .npy file"),
+            ("depth3.png", f"{damaged} png file? (bit depth 3 with colour type 2 is not a PNG's)"),
+            ("short.png", f"{damaged} png file? (its image data holds 2 bytes of the 20 its header implies)"),
+            ("zero.png", f"{damaged} png file? (an image of 0x2 pixels)"),
+            ("cut.jpg", f"{damaged} jpeg file? (the file ends before its frame header)"),
+            ("bad.npy", f"{damaged} npy file? (a header that is not NumPy's)")]
+
+
+def test_the_names_any_scene_may_have_pass_the_spelling_check():
+    # Spelling only: whether the scene has them is checked once it is read.
+    from fitting._names import check_names
+
+    names = ("kd,ks,ka,ke,shininess,attenuation,exposure,light_model.ambient,material.diffuse,"
+             "material.back.specular,lights[3].position,lights[0].spot_exponent,materials.Material.001.diffuse,"
+             "materials.steel.back.shininess,kd_map,materials.wood.diffuse_map,vertex_colors")
+    assert check_names(names) == names.split(",")
+    assert check_names(" auto ") == ["auto"]
+
+
+def test_a_good_target_file_passes_the_structure_check(tmp_path):
+    import numpy as np
+    import png
+    from PIL import Image
+
+    from fitting._image_kind import check_image_file
+
+    rgb = (np.arange(37 * 53 * 3) % 251).astype(np.uint8).reshape(37, 53, 3)
+    Image.fromarray(rgb).save(tmp_path / "a.png")
+    Image.fromarray(rgb).convert("P").save(tmp_path / "palette.png")
+    Image.fromarray(rgb).save(tmp_path / "a.jpg")
+    Image.fromarray(rgb).save(tmp_path / "progressive.jpg", progressive=True)
+    np.save(tmp_path / "a.npy", rgb / 255.0)
+    for interlace in (False, True):
+        with open(tmp_path / f"grey{interlace}.png", "wb") as fh:
+            png.Writer(53, 37, greyscale=True, bitdepth=4, interlace=interlace).write(fh, (rgb[..., 0] % 16).tolist())
+        with open(tmp_path / f"rgba16{interlace}.png", "wb") as fh:
+            png.Writer(53, 37, greyscale=False, alpha=True, bitdepth=16, interlace=interlace).write(
+                fh, (np.repeat(rgb, 2, axis=2)[..., :4].reshape(37, -1).astype(int) * 257).tolist())
+    for path in tmp_path.iterdir():
+        kind = check_image_file(str(path))
+        assert kind == {".png": "png", ".jpg": "jpeg", ".npy": "npy"}[path.suffix], path
 
 
 def test_bad_input_is_refused_before_jax_is_loaded(tmp_path):
