@@ -242,7 +242,7 @@ def _check_fit(args) -> None:
     _check_encoding(args)
     _check_free(args.free)
     for path in args.scene:
-        check_scene_file(path)
+        check_scene_file(path, args.allow_outside_files)
     _check_images(args.target, "image")
     _check_images(masks, "mask")
 
@@ -348,7 +348,9 @@ def _render_results(sub) -> None:
         return
     render.add_argument("--target-index", type=int, metavar="K",
                         help="with a RESULT.json of `jaxphong fit`: render the fitted scene of target K (default 0)")
-    render.set_defaults(func=cmd_render)
+    from ._result_scene import is_result  # (imports nothing)
+
+    render.set_defaults(func=cmd_render, not_a_scene=is_result)
 
 
 def cmd_render(args) -> int:

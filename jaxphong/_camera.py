@@ -11,9 +11,7 @@ from ._arrays import as_float, finite, in_range, is_traced
 from ._math import normalize
 
 
-# The widest field of view, degrees: nearer 180, float32's tan(fovy / 2) loses its digits
-# (at 180, its sign).
-MAX_FOVY_DEG = 179.9
+from ._limits import MAX_FOVY_DEG as MAX_FOVY_DEG  # the widest field of view, and why
 
 
 class Camera(eqx.Module):

@@ -55,7 +55,7 @@ from ._math import dot3, gl_pow, safe_norm, safe_normalize
 # divide by zero; this caps its attenuation at 1e6 (then clamped by the colour clamp).
 _MIN_ATTENUATION_DENOMINATOR = 1e-6
 
-SPECULAR_MODELS = ("blinn", "phong")
+from ._limits import SPECULAR_MODELS as SPECULAR_MODELS  # (blinn, phong)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,9 +12,7 @@ from jaxtyping import Array, Float
 from ._arrays import as_float, broadcast, finite, in_range, is_traced, rgba as _rgba
 from ._math import normalize
 
-MAX_SHININESS = 128.0
-"""The largest GL_SHININESS and GL_SPOT_EXPONENT (glMaterial, glLight): OpenGL's range for
-both is [0, 128]."""
+from ._limits import MAX_SHININESS as MAX_SHININESS  # OpenGL's largest shininess and spot exponent
 
 
 class Light(eqx.Module):

@@ -16,7 +16,7 @@ from ._mesh import Mesh, MeshError, transform_mesh
 from ._obj import load_obj, load_obj_groups
 from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
                      SceneWarning)
-from ._scene_file import _interval, _Reader, _show
+from ._scene_values import _interval, _Reader, _show
 
 
 class _Geometry(NamedTuple):

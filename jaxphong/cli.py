@@ -85,12 +85,20 @@ def check_not_an_input(path: str, flag: str, inputs) -> None:
                            "outputs never replace inputs, give another name")
 
 
-def check_scene_file(path: str) -> None:
-    """A scene file must be there and be JSON (SceneError naming it): checked without JAX.
-    What its keys hold is checked as it is read (`jaxphong.load_scene`)."""
+def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None) -> None:
+    """A scene file must be there, be JSON, and hold values a scene may have (SceneError
+    naming it, the key and the value): checked without JAX (`jaxphong._scene_values`).
+    Its mesh and the files it names are checked as it is read (`jaxphong.load_scene`).
+    `not_a_scene(data)`: whether parsed JSON is another kind of file the command reads
+    (the layer above's; its values are checked as it is read)."""
     from ._scene_json import read_scene_json
+    from ._scene_values import default_dtype, scene_values
 
-    read_scene_json(path)
+    data = read_scene_json(path)
+    if not_a_scene is not None and not_a_scene(data):
+        return
+    scene_values(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)), dtype=default_dtype(),
+                 allow_outside=allow_outside)
 
 
 def check_input_file(path: str, what: str = "an image file") -> None:
@@ -124,7 +132,7 @@ def check_render(args) -> None:
         raise CliError(f"--shading: expected one of {list(SHADINGS)}, got {args.shading!r}")
     if args.size:
         _size(args.size)
-    check_scene_file(scene_path)
+    check_scene_file(scene_path, args.allow_outside_files, getattr(args, "not_a_scene", None))
 
 
 def cmd_render(args, load_scene=None) -> int:
@@ -165,7 +173,7 @@ def check_export(args) -> None:
         raise CliError(f"--obj: {out}: a file name with spaces cannot be named by the OBJ's mtllib line")
     for path in (out, mtl):
         check_not_an_input(path, "--obj", [args.scene])
-    check_scene_file(args.scene)
+    check_scene_file(args.scene, args.allow_outside_files)
 
 
 def cmd_export(args) -> int:

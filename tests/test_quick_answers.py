@@ -119,7 +119,42 @@ def _bad_inputs(tmp_path):
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--encoding", "x"], "--encoding: expected auto"),
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--chunk", "0"], "--chunk: must be at least 1"),
     ] + [(fit("--target", str(tmp_path / name), "--scene", scene), f"{name}: {message}")
-         for name, message in _bad_images(tmp_path)]
+         for name, message in _bad_images(tmp_path)] + _bad_scenes(tmp_path, target)
+
+
+def _bad_scenes(tmp_path, target) -> list:
+    """(arguments, what the refusal says) of scene files whose values are wrong: render,
+    export and fit read them before JAX is loaded."""
+    import json
+
+    mesh = os.path.join(os.path.dirname(jp.example_path("spot.json")), "meshes", "spot.obj")
+    cases = [({"image": {"width": 0}}, "image.width: expected a positive integer, got 0"),
+             ({"image": {"width": 99999}}, "image.width: 99999 is out of range [1, 16384]"),
+             ({"colour": [1, 0, 0]}, "colour: unknown key (expected one of"),
+             ({"camera": {"eye": [0, 0, 0]}}, "camera.target: equals camera.eye"),
+             ({"camera": {"fovy_deg": "wide"}}, "camera.fovy_deg: expected a number, got \"wide\""),
+             ({"camera": {"near": 1e-30}}, "camera.near: 1e-30 is out of range [1e-18, 1e+18]"),
+             ({"lights": [{"spot_cutoff": 120}]}, "lights[0].spot_cutoff: 120 is not in [0, 90] and not 180"),
+             ({"lights": [{"position": [0, 0, 0, 0]}]}, "lights[0].position: a directional light (w = 0) needs"),
+             ({"lights": []}, "lights: expected a non-empty list of lights, got []"),
+             ({"shading": "toon"}, "shading: expected one of ['flat', 'gouraud', 'phong'], got \"toon\""),
+             ({"background": [2, 0, 0, 1]}, "background[0]: 2 is out of range [0, 1]"),
+             ({"light_model": {"two_side": 1}}, "light_model.two_side: expected true or false, got 1"),
+             ({"meshes": [{"path": mesh}]}, "meshes: give either mesh (one OBJ file) or meshes"),
+             ({"mesh": None}, "mesh: missing (a scene needs a mesh"),
+             ]
+    out = []
+    for i, (change, message) in enumerate(cases):
+        data = {"mesh": {"path": mesh}, **change}
+        data = {k: v for k, v in data.items() if v is not None}
+        path = tmp_path / f"bad-scene-{i}.json"
+        path.write_text(json.dumps(data))
+        command = [["render", str(path), "--out", "x.png"], ["export", str(path), "--obj", "x.obj"],
+                   ["fit", "--scene", str(path), "--target", str(target), "--free", "kd", "--out", "r.json"]][i % 3]
+        out.append((command, f"bad-scene-{i}.json: {message}"))
+    (tmp_path / "dup.json").write_text('{"shading": "flat", "shading": "phong", "mesh": {"path": "m.obj"}}')
+    out.append((["render", str(tmp_path / "dup.json"), "--out", "x.png"], "dup.json: shading: appears more than once"))
+    return out
 
 
 def _write_png(path, depth: int = 8, colour: int = 2, width: int = 3, height: int = 2, body=None) -> None:
