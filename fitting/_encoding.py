@@ -10,6 +10,10 @@ import numbers
 
 from ._checks import FitError
 
+TYPE_CHECKING = False  # (typing's, without importing typing)
+if TYPE_CHECKING:
+    import numpy as np
+
 
 @dataclasses.dataclass(frozen=True)
 class Encoding:

@@ -135,7 +135,7 @@ def _jpeg_problem(data: bytes) -> str | None:
             frame = data[at + 4:at + 2 + length]
             if length < 8 or len(frame) < 6:
                 return "the file ends inside its frame header"
-            precision, height, width, components = struct.unpack(">BHHB", frame[:6])
+            precision, _, width, _ = struct.unpack(">BHHB", frame[:6])  # (a height of 0 is set later, by DNL)
             if precision != 8:
                 return f"{precision}-bit samples (8-bit JPEG is read)"
             if width == 0:

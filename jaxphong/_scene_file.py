@@ -56,9 +56,9 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
     if "meshes" in top:
         if mesh is not None:
             r.fail("meshes", "a scene of several meshes is read from its files, not passed in")
-        geometry = _read_objects(r, top["meshes"], base_dir)
+        geometry = _read_objects(r, v["objects"], base_dir)
     else:
-        geometry = _read_mesh(r, top, base_dir, mesh)
+        geometry = _read_mesh(r, top, base_dir, mesh, v["mesh"])
     arr = lambda x: as_float(x, dt)
     g = geometry
     mesh = Mesh(arr(g.vertices), g.faces, arr(g.normals), g.face_material,

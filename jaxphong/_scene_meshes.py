@@ -16,7 +16,7 @@ from ._mesh import Mesh, MeshError, transform_mesh
 from ._obj import load_obj, load_obj_groups
 from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
                      SceneWarning)
-from ._scene_values import _interval, _Reader, _show
+from ._scene_values import _interval, _Reader
 
 
 class _Geometry(NamedTuple):
@@ -95,14 +95,11 @@ def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool
         r.fail(key, f"{path}: the mesh has a normal that is not finite")
 
 
-def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geometry:
-    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'."""
-    mat_in = top.get("material", {})
-    front, back = r.sides(mat_in, "material")
-    mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
+def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None, entry: dict) -> _Geometry:
+    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'
+    (`entry`: its keys as `_scene_values.mesh_entry` read them)."""
+    front, back, mesh_path = entry["front"], entry["back"], entry["path"]
     materials_in = top.get("materials")
-    if materials_in is not None and "material" in top:
-        r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
     groups = None
     if mesh is None:
         full = mesh_path if os.path.isabs(mesh_path) else os.path.join(base_dir, mesh_path)
@@ -165,40 +162,11 @@ class _Stack:
         return len(self.names) - 1
 
 
-def _object_names(r: _Reader, specs: list) -> list[str]:
-    """Each object's name: its `name`, else its file's name without the extension, made
-    distinct by -2, -3, ... where several objects share a file."""
-    given = {}
-    for i, spec in enumerate(specs):
-        r.path(spec, f"meshes[{i}]")
-        if "name" in spec:
-            name = spec["name"]
-            if not isinstance(name, str) or not name or name != name.strip() or not name.isprintable():
-                r.fail(f"meshes[{i}].name", f"expected a name (printable, no leading or trailing space), got {_show(name)}")
-            if name in given:
-                r.fail(f"meshes[{i}].name", f"{name!r} is already the name of meshes[{given[name]}]")
-            given[name] = i
-    taken, names = set(given), []
-    for spec in specs:
-        if "name" in spec:
-            names.append(spec["name"])
-            continue
-        stem = os.path.splitext(os.path.basename(spec["path"]))[0].strip() or "object"
-        name, k = stem, 2
-        while name in taken:
-            name, k = f"{stem}-{k}", k + 1
-        taken.add(name)
-        names.append(name)
-    return names
-
-
-def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
+def _read_objects(r: _Reader, entries: dict, base_dir: str) -> _Geometry:
     """The `meshes` key: objects drawn in list order, each placed by its transform and
-    concatenated into one mesh, their materials stacked (`_Stack`)."""
-    if not isinstance(entries, list) or not entries:
-        r.fail("meshes", f"expected a non-empty list of objects ({{\"path\": \"file.obj\", ...}}), got {_show(entries)}")
-    specs = [r.table(e, f"meshes[{i}]", "object", label=f"meshes[{i}]") for i, e in enumerate(entries)]
-    names = _object_names(r, specs)
+    concatenated into one mesh, their materials stacked (`_Stack`); `entries`: their keys
+    as `_scene_values.object_entries` read them."""
+    specs, names = entries["specs"], entries["names"]
     stack = _Stack(r)
     vertices, normals, faces, face_material, objects = [], [], [], [], []
     surfaces = []
@@ -207,9 +175,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         key = f"meshes[{i}]"
         path = spec["path"]
         full = os.path.abspath(path if os.path.isabs(path) else os.path.join(base_dir, path))
-        matrix = r.transform(spec["transform"], f"{key}.transform") if "transform" in spec else np.eye(4)
-        if "material" in spec and "materials" in spec:
-            r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
+        matrix = entries["matrices"][i]
         groups = None
         try:
             mesh, groups = _obj_mesh(full, one_material="material" in spec)
@@ -218,7 +184,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         if groups is None:
             if "materials" in spec:
                 r.fail(f"{key}.materials", "the mesh has no usemtl groups; give one material as material")
-            front, back = r.sides(spec.get("material", {}), f"{key}.material")
+            front, back = entries["sides"][i] or r.sides({}, f"{key}.material")
             mapping = ((None, stack.add(name, front, back, None, i, name)),)
             local = np.zeros(mesh.faces.shape[0], np.int64)
         else:

@@ -328,14 +328,16 @@ class _Reader:
 
 def scene_values(data, *, source: str = "<scene>", base_dir: str = ".", dtype="float32",
                  allow_outside: bool = False) -> tuple:
-    """What of a parsed scene file can be checked without its mesh: every key and value
-    but `mesh` / `meshes` (and the OBJ and MTL files they name), in NumPy and Python, no
-    JAX: `scene_from_dict` reads them here, and the command line before JAX loads.
+    """What of a parsed scene file can be checked without its meshes: every key and value
+    but the OBJ and MTL files that `mesh` / `meshes` name and the by-name `materials`
+    (which the files' groups decide), in NumPy and Python, no JAX: `scene_from_dict`
+    reads them here, and the command line before JAX loads.
 
     Returns:
         (the `_Reader` that reads the rest, the top-level object, {"width", "height",
         "background", "camera", "shading", "specular_model", "light_model": (ambient,
-        local_viewer, two_side), "lights": one dict a light}), values as Python numbers.
+        local_viewer, two_side), "lights": one dict a light, and "mesh" (`mesh_entry`) or
+        "objects" (`object_entries`)}), values as Python numbers and NumPy arrays.
 
     Raises:
         SceneError: naming `source`, the key and the problem (the limits: `jaxphong._limits`).
@@ -368,7 +370,10 @@ def scene_values(data, *, source: str = "<scene>", base_dir: str = ".", dtype="f
         for other in ("material", "materials"):
             if other in top:
                 r.fail(other, f"with meshes, each object has its own: give meshes[i].{other}")
-    return r, top, {"width": width, "height": height, "background": background, "camera": camera,
+        entries = {"objects": object_entries(r, top["meshes"])}
+    else:
+        entries = {"mesh": mesh_entry(r, top)}
+    return r, top, {**entries, "width": width, "height": height, "background": background, "camera": camera,
                     "shading": shading, "specular_model": specular_model, "light_model": light_model,
                     "lights": lights}
 
@@ -377,3 +382,58 @@ def default_dtype() -> str:
     """The float type a scene's values are checked for before JAX loads: JAX's default,
     float64 where JAX_ENABLE_X64 turns it on, else float32."""
     return "float64" if os.environ.get("JAX_ENABLE_X64", "").lower() in ("1", "true", "yes", "on") else "float32"
+
+
+def mesh_entry(r: _Reader, top: dict) -> dict:
+    """The `mesh` key and the one `material` beside it: {"front", "back" (glMaterial
+    values, `_Reader.sides`), "path": the OBJ path as written}."""
+    front, back = r.sides(top.get("material", {}), "material")
+    mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
+    if top.get("materials") is not None and "material" in top:
+        r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
+    return {"front": front, "back": back, "path": mesh_path}
+
+
+def object_entries(r: _Reader, entries) -> dict:
+    """The `meshes` key's objects: {"specs": their objects, "names", "matrices": (4, 4)
+    model matrices, "sides": each one's (front, back) `material`, None where it gives
+    none}."""
+    if not isinstance(entries, list) or not entries:
+        r.fail("meshes", f"expected a non-empty list of objects ({{\"path\": \"file.obj\", ...}}), got {_show(entries)}")
+    specs = [r.table(e, f"meshes[{i}]", "object", label=f"meshes[{i}]") for i, e in enumerate(entries)]
+    names = _object_names(r, specs)
+    matrices, sides = [], []
+    for i, spec in enumerate(specs):
+        key = f"meshes[{i}]"
+        matrices.append(r.transform(spec["transform"], f"{key}.transform") if "transform" in spec else np.eye(4))
+        if "material" in spec and "materials" in spec:
+            r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
+        sides.append(r.sides(spec["material"], f"{key}.material") if "material" in spec else None)
+    return {"specs": specs, "names": names, "matrices": matrices, "sides": sides}
+
+
+def _object_names(r: _Reader, specs: list) -> list[str]:
+    """Each object's name: its `name`, else its file's name without the extension, made
+    distinct by -2, -3, ... where several objects share a file."""
+    given = {}
+    for i, spec in enumerate(specs):
+        r.path(spec, f"meshes[{i}]")
+        if "name" in spec:
+            name = spec["name"]
+            if not isinstance(name, str) or not name or name != name.strip() or not name.isprintable():
+                r.fail(f"meshes[{i}].name", f"expected a name (printable, no leading or trailing space), got {_show(name)}")
+            if name in given:
+                r.fail(f"meshes[{i}].name", f"{name!r} is already the name of meshes[{given[name]}]")
+            given[name] = i
+    taken, names = set(given), []
+    for spec in specs:
+        if "name" in spec:
+            names.append(spec["name"])
+            continue
+        stem = os.path.splitext(os.path.basename(spec["path"]))[0].strip() or "object"
+        name, k = stem, 2
+        while name in taken:
+            name, k = f"{stem}-{k}", k + 1
+        taken.add(name)
+        names.append(name)
+    return names

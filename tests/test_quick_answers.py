@@ -142,6 +142,17 @@ def _bad_scenes(tmp_path, target) -> list:
              ({"light_model": {"two_side": 1}}, "light_model.two_side: expected true or false, got 1"),
              ({"meshes": [{"path": mesh}]}, "meshes: give either mesh (one OBJ file) or meshes"),
              ({"mesh": None}, "mesh: missing (a scene needs a mesh"),
+             ({"mesh": {"file": mesh}}, "mesh.file: unknown key (expected one of ['path', 'vertex_colors'])"),
+             ({"material": {"shininess": 200}}, "material.shininess: 200 is out of range [0, 128]"),
+             ({"material": {"front": {"diffuse": [1, 0]}}}, "material.front.diffuse: expected a list of 3 or 4"),
+             ({"material": {}, "materials": {}}, "materials: give either material (one for all faces)"),
+             ({"mesh": None, "meshes": [{"path": mesh, "transform": {"scale": 0}}]},
+              "meshes[0].transform.scale: 0 has a zero factor"),
+             ({"mesh": None, "meshes": [{"path": mesh}, {"path": mesh, "name": " x"}]},
+              "meshes[1].name: expected a name (printable, no leading or trailing space)"),
+             ({"mesh": None, "meshes": [{"path": mesh, "material": {"ambient": "red"}}]},
+              "meshes[0].material.ambient: expected a list of 3 or 4 numbers"),
+             ({"mesh": None, "meshes": [{"path": mesh}], "material": {}}, "material: with meshes, each object"),
              ]
     out = []
     for i, (change, message) in enumerate(cases):
