@@ -437,3 +437,21 @@ def _object_names(r: _Reader, specs: list) -> list[str]:
         taken.add(name)
         names.append(name)
     return names
+
+
+def read_meshes(r: _Reader, values: dict, base_dir: str) -> None:
+    """Parse the OBJ files the scene names (`_obj_read.check_obj`: what is read is kept
+    for `jaxphong.load_scene`, not read twice), failing at the key that names a file as
+    `jaxphong._scene_meshes` does. Their .mtl files are read by the scene's loading."""
+    from ._errors import MeshError
+    from ._obj_read import check_obj
+
+    if "mesh" in values:
+        paths = [("mesh.path", values["mesh"]["path"])]
+    else:
+        paths = [(f"meshes[{i}].path", spec["path"]) for i, spec in enumerate(values["objects"]["specs"])]
+    for key, path in paths:
+        try:
+            check_obj(path if os.path.isabs(path) else os.path.join(base_dir, path))
+        except MeshError as e:
+            r.fail(key, str(e))

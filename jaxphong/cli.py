@@ -86,19 +86,21 @@ def check_not_an_input(path: str, flag: str, inputs) -> None:
 
 
 def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None) -> None:
-    """A scene file must be there, be JSON, and hold values a scene may have (SceneError
-    naming it, the key and the value): checked without JAX (`jaxphong._scene_values`).
-    Its mesh and the files it names are checked as it is read (`jaxphong.load_scene`).
+    """A scene file must be there, be JSON, hold values a scene may have and name OBJ files
+    that parse (SceneError naming it, the key and the value, or the OBJ's file:line):
+    checked without JAX (`jaxphong._scene_values`, `jaxphong._obj_read`). The meshes'
+    .mtl files and what their groups need are checked as it is read (`jaxphong.load_scene`).
     `not_a_scene(data)`: whether parsed JSON is another kind of file the command reads
     (the layer above's; its values are checked as it is read)."""
     from ._scene_json import read_scene_json
-    from ._scene_values import default_dtype, scene_values
+    from ._scene_values import default_dtype, read_meshes, scene_values
 
     data = read_scene_json(path)
     if not_a_scene is not None and not_a_scene(data):
         return
-    scene_values(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)), dtype=default_dtype(),
-                 allow_outside=allow_outside)
+    base_dir = os.path.dirname(os.path.abspath(path))
+    r, _, values = scene_values(data, source=path, base_dir=base_dir, dtype=default_dtype(), allow_outside=allow_outside)
+    read_meshes(r, values, base_dir)
 
 
 def check_input_file(path: str, what: str = "an image file") -> None:

@@ -165,6 +165,14 @@ def _bad_scenes(tmp_path, target) -> list:
         out.append((command, f"bad-scene-{i}.json: {message}"))
     (tmp_path / "dup.json").write_text('{"shading": "flat", "shading": "phong", "mesh": {"path": "m.obj"}}')
     out.append((["render", str(tmp_path / "dup.json"), "--out", "x.png"], "dup.json: shading: appears more than once"))
+    # The OBJ files it names are parsed before JAX loads too (their file:line).
+    (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n")
+    (tmp_path / "obj-scene.json").write_text(json.dumps({"meshes": [{"path": mesh}, {"path": "bad.obj"}]}))
+    (tmp_path / "no-obj.json").write_text(json.dumps({"mesh": {"path": "nowhere.obj"}}))
+    out += [(["render", str(tmp_path / "obj-scene.json"), "--out", "x.png"],
+             "obj-scene.json: meshes[1].path: " + str(tmp_path / "bad.obj") + ":4: "),
+            (["fit", "--scene", str(tmp_path / "no-obj.json"), "--target", str(target), "--free", "kd", "--out",
+              "r.json"], "no-obj.json: mesh.path: " + str(tmp_path / "nowhere.obj") + ": mesh file not found")]
     return out
 
 
