@@ -25,9 +25,8 @@ import os
 
 import numpy as np
 
-from ._lights import MAX_SHININESS
-from ._mesh import MeshError
-from ._scene import MATERIAL_DEFAULTS
+from ._errors import MeshError
+from ._limits import MATERIAL_DEFAULTS, MAX_SHININESS  # (no JAX: scenes' .mtl files are read before it loads)
 
 GL_DEFAULTS = MATERIAL_DEFAULTS  # glMaterial's, as scene files default to
 _COLOURS = {"Ka": "ambient", "Kd": "diffuse", "Ks": "specular", "Ke": "emission"}

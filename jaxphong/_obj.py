@@ -11,7 +11,7 @@ import numpy as np
 
 from ._mesh import Mesh, smooth_normals
 from ._obj_read import _read_obj as _read_obj  # (the parser, NumPy only)
-from ._obj_read import _read_text, _split_vertices, _statements
+from ._obj_read import _read_text, _split_vertices, _statements, library_paths
 from ._obj_write import obj_text as obj_text  # (written where it was always imported from)
 
 
@@ -101,8 +101,7 @@ def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
     groups = np.asarray(data.face_groups, np.int64)
     names = tuple(data.group_names)
     lines = tuple(data.group_lines)
-    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
-    libs = tuple((line, os.path.join(base, name)) for line, name in data.mtllibs)
+    libs = library_paths(path, data)
     if not names:
         normals = data.normals if data.normals is not None else smooth_normals(data.vertices, data.faces)
         return ObjGroups(Mesh(data.vertices, data.faces, normals, None, data.texcoords, data.face_texcoords,

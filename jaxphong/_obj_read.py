@@ -498,15 +498,23 @@ def _identity(path: str):
     return os.path.abspath(path), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
 
 
-def check_obj(path: str | os.PathLike) -> None:
+def check_obj(path: str | os.PathLike) -> _ObjData:
     """Read an OBJ file as `load_obj` reads it (MeshError the same), keeping what it read
     for the next `_read_obj` of the same unchanged file."""
     path = os.fsdecode(path)
     key = _identity(path)
     if key in _checked:
-        return
+        return _checked[key]
     reader = _ObjReader(path)
     reader.read(_statements(_read_text(path)))
     data = reader.finish()
     if key is not None and key == _identity(path):
         _checked[key] = data
+    return data
+
+
+def library_paths(path: str | os.PathLike, data: _ObjData) -> tuple:
+    """(line, path) of each material library the OBJ at `path` names, resolved against
+    its folder."""
+    base = os.path.dirname(os.path.abspath(os.fsdecode(path)))
+    return tuple((line, os.path.join(base, name)) for line, name in data.mtllibs)

@@ -5,7 +5,6 @@ and their `.mtl` libraries) and `meshes` (several placed objects), read for
 from __future__ import annotations
 
 import os
-import stat
 import warnings
 from typing import NamedTuple
 
@@ -16,6 +15,7 @@ from ._mesh import Mesh, MeshError, transform_mesh
 from ._obj import load_obj, load_obj_groups
 from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
                      SceneWarning)
+from ._scene_libraries import read_libraries
 from ._scene_values import _interval, _Reader
 
 
@@ -257,39 +257,8 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
     defines gets glMaterial's defaults, with a `SceneWarning` (as does a missing .mtl file
     or what `read_mtl` warns about). The faces before any `usemtl` are the material
     "default". `illum`: the .mtl's illumination model, or None."""
-    from ._mtl import MaterialFileError, read_mtl
-
     overrides = r.table(overrides if overrides is not None else {}, key, None)
-    library, illum, missing = {}, {}, []
-    for line, lib in groups.mtllibs:
-        if not r.allow_outside and not _inside(lib, os.path.dirname(os.path.abspath(obj))):
-            r.fail(path_key, f"{obj}:{line}: mtllib names a file outside the mesh's folder; material "
-                             "libraries are read from the mesh's folder and below (to read others: "
-                             "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
-        kind = _file_kind(lib)
-        if kind != "file":
-            if kind != "missing":
-                warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
-                              SceneWarning, stacklevel=4)
-            missing.append((line, lib, kind))
-            continue
-        try:
-            materials, notes = read_mtl(lib)
-        except MaterialFileError as e:
-            r.fail(path_key, str(e))
-        for note in notes:
-            warnings.warn(note, SceneWarning, stacklevel=4)
-        for m in materials:
-            values = m.values
-            if m.diffuse_map is not None:
-                if not r.allow_outside and not _inside(m.diffuse_map, os.path.dirname(os.path.abspath(obj))):
-                    r.fail(path_key, f"{lib}:{m.diffuse_map_line}: map_Kd names a file outside the mesh's folder; "
-                                     "texture maps are read from the mesh's folder and below (to read others: "
-                                     "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
-                values = {**values, "diffuse_map": (m.diffuse_map, m.diffuse_map_wrap,
-                                                    f"{lib}:{m.diffuse_map_line}: ")}
-            library.setdefault(m.name, values)
-            illum.setdefault(m.name, m.illum)
+    library, illum, missing = read_libraries(r, groups.mtllibs, obj, path_key)
     names = tuple(n if n else _free_name("default", groups.names) for n in groups.names)
     unknown = sorted(set(overrides) - set(names))
     if unknown:
@@ -309,27 +278,6 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
             warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
                           SceneWarning, stacklevel=4)
     return out
-
-
-def _inside(path: str, folder: str) -> bool:
-    """Whether `path` is in `folder` or below it, links followed."""
-    real, base = os.path.realpath(path), os.path.realpath(folder)
-    return real == base or real.startswith(base.rstrip(os.sep) + os.sep)
-
-
-def _file_kind(path: str) -> str:
-    """"file" for a plain file, "missing", or what else is there ("a directory", ...)."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        return "missing"
-    except (OSError, ValueError) as e:
-        return f"cannot be opened ({getattr(e, 'strerror', None) or e})"
-    if stat.S_ISREG(st.st_mode):
-        return "file"
-    if stat.S_ISDIR(st.st_mode):
-        return "a directory"
-    return "a device or pipe, not a plain file"
 
 
 def _free_name(name: str, taken) -> str:

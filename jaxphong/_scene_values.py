@@ -386,12 +386,13 @@ def default_dtype() -> str:
 
 def mesh_entry(r: _Reader, top: dict) -> dict:
     """The `mesh` key and the one `material` beside it: {"front", "back" (glMaterial
-    values, `_Reader.sides`), "path": the OBJ path as written}."""
+    values, `_Reader.sides`), "path": the OBJ path as written, "one": whether `material`
+    is given (one for all faces: the file's groups are not read)}."""
     front, back = r.sides(top.get("material", {}), "material")
     mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
     if top.get("materials") is not None and "material" in top:
         r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
-    return {"front": front, "back": back, "path": mesh_path}
+    return {"front": front, "back": back, "path": mesh_path, "one": "material" in top}
 
 
 def object_entries(r: _Reader, entries) -> dict:
@@ -441,17 +442,27 @@ def _object_names(r: _Reader, specs: list) -> list[str]:
 
 def read_meshes(r: _Reader, values: dict, base_dir: str) -> None:
     """Parse the OBJ files the scene names (`_obj_read.check_obj`: what is read is kept
-    for `jaxphong.load_scene`, not read twice), failing at the key that names a file as
-    `jaxphong._scene_meshes` does. Their .mtl files are read by the scene's loading."""
-    from ._errors import MeshError
-    from ._obj_read import check_obj
+    for `jaxphong.load_scene`, not read twice) and the .mtl libraries of those whose groups
+    give the materials, failing at the key that names a file as `jaxphong._scene_meshes`
+    does (its warnings are said when the scene is read)."""
+    import warnings
 
-    if "mesh" in values:
-        paths = [("mesh.path", values["mesh"]["path"])]
+    from ._errors import MeshError
+    from ._obj_read import check_obj, library_paths
+    from ._scene_libraries import read_libraries
+
+    if "mesh" in values:  # (the OBJ's path as `_read_mesh` and `_read_objects` name it)
+        path = values["mesh"]["path"]
+        paths = [("mesh.path", path if os.path.isabs(path) else os.path.join(base_dir, path), values["mesh"]["one"])]
     else:
-        paths = [(f"meshes[{i}].path", spec["path"]) for i, spec in enumerate(values["objects"]["specs"])]
-    for key, path in paths:
+        paths = [(f"meshes[{i}].path", os.path.abspath(os.path.join(base_dir, spec["path"])), "material" in spec)
+                 for i, spec in enumerate(values["objects"]["specs"])]
+    for key, full, one_material in paths:
         try:
-            check_obj(path if os.path.isabs(path) else os.path.join(base_dir, path))
+            data = check_obj(full)
         except MeshError as e:
             r.fail(key, str(e))
+        if not one_material and data.group_names:  # (its groups' materials: `_scene_meshes._obj_mesh`)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                read_libraries(r, library_paths(full, data), full, key)

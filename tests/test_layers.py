@@ -16,8 +16,8 @@ PACKAGE = ROOT / "jaxphong"
 PIPELINE = ("_raster", "_shading", "_lighting", "_render", "_math", "_arrays", "_camera", "_lights", "_mesh",
             "_scene", "_texture")
 COMPILE_LAYER = "_compile"
-FILE_FORMATS = ("_obj", "_obj_read", "_obj_write", "_texture_file", "_mtl", "_scene_file", "_scene_values", "_scene_meshes",
-                "_scene_save", "_io", "files", "cli")
+FILE_FORMATS = ("_obj", "_obj_read", "_obj_write", "_texture_file", "_mtl", "_scene_file", "_scene_values",
+                "_scene_libraries", "_scene_meshes", "_scene_save", "_io", "files", "cli")
 
 
 def _imports(path: pathlib.Path, package: str) -> set[str]:
@@ -96,12 +96,13 @@ def test_what_the_command_line_checks_before_jax_imports_no_jax():
         assert not {m.split(".")[0] for m in imports} & heavy, name
         assert not [m for m in imports if m.startswith("jaxphong.") and m.split(".")[1] not in
                     ("_errors", "_limits", "_scene_json", "_compile")], name
-    # A scene file's values are checked in NumPy and Python (`check_scene_file`), no JAX.
-    for name in ("_scene_values", "_model_matrix", "_obj_read"):
+    # A scene file's values, OBJ and .mtl files are checked in NumPy and Python
+    # (`check_scene_file`), no JAX.
+    for name in ("_scene_values", "_model_matrix", "_obj_read", "_scene_libraries", "_mtl"):
         imports = _imports(PACKAGE / f"{name}.py", "jaxphong")
         assert not {m.split(".")[0] for m in imports} & (heavy - {"numpy"}), name
         assert not [m for m in imports if m.startswith("jaxphong.") and m.split(".")[1] not in
-                    ("_errors", "_limits", "_model_matrix", "_obj_read")], name
+                    ("_errors", "_limits", "_model_matrix", "_obj_read", "_scene_libraries", "_mtl")], name
 
 
 def test_what_fit_checks_before_jax_imports_no_jax():

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import jaxphong as jp
-from jaxphong import _obj
+from jaxphong import _obj, _obj_read
 
 
 def test_quads_and_polygons_are_fans_in_file_order(tmp_path):
@@ -184,7 +184,7 @@ def test_bad_files_raise_one_line_mesh_errors(tmp_path, text, message):
 
 
 def test_more_vertices_than_int32_indices_address(tmp_path, monkeypatch):
-    monkeypatch.setattr(_obj, "_MAX_VERTICES", 3)
+    monkeypatch.setattr(_obj_read, "_MAX_VERTICES", 3)  # (the parser's limit)
     load(tmp_path, TRI + "f 1 2 3\n")
     refused(tmp_path, TRI + "v 1 1 0\nf 1 2 3\n", r": 4 vertices, more than int32 face indices can address")
     # Splitting a vertex where normals differ also counts.

@@ -169,6 +169,12 @@ def _bad_scenes(tmp_path, target) -> list:
     (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n")
     (tmp_path / "obj-scene.json").write_text(json.dumps({"meshes": [{"path": mesh}, {"path": "bad.obj"}]}))
     (tmp_path / "no-obj.json").write_text(json.dumps({"mesh": {"path": "nowhere.obj"}}))
+    # ... and the .mtl libraries of an OBJ whose groups give its materials.
+    (tmp_path / "grouped.obj").write_text("mtllib bad.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl red\nf 1 2 3\n")
+    (tmp_path / "bad.mtl").write_text("newmtl red\nKd 1 0\n")
+    (tmp_path / "mtl-scene.json").write_text(json.dumps({"mesh": {"path": "grouped.obj"}}))
+    out.append((["export", str(tmp_path / "mtl-scene.json"), "--obj", "x.obj"],
+                "mtl-scene.json: mesh.path: " + str(tmp_path / "bad.mtl") + ":2: Kd"))
     out += [(["render", str(tmp_path / "obj-scene.json"), "--out", "x.png"],
              "obj-scene.json: meshes[1].path: " + str(tmp_path / "bad.obj") + ":4: "),
             (["fit", "--scene", str(tmp_path / "no-obj.json"), "--target", str(target), "--free", "kd", "--out",
