@@ -219,7 +219,9 @@ def _outputs(args) -> list:
 
 def _check_fit(args) -> None:
     """What of `jaxphong fit`'s arguments can be checked before JAX is loaded (CliError,
-    SceneError): counts, outputs, and that every input file is there, scenes as JSON."""
+    SceneError): counts, outputs, the options' values, --free's spelling, every scene's
+    values and its OBJ and .mtl files, and every image file's structure. What needs the
+    scene built (which lights and materials it has) or the pixels decoded comes after."""
     from jaxphong.cli import CliError
     from jaxphong.cli import check_not_an_input, check_out_dir, check_scene_file, same_file
 
