@@ -379,8 +379,14 @@ def scene_values(data, *, source: str = "<scene>", base_dir: str = ".", dtype="f
 
 
 def default_dtype() -> str:
-    """The float type a scene's values are checked for before JAX loads: JAX's default,
-    float64 where JAX_ENABLE_X64 turns it on, else float32."""
+    """The float type a scene's values are checked for before JAX loads: JAX's default
+    (float64 where JAX_ENABLE_X64 turns it on, else float32); in a process that has loaded
+    JAX already, its setting."""
+    import sys
+
+    jax = sys.modules.get("jax")
+    if jax is not None and hasattr(jax, "config"):
+        return "float64" if jax.config.read("jax_enable_x64") else "float32"
     return "float64" if os.environ.get("JAX_ENABLE_X64", "").lower() in ("1", "true", "yes", "on") else "float32"
 
 
