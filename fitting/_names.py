@@ -95,3 +95,11 @@ def check_name(raw: str) -> None:
         f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
         "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD, light_model.ambient "
         "or exposure)")
+
+
+def check_exposure(n_targets: int) -> None:
+    """ParameterError unless there are targets to give `exposure` its gains: one a target
+    after the first."""
+    if n_targets < 2:
+        raise ParameterError("exposure: a gain per target after the first (held at 1); with one target "
+                             "there is none to fit (a gain of all targets is the lights' intensity)")

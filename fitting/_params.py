@@ -17,7 +17,7 @@ from ._names import LIGHT_NAME as _LIGHT_RE
 from ._names import MATERIAL_FIELDS as _MATERIAL_FIELDS
 from ._names import SHORTHANDS as SHORTHANDS
 from ._names import ParameterError as ParameterError
-from ._names import check_names
+from ._names import check_exposure, check_names
 from ._names import split_names as split_names
 
 MAX_SHININESS = jp.MAX_SHININESS  # OpenGL's bound for GL_SHININESS
@@ -131,9 +131,7 @@ def expose(scene, gain) -> "jp.Scene":
 def exposures(n_targets: int) -> list[Param]:
     """The gains of targets 1 to n - 1 (target 0's is 1: a gain common to all is the lights'
     intensity), named "exposure[i]"."""
-    if n_targets < 2:
-        raise ParameterError("exposure: a gain per target after the first (held at 1); with one target "
-                             "there is none to fit (a gain of all targets is the lights' intensity)")
+    check_exposure(n_targets)
     return [Param(f"exposure[{i}]", "exposure", "gain", None, (), "softplus", target=i)
             for i in range(1, n_targets)]
 

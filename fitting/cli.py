@@ -161,14 +161,17 @@ def _check_fit_many(args) -> None:
         raise CliError(f"--chunk: must be at least 1, got {args.chunk}")
 
 
-def _check_free(free: str) -> None:
-    """--free's names as any scene could have them (`fitting._names`; CliError); no JAX."""
+def _check_free(free: str, n_targets: int | None = None) -> None:
+    """--free's names as any scene could have them (`fitting._names`), and `exposure` with
+    targets enough for it (CliError); no JAX."""
     from jaxphong.cli import CliError
 
-    from ._names import ParameterError, check_names
+    from ._names import SHORTHANDS, ParameterError, check_exposure, check_names
 
     try:
-        check_names(free)
+        names = check_names(free)
+        if n_targets is not None and "exposure" in (SHORTHANDS.get(n, n) for n in names):
+            check_exposure(n_targets)
     except ParameterError as e:
         raise CliError(f"--free: {e}") from None
 
@@ -242,7 +245,7 @@ def _check_fit(args) -> None:
     _check_picture(args)
     _check_solver_options(args)
     _check_encoding(args)
-    _check_free(args.free)
+    _check_free(args.free, len(args.target))
     for path in args.scene:
         check_scene_file(path, args.allow_outside_files)
     _check_images(args.target, "image")

@@ -113,6 +113,7 @@ def _bad_inputs(tmp_path):
         (fit("--free", "diffuse"), "--free: diffuse: unknown parameter (expected kd, ks"),
         (fit("--free", "lights[0].colour"), "--free: lights[0].colour: unknown light field"),
         (fit("--free", "materials.steel.glow"), "--free: materials.steel.glow: unknown material field 'glow'"),
+        (fit("--free", "kd,exposure"), "--free: exposure: a gain per target after the first"),
         (fit("--free", "material.back.glow"), "--free: material.back.glow: unknown parameter (material fields"),
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--solver", "newton"], "--solver: expected one of"),
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--free", "kd,shine"], "--free: shine: unknown parameter"),
