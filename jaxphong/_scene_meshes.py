@@ -5,7 +5,6 @@ and their `.mtl` libraries) and `meshes` (several placed objects), read for
 from __future__ import annotations
 
 import os
-import stat
 import warnings
 from typing import NamedTuple
 
@@ -16,7 +15,8 @@ from ._mesh import Mesh, MeshError, transform_mesh
 from ._obj import load_obj, load_obj_groups
 from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
                      SceneWarning)
-from ._scene_file import _interval, _Reader, _show
+from ._scene_libraries import read_libraries
+from ._scene_values import _interval, _Reader
 
 
 class _Geometry(NamedTuple):
@@ -95,14 +95,11 @@ def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool
         r.fail(key, f"{path}: the mesh has a normal that is not finite")
 
 
-def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None) -> _Geometry:
-    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'."""
-    mat_in = top.get("material", {})
-    front, back = r.sides(mat_in, "material")
-    mesh_path = r.path(r.table(top["mesh"], "mesh", "mesh"), "mesh")
+def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None, entry: dict) -> _Geometry:
+    """The `mesh` key: one OBJ file, with one material (`material`) or its groups'
+    (`entry`: its keys as `_scene_values.mesh_entry` read them)."""
+    front, back, mesh_path = entry["front"], entry["back"], entry["path"]
     materials_in = top.get("materials")
-    if materials_in is not None and "material" in top:
-        r.fail("materials", "give either material (one for all faces) or materials (by name), not both")
     groups = None
     if mesh is None:
         full = mesh_path if os.path.isabs(mesh_path) else os.path.join(base_dir, mesh_path)
@@ -165,40 +162,11 @@ class _Stack:
         return len(self.names) - 1
 
 
-def _object_names(r: _Reader, specs: list) -> list[str]:
-    """Each object's name: its `name`, else its file's name without the extension, made
-    distinct by -2, -3, ... where several objects share a file."""
-    given = {}
-    for i, spec in enumerate(specs):
-        r.path(spec, f"meshes[{i}]")
-        if "name" in spec:
-            name = spec["name"]
-            if not isinstance(name, str) or not name or name != name.strip() or not name.isprintable():
-                r.fail(f"meshes[{i}].name", f"expected a name (printable, no leading or trailing space), got {_show(name)}")
-            if name in given:
-                r.fail(f"meshes[{i}].name", f"{name!r} is already the name of meshes[{given[name]}]")
-            given[name] = i
-    taken, names = set(given), []
-    for spec in specs:
-        if "name" in spec:
-            names.append(spec["name"])
-            continue
-        stem = os.path.splitext(os.path.basename(spec["path"]))[0].strip() or "object"
-        name, k = stem, 2
-        while name in taken:
-            name, k = f"{stem}-{k}", k + 1
-        taken.add(name)
-        names.append(name)
-    return names
-
-
-def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
+def _read_objects(r: _Reader, entries: dict, base_dir: str) -> _Geometry:
     """The `meshes` key: objects drawn in list order, each placed by its transform and
-    concatenated into one mesh, their materials stacked (`_Stack`)."""
-    if not isinstance(entries, list) or not entries:
-        r.fail("meshes", f"expected a non-empty list of objects ({{\"path\": \"file.obj\", ...}}), got {_show(entries)}")
-    specs = [r.table(e, f"meshes[{i}]", "object", label=f"meshes[{i}]") for i, e in enumerate(entries)]
-    names = _object_names(r, specs)
+    concatenated into one mesh, their materials stacked (`_Stack`); `entries`: their keys
+    as `_scene_values.object_entries` read them."""
+    specs, names = entries["specs"], entries["names"]
     stack = _Stack(r)
     vertices, normals, faces, face_material, objects = [], [], [], [], []
     surfaces = []
@@ -207,9 +175,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         key = f"meshes[{i}]"
         path = spec["path"]
         full = os.path.abspath(path if os.path.isabs(path) else os.path.join(base_dir, path))
-        matrix = r.transform(spec["transform"], f"{key}.transform") if "transform" in spec else np.eye(4)
-        if "material" in spec and "materials" in spec:
-            r.fail(f"{key}.materials", "give either material (one for all its faces) or materials (by name), not both")
+        matrix = entries["matrices"][i]
         groups = None
         try:
             mesh, groups = _obj_mesh(full, one_material="material" in spec)
@@ -218,7 +184,7 @@ def _read_objects(r: _Reader, entries, base_dir: str) -> _Geometry:
         if groups is None:
             if "materials" in spec:
                 r.fail(f"{key}.materials", "the mesh has no usemtl groups; give one material as material")
-            front, back = r.sides(spec.get("material", {}), f"{key}.material")
+            front, back = entries["sides"][i] or r.sides({}, f"{key}.material")
             mapping = ((None, stack.add(name, front, back, None, i, name)),)
             local = np.zeros(mesh.faces.shape[0], np.int64)
         else:
@@ -291,39 +257,8 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
     defines gets glMaterial's defaults, with a `SceneWarning` (as does a missing .mtl file
     or what `read_mtl` warns about). The faces before any `usemtl` are the material
     "default". `illum`: the .mtl's illumination model, or None."""
-    from ._mtl import MaterialFileError, read_mtl
-
     overrides = r.table(overrides if overrides is not None else {}, key, None)
-    library, illum, missing = {}, {}, []
-    for line, lib in groups.mtllibs:
-        if not r.allow_outside and not _inside(lib, os.path.dirname(os.path.abspath(obj))):
-            r.fail(path_key, f"{obj}:{line}: mtllib names a file outside the mesh's folder; material "
-                             "libraries are read from the mesh's folder and below (to read others: "
-                             "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
-        kind = _file_kind(lib)
-        if kind != "file":
-            if kind != "missing":
-                warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
-                              SceneWarning, stacklevel=4)
-            missing.append((line, lib, kind))
-            continue
-        try:
-            materials, notes = read_mtl(lib)
-        except MaterialFileError as e:
-            r.fail(path_key, str(e))
-        for note in notes:
-            warnings.warn(note, SceneWarning, stacklevel=4)
-        for m in materials:
-            values = m.values
-            if m.diffuse_map is not None:
-                if not r.allow_outside and not _inside(m.diffuse_map, os.path.dirname(os.path.abspath(obj))):
-                    r.fail(path_key, f"{lib}:{m.diffuse_map_line}: map_Kd names a file outside the mesh's folder; "
-                                     "texture maps are read from the mesh's folder and below (to read others: "
-                                     "load_scene(..., allow_outside=True), jaxphong --allow-outside-files)")
-                values = {**values, "diffuse_map": (m.diffuse_map, m.diffuse_map_wrap,
-                                                    f"{lib}:{m.diffuse_map_line}: ")}
-            library.setdefault(m.name, values)
-            illum.setdefault(m.name, m.illum)
+    library, illum, missing = read_libraries(r, groups.mtllibs, obj, path_key)
     names = tuple(n if n else _free_name("default", groups.names) for n in groups.names)
     unknown = sorted(set(overrides) - set(names))
     if unknown:
@@ -343,27 +278,6 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
             warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
                           SceneWarning, stacklevel=4)
     return out
-
-
-def _inside(path: str, folder: str) -> bool:
-    """Whether `path` is in `folder` or below it, links followed."""
-    real, base = os.path.realpath(path), os.path.realpath(folder)
-    return real == base or real.startswith(base.rstrip(os.sep) + os.sep)
-
-
-def _file_kind(path: str) -> str:
-    """"file" for a plain file, "missing", or what else is there ("a directory", ...)."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        return "missing"
-    except (OSError, ValueError) as e:
-        return f"cannot be opened ({getattr(e, 'strerror', None) or e})"
-    if stat.S_ISREG(st.st_mode):
-        return "file"
-    if stat.S_ISDIR(st.st_mode):
-        return "a directory"
-    return "a device or pipe, not a plain file"
 
 
 def _free_name(name: str, taken) -> str:
