@@ -133,7 +133,9 @@ def test_a_new_camera_material_and_pixel_count_compile_no_fit_program():
         n, result = _compilations(lambda: fitting.fit(guess, target, "kd,ks,shininess"))
         per_fit.append(n)
         assert result.ok, result.message
-    assert per_fit[0] > 0 and per_fit[1] == 0, per_fit
+    # (The first may compile nothing either: every fit of this image size, shading and
+    # free set shares its programs, and earlier tests may have fitted one.)
+    assert per_fit[1] == 0, per_fit
 
 
 def _program_key(scene):

@@ -179,6 +179,8 @@ def test_sharded_over_four_devices_equals_one():
     # differently, enough to change a fit's step count (13 against 14 seen).
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     here = os.path.dirname(os.path.abspath(__file__))
+    # The repository root too: the test module imports `benchmarks` (not an installed package).
+    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(here)] + [p for p in [os.environ.get("PYTHONPATH")] if p])
     out = subprocess.run([sys.executable, "-c", "import test_fit_many as t; t._sharded_main()"], cwd=here,
                          env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
