@@ -24,21 +24,24 @@ class ParameterError(ValueError):
 # (softplus); shininess lives in OpenGL's (0, 128) (a scaled logit, so that a highlight
 # the images do not show cannot drive it to absurd values); positions and directions
 # are free.
-TRANSFORMS = ("softplus", "logit128", "identity")
+# Texels and vertex colours live in [0, 1] (a logit: the texture holds what the file can).
+TRANSFORMS = ("softplus", "logit128", "identity", "logit1")
 SOFTPLUS_START = 0.02
 
 _MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
-                    "emission": "colour", "shininess": "shininess"}
+                    "emission": "colour", "shininess": "shininess", "diffuse_map": "map"}
+# Free values that are arrays of texels or vertices (`fitting._maps` fits them, matrix-free).
+ARRAY_FIELDS = ("diffuse_map", "vertex_colors")
 _LIGHT_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
                  "position": "position", "spot_direction": "direction", "spot_exponent": "exponent",
                  "constant_attenuation": "attenuation", "linear_attenuation": "attenuation",
                  "quadratic_attenuation": "attenuation"}
 _KIND = {"colour": ("softplus", slice(0, 3)), "shininess": ("logit128", ()), "attenuation": ("softplus", ()),
          "exponent": ("softplus", ()), "position": ("identity", slice(0, 3)),
-         "direction": ("identity", slice(0, 3))}
+         "direction": ("identity", slice(0, 3)), "map": ("logit1", ())}
 
 SHORTHANDS = {"kd": "material.diffuse", "ks": "material.specular", "ka": "material.ambient",
-              "ke": "material.emission", "shininess": "material.shininess"}
+              "ke": "material.emission", "shininess": "material.shininess", "kd_map": "material.diffuse_map"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +157,11 @@ def to_unconstrained(param: Param, value):
     if param.transform == "logit128":
         x = jnp.clip(value / MAX_SHININESS, 1e-6, 1 - 1e-6)
         return jnp.log(x) - jnp.log1p(-x)
+    if param.transform == "logit1":
+        # Kept off the bounds by as much as a 16-bit file resolves: at 1e-6 the slope of the
+        # sigmoid vanishes and the texel could not move.
+        x = jnp.clip(value, 1e-5, 1 - 1e-5)
+        return jnp.log(x) - jnp.log1p(-x)
     return value
 
 
@@ -162,6 +170,8 @@ def from_unconstrained(param: Param, u):
         return jax.nn.softplus(u)
     if param.transform == "logit128":
         return MAX_SHININESS * jax.nn.sigmoid(u)
+    if param.transform == "logit1":
+        return jax.nn.sigmoid(u)
     return u
 
 
@@ -238,17 +248,26 @@ def resolve(names, scene) -> list[Param]:
             if side == "back" and scene.back_material is None:
                 raise ParameterError(f"{raw}: the scene has no back material (give material.front/back)")
             owner = "back_material" if side == "back" else "material"
+            if side == "back" and parts[1] == "diffuse_map":
+                raise ParameterError(f"{raw}: a texture map modulates both sides; name it material.diffuse_map")
             transform, index = _KIND[_MATERIAL_FIELDS[parts[1]]]
-            params.append(Param(name, owner, parts[1], None, index, transform))
+            params.append(Param("material.diffuse_map" if parts[1] == "diffuse_map" else name, owner, parts[1],
+                                None, index, transform))
             continue
         if name == "light_model.ambient":
             params.append(Param(name, "light_model", "ambient", None, slice(0, 3), "softplus"))
+            continue
+        if name == "vertex_colors":
+            if getattr(getattr(scene, "mesh", None), "vertex_colors", None) is None:
+                raise ParameterError("vertex_colors: the scene's mesh has no vertex colours (an OBJ's "
+                                     "'v x y z r g b' lines, or the scene's vertex_colors)")
+            params.append(Param("vertex_colors", "mesh", "vertex_colors", None, (), "logit1"))
             continue
         if name == "exposure":  # one gain a target after the first, made by `fitting.fit` (`exposures`)
             params.append(Param("exposure", "exposure", "gain", None, (), "softplus"))
             continue
         raise ParameterError(
-            f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
+            f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, kd_map, vertex_colors, "
             "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD, light_model.ambient "
             "or exposure)")
     # Two spellings of one value ("kd" and "material.front.diffuse", "attenuation" and
@@ -284,6 +303,8 @@ def _named_material_param(raw: str, name: str, scene) -> Param:
             material = base
     if material not in names:
         raise ParameterError(f"{raw}: no material {material!r} in the scene (its materials: {', '.join(names)})")
+    if owner == "back_material" and field == "diffuse_map":
+        raise ParameterError(f"{raw}: a texture map modulates both sides; name it materials.{material}.diffuse_map")
     transform, index = _KIND[_MATERIAL_FIELDS[field]]
     label = f"materials.{material}.back.{field}" if owner == "back_material" else f"materials.{material}.{field}"
     return Param(label, owner, field, names.index(material), index, transform)

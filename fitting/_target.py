@@ -171,9 +171,9 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
     at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
                     scene.width, scene.height, scene.shading)
     # One transfer for all of the surface's arrays.
-    (points, normals, corners, pixel_weights, front_facing, covered, view, index) = jax.device_get(
+    (points, normals, corners, pixel_weights, front_facing, covered, view, index, texcoords, colors) = jax.device_get(
         (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
-         at.material_index))
+         at.material_index, at.texcoords, at.colors))
     if scene.shading == "gouraud":
         # Light only the vertices the fitted pixels use, numbered afresh in their order
         # (np.unique's result, by marking instead of sorting: linear in the pixels).
@@ -186,8 +186,12 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
         keep = np.concatenate([used, np.full(_slots.vertex_capacity(used.size, n, buckets) - used.size, used[0])])
         points, normals = points[keep], normals[keep]
         index = None if index is None else index[keep]
+        colors = None if colors is None else colors[keep]
+    # The texture coordinates (per pixel) and vertex colours travel with the surface: a
+    # textured material's colour is its map's texel times the lighting.
+    put = lambda x: None if x is None else jax.device_put(x)
     return jp.Surface(*jax.device_put([points, normals, corners, pixel_weights, front_facing, covered, view]),
-                      scene.shading, None if index is None else jax.device_put(index))
+                      scene.shading, put(index), put(texcoords), put(colors))
 
 
 def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
