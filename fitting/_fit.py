@@ -58,7 +58,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
         buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0,
-        encoding="auto") -> FitResult:
+        encoding="auto", map_size: int | None = None) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
@@ -107,6 +107,14 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         encoding: how the targets' values map to linear light: "auto" (files: as
             `fitting.read_target` decides; arrays: linear), "linear", "srgb" or a gamma
             (2.2). Applies to paths and arrays; a `TargetImage` was decoded when read.
+        map_size: with a free texture map of a material that has none: the largest side
+            its map is refined to, coarse to fine from 1x1 (default 128; `fitting._mapfit`).
+
+    Texture maps ("kd_map", "materials.NAME.diffuse_map") and "vertex_colors" are fitted
+    matrix-free (`fitting._maps`: Levenberg-Marquardt with conjugate-gradient steps), by
+    themselves or with scalar parameters; their per-value results are in
+    `FitResult.maps`. Not with starts > 1 or coarse_to_fine, with solver "lm" only, and
+    the callback is not called.
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
@@ -126,7 +134,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
                      masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
                      noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
-                     starts=starts, seed=seed)
+                     starts=starts, seed=seed, map_size=map_size)
         return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
     max_steps = check_max_steps(max_steps)
@@ -147,6 +155,15 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         scenes, targets = [scenes], [targets]
         masks = None if masks is None else [masks]
         weights = None if weights is None else [weights]
+    from . import _mapfit
+    if _mapfit.has_arrays(free, scenes[0]):
+        if starts > 1 or coarse_to_fine or solver != "lm":
+            raise FitError("texture maps and vertex colours are fitted by solver 'lm' (matrix-free) from one "
+                           "start: not with starts > 1, coarse_to_fine or another solver")
+        if len(scenes) != len(targets):
+            raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
+        return _mapfit.fit_arrays(scenes, targets, free, masks=masks, weights=weights, max_steps=max_steps,
+                                  rtol=rtol, atol=atol, noise=noise, map_size=map_size, simplify=simplify)
     if coarse_to_fine:
         return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
                                max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,

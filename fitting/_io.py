@@ -80,7 +80,65 @@ def _json_safe(value):
     return value
 
 
-def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "material"
+
+
+def _map_entries(scene: jp.Scene) -> list:
+    """(material name, Texture or None) of each of the scene's materials."""
+    maps = scene.material.diffuse_map
+    names = scene.material_names or ("material",)
+    maps = list(maps) if isinstance(maps, tuple) else [maps] * len(names)
+    return list(zip(names, maps))
+
+
+def write_maps(path: str, scene: jp.Scene, inputs=()) -> list:
+    """The scene's texture maps as 16-bit RGBA PNGs beside `path` (STEM-NAME-diffuse-map.png,
+    NAME the material's name), each written atomically; their file names, one per
+    material (None where it has no map), as `jaxphong.scene_to_dict` and `mtl_text` name
+    them.
+
+    Raises:
+        FitError: where a map's file would be one of `inputs` (paths the fit read).
+    """
+    from jaxphong.files import atomic_write_bytes, png_bytes
+
+    folder = os.path.dirname(os.path.abspath(path))
+    stem = os.path.splitext(os.path.basename(path))[0]
+    read = {os.path.realpath(p) for p in inputs}
+    names = []
+    for material, texture in _map_entries(scene):
+        if texture is None:
+            names.append(None)
+            continue
+        name = f"{stem}-{_safe(material)}-diffuse-map.png"
+        full = os.path.join(folder, name)
+        if os.path.realpath(full) in read:
+            raise FitError(f"{full}: the fitted map would overwrite an input of the fit; give the output "
+                           "another name")
+        atomic_write_bytes(full, png_bytes(np.asarray(texture.texels)))
+        names.append(name)
+    return names
+
+
+def _maps_summary(result: FitResult, files=None) -> dict:
+    """RESULT.json's summary of each free map or vertex colours (`FitResult.maps`)."""
+    out = {}
+    names = dict(zip([m for m, _ in _map_entries(result.scenes[0])], files or [])) if result.scenes else {}
+    for name, m in result.maps.items():
+        entry = {k: m[k] for k in ("kind", "size", "undetermined", "well_seen", "stderr_median", "stderr_p95")}
+        entry["coverage"] = {"sampled": int(np.sum(np.asarray(m["coverage"]) > 0)),
+                             "samples_median": float(np.median(np.asarray(m["coverage"])))}
+        if "levels" in m:
+            entry["levels"] = m["levels"]
+        material = name[len("materials."):].rsplit(".", 1)[0] if name.startswith("materials.") else "material"
+        if m["kind"] == "texels" and names.get(material):
+            entry["file"] = names[material]
+        out[name] = entry
+    return out
+
+
+def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=None) -> dict:
     """A fit's result as JSON-ready data: the outcome, the values, and what is needed to
     repeat it (free parameters, solver, noise, step limit, versions; `inputs`, e.g. the
     command line and file paths, as the caller gives them).
@@ -90,13 +148,17 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
             scene file's); the recorded scenes then name their mesh by its full path, so
             they can be rendered or fitted again from wherever the result is.
         inputs: extra record of the inputs, stored under "inputs".
+        map_files: the file names the scenes' texture maps were written to (`write_maps`),
+            one per material; the recorded scenes name them, and "maps" summarises each
+            free map (its file, coverage, undetermined texels, standard errors).
     """
     scenes = []
     for i, s in enumerate(result.scenes):
         mesh_path = s.mesh_path
         if mesh_dirs is not None and mesh_path and not os.path.isabs(mesh_path):
             mesh_path = os.path.abspath(os.path.join(mesh_dirs[i], mesh_path))
-        scenes.append(jp.scene_to_dict(s, mesh_path))
+        scenes.append(jp.scene_to_dict(s, mesh_path, map_names=map_files) if map_files is not None
+                      else jp.scene_to_dict(s, mesh_path))
     return _json_safe({
         "ok": result.ok,
         "status": result.status,
@@ -122,6 +184,7 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
         "targets_read": result.sources,
         "tone_curve": result.tone_curve,
         "losses": result.losses,
+        "maps": _maps_summary(result, map_files),
         "start_status": result.start_status,
         "free": result.free,
         "solver": result.solver,
@@ -135,16 +198,23 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None) -> dict:
 
 def write_result(path: str, result: FitResult, mesh_dirs=None, inputs=None) -> None:
     """`result_to_dict` as indented JSON, written atomically (strict JSON: no NaN or inf)."""
-    text = json.dumps(result_to_dict(result, mesh_dirs, inputs), indent=2, allow_nan=False)
+    files = write_maps(path, result.scenes[0]) if result.scenes else None
+    text = json.dumps(result_to_dict(result, mesh_dirs, inputs, files), indent=2, allow_nan=False)
     atomic_write_text(path, text + "\n")
 
 
-def write_mtl(path: str, scene: jp.Scene, name: str = "fitted") -> None:
+def write_mtl(path: str, scene: jp.Scene, name: str = "fitted", inputs=()) -> None:
     """The scene's materials as a Wavefront .mtl: Ka, Kd, Ks, Ns (shininess), Ke, d
     (diffuse alpha), illum (as the scene's .mtl gave it above 2, else 1 without a specular
     colour and 2 with one). A scene of several materials writes each under its name
-    (`Scene.material_names`), fitted or not; a scene of one material writes it as `name`."""
+    (`Scene.material_names`), fitted or not; a scene of one material writes it as `name`.
+    A material's texture map is written beside it as a 16-bit PNG (`write_maps`), named
+    by its `map_Kd`; never over one of `inputs`."""
     from jaxphong.files import mtl_text, scene_materials
 
     materials, illum = scene_materials(scene, name)
-    atomic_write_text(path, mtl_text(materials, illum, header="fitted by jaxphong"))
+    files = write_maps(path, scene, inputs)
+    entries = _map_entries(scene)
+    maps = {(name if scene.material_names is None else m): (f, t.wrap)
+            for (m, t), f in zip(entries, files) if f is not None}
+    atomic_write_text(path, mtl_text(materials, illum, header="fitted by jaxphong", maps=maps))

@@ -190,6 +190,10 @@ class _Parts:
 
 
 def _solver_fn(solver, problem):
+    if getattr(problem, "matrix_free", False):
+        # Texture maps and vertex colours (`fitting._maps`): the solver's linear solves use
+        # the residual's linearisation as an operator; its Jacobian is never formed.
+        return lambda u, args: (problem.residuals(u), None)
     if isinstance(solver, optx.AbstractMinimiser):
         return lambda u, args: (0.5 * jnp.sum(problem.residuals(u) ** 2), None)
     return lambda u, args: (_residuals_jacobian_kept(u, problem=problem), None)

@@ -91,6 +91,14 @@ class FitResult:
     losses: the sum of squared residuals at the start and after each solver step (what
         `fitting.plot_fit` draws); empty where the steps were not kept (`fit_many`'s
         batches, several starts).
+    maps: per free texture map or vertex colours (by name, `fitting._mapfit.report`):
+        "values" the fitted (h, w, 4) texels or (V, 4) colours (alpha as given),
+        "coverage" (h, w) or (V,) how many fitted pixels sample each, "undetermined" how
+        many no pixel samples (kept at their start, and named in `unidentified`),
+        "stderr" (h, w, 3) or (V, 3) standard errors sigma / sqrt(diag(J^T J)) (inf where
+        unseen), "stderr_median" and "stderr_p95" over the sampled ones, "well_seen" how
+        many >= 3 pixels sample, "size", "kind"; with coarse to fine, "levels" the sizes
+        tried. Empty for a fit of scalar values alone.
 
     `ok` is the one flag to trust: converged, every parameter determined, no warning.
     """
@@ -126,6 +134,7 @@ class FitResult:
     sources: list = dataclasses.field(default_factory=list)
     tone_curve: dict | None = None
     losses: list = dataclasses.field(default_factory=list)
+    maps: dict = dataclasses.field(default_factory=dict)
 
     @property
     def converged(self) -> bool:

@@ -54,8 +54,12 @@ def add_commands(sub, formatter=None) -> None:
     f.add_argument("--starts", type=int, default=1,
                    help="fit from this many starting points (the scenes' guess and spread ones) and keep the best; "
                         "RESULT.json records how many reached it")
+    f.add_argument("--map-size", type=int, default=None, metavar="N",
+                   help="with --free kd_map (or materials.NAME.diffuse_map) of a material without a map: the "
+                        "largest side its map is refined to, coarse to fine from 1x1 (default 128)")
     f.add_argument("--out", required=True, help="RESULT.json")
-    f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl")
+    f.add_argument("--mtl", help="also write the fitted material as a Wavefront .mtl (fitted texture maps "
+                                 "beside it, 16-bit PNG)")
     f.add_argument("--picture", metavar="FIT.png",
                    help="also draw the fit: per target the target, the fit and the error heat map, and the loss "
                         "at every step (`fitting.plot_fit`)")
@@ -244,7 +248,7 @@ def cmd_fit(args) -> int:
 
     from . import FitError, fit
     from ._interrupts import current, deferred
-    from ._io import write_mtl
+    from ._io import write_maps, write_mtl
 
     _check_solver_options(args)
     _check_encoding(args)
@@ -268,15 +272,20 @@ def cmd_fit(args) -> int:
         # Several starts run without a per-step callback (they are not one sequence of steps).
         result = fit(scenes, targets, args.free, solver=args.solver, max_steps=args.max_steps,
                      masks=mask_images or None, noise=args.noise, callback=progress if args.starts == 1 else None,
-                     starts=args.starts)
+                     starts=args.starts, map_size=args.map_size)
     except FitError as e:
         raise CliError(str(e)) from None
+    read = [*args.scene, *args.target, *masks] + [f for s, p in zip(scenes, args.scene) for f in scene_inputs(s, p)]
     with deferred():  # a signal now is handled once the result is written whole
+        try:
+            map_files = write_maps(args.out, result.scenes[0], read)  # beside RESULT.json, named in it
+            if args.mtl:
+                write_mtl(args.mtl, result.scenes[0], inputs=read)
+        except FitError as e:
+            raise CliError(str(e)) from None
         record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
-                             mask_paths=masks, encoding=args.encoding, free_given=args.free)
+                             mask_paths=masks, encoding=args.encoding, free_given=args.free, map_files=map_files)
         atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
-        if args.mtl:
-            write_mtl(args.mtl, result.scenes[0])
         if args.picture:
             from ._plot import plot_fit
             plot_fit(result, targets, masks=mask_images or None, path=args.picture)

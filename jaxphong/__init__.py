@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # what the names are, for type checkers and the API reference
     from ._shading import shade_surface_both as shade_surface_both
     from ._shading import select_pixels as select_pixels, surface as surface
     from ._examples import example_path as example_path
-    from ._texture import Texture as Texture, TextureError as TextureError
+    from ._texture import Texture as Texture, TextureError as TextureError, texel_taps as texel_taps
     from ._texture_file import read_texels as read_texels, write_texels as write_texels
     from ._compile.buckets import bucket_size as bucket_size, pad_mesh as pad_mesh, pad_scene as pad_scene
     from ._compile.cache import cache_info as cache_info, clear_cache as clear_cache
@@ -67,7 +67,7 @@ _WHERE = {
     "pad_mesh": "._compile.buckets", "pad_scene": "._compile.buckets", "cache_info": "._compile.cache",
     "clear_cache": "._compile.cache", "enable_cache": "._compile.cache", "compiled_with": "._compile.jit",
     "compiler_options": "._compile.jit", "filter_jit": "._compile.jit", "jit": "._compile.jit",
-    "Texture": "._texture", "TextureError": "._texture", "read_texels": "._texture_file",
+    "Texture": "._texture", "TextureError": "._texture", "texel_taps": "._texture", "read_texels": "._texture_file",
     "write_texels": "._texture_file",
 }
 

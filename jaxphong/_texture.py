@@ -82,6 +82,21 @@ def _axis(coord, size: int, wrap: str):
     return jnp.clip(i0, 0, size - 1), jnp.clip(i0 + 1, 0, size - 1), a
 
 
+def texel_taps(shape: tuple, wrap: str, uv: Float[Array, "N 2"]):
+    """The four texels bilinear sampling reads at each of `uv` (N, 2) = (s, t), and their
+    weights, for a texture of `shape` (h, w) and `wrap`: ((N, 4) int32 flat indices
+    row * w + column, (N, 4) weights that sum to 1), in the order `sample` sums them.
+
+    What a fit needs to know which texels each pixel sees (its coverage, and the diagonal
+    of J^T J) without forming anything of size pixels x texels."""
+    h, w = int(shape[0]), int(shape[1])
+    i0, i1, a = _axis(uv[:, 0], w, wrap)
+    j0, j1, b = _axis(uv[:, 1], h, wrap)
+    index = jnp.stack([j0 * w + i0, j0 * w + i1, j1 * w + i0, j1 * w + i1], axis=1)
+    weight = jnp.stack([(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b], axis=1)
+    return index, weight
+
+
 def sample(texture: Texture, uv: Float[Array, "N 2"]) -> Float[Array, "N 4"]:
     """Bilinear (GL_LINEAR) samples of `texture` at texture coordinates `uv` (N, 2) = (s, t).
 
@@ -92,10 +107,6 @@ def sample(texture: Texture, uv: Float[Array, "N 2"]) -> Float[Array, "N 4"]:
     texels = texture.texels
     h, w = texels.shape[:2]
     uv = jnp.asarray(uv, texels.dtype)
-    i0, i1, a = _axis(uv[:, 0], w, texture.wrap)
-    j0, j1, b = _axis(uv[:, 1], h, texture.wrap)
-    a, b = a[:, None], b[:, None]
+    index, weight = texel_taps((h, w), texture.wrap, uv)
     flat = texels.reshape(h * w, 4)
-    at = lambda j, i: flat[j * w + i]
-    return ((1 - a) * (1 - b) * at(j0, i0) + a * (1 - b) * at(j0, i1)
-            + (1 - a) * b * at(j1, i0) + a * b * at(j1, i1))
+    return sum(weight[:, k:k + 1] * flat[index[:, k]] for k in range(4))

@@ -12,6 +12,7 @@ write their outputs through it.
 from ._io import OutputError, atomic_write_bytes, atomic_write_text, write_image
 from ._mtl import mtl_text, scene_materials
 from ._obj import obj_text
+from ._texture_file import png_bytes
 
-__all__ = ["OutputError", "atomic_write_bytes", "atomic_write_text", "mtl_text", "obj_text", "scene_materials",
+__all__ = ["OutputError", "atomic_write_bytes", "atomic_write_text", "mtl_text", "obj_text", "png_bytes", "scene_materials",
            "write_image"]

@@ -1,0 +1,234 @@
+"""`fit` of texture maps and vertex colours (`fitting._maps`): the problem, the solve in the
+one solver loop, coarse-to-fine refinement of a material without a map, and the report:
+coverage, undetermined values, per-value standard errors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import jaxphong as jp
+
+from ._checks import FitError
+from ._loop import _Parts, _run, step_limit
+from ._maps import (ArrayProblem, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver,
+                    noise_level, set_map, start_values, vertex_taps, with_scale)
+from ._params import exposures, resolve, terms_for
+from ._report import FitResult
+from ._target import _make_target
+
+DEFAULT_MAP_SIZE = 128
+# Coarse to fine: a finer map is tried while most of the texels it has that any pixel
+# samples are sampled by at least MIN_SAMPLES pixels (fewer and the map would fit noise,
+# and a texel between pixels is an interpolation, not a measurement), and kept while it
+# lowers the sum of squares by more than 2 noise variances per value it adds (Akaike's
+# criterion: what a model that only fits noise gains).
+MIN_SAMPLES = 3
+MIN_WELL_SEEN = 0.5
+
+
+def has_arrays(free, scene) -> bool:
+    """Whether the free names (resolved in `scene`) include a map or vertex colours."""
+    return any(is_array(p) for p in resolve(free, scene))
+
+
+def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=None, rtol=1e-4, atol=1e-6,
+               noise=None, map_size: int | None = None, simplify: bool = True) -> FitResult:
+    """`fit` with texture maps or vertex colours free (see `fitting.fit`).
+
+    A material that has a map is fitted at its map's resolution; one without is given a
+    1x1 map of its diffuse colour and refined coarse to fine (`_coarse_to_fine`), doubling
+    up to `map_size` (default DEFAULT_MAP_SIZE) while the images support it."""
+    map_size = DEFAULT_MAP_SIZE if map_size is None else int(map_size)
+    if map_size < 1 or map_size > 16384:
+        raise FitError(f"map_size: expected a side from 1 to 16384, got {map_size}")
+    params = _params(free, scenes)
+    if scenes[0].mesh is None or scenes[0].mesh.texcoords is None:
+        if any(p.field == "diffuse_map" for p in params):
+            raise FitError(f"{free}: the mesh has no texture coordinates (OBJ 'vt'), so no map can be fitted")
+    shared: dict = {}
+    missing = [p for p in params if p.field == "diffuse_map" and get_map(scenes[0], p.row) is None]
+    if missing:
+        return _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps, rtol, atol, noise,
+                               map_size, simplify, shared)
+    return _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+
+
+def _params(free, scenes) -> tuple:
+    params = tuple(resolve(free, scenes[0]))
+    for s in scenes[1:]:
+        resolve(free, s)
+    if any(p.owner == "exposure" for p in params):
+        params = tuple(p for p in params if p.owner != "exposure") + tuple(exposures(len(scenes)))
+    return params
+
+
+def build(scenes, targets, params, masks=None, weights=None, simplify=True, shared=None):
+    """(the `ArrayProblem`, the scenes to put the fitted values in)."""
+    masks = masks or [None] * len(scenes)
+    weights = weights or [None] * len(scenes)
+    keep = terms_for(params)
+    fitted = [jp.simplify(s, keep=keep) if simplify else s.replace(terms=jp.Terms()) for s in scenes]
+    # The exact pixel count, not a slot per pixel of the image: every product with the
+    # Jacobian costs a gather and a scatter per slot, and the map's shape makes each fit's
+    # programs its own anyway.
+    made = [_make_target(s, t, m, w, False, shared) for s, t, m, w in zip(fitted, targets, masks, weights)]
+    vertex = any(p.field == "vertex_colors" for p in params)
+    taps = [vertex_taps(s, np.asarray(t.pixels)) if vertex else None for s, t in zip(scenes, made)]
+    start = [start_values(p, scenes[0]) for p in params]
+    y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
+    problem = ArrayProblem(made, taps, start, np.ones(y_size, np.asarray(start[0]).dtype), params)
+    return with_scale(problem), [s.replace(terms=s.terms.union(keep)) for s in scenes]
+
+
+def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared) -> FitResult:
+    parts = _Parts()
+    problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared)
+    opt = make_solver(rtol, atol)
+    y0 = problem.initial()
+    n_free = sum(int(np.size(s)) for s, p in zip(problem.start, params) if not is_array(p))
+    max_steps = step_limit(max_steps, n_free)
+    setup_seconds = parts.lap()
+    run = _run(opt, problem, y0, max_steps, parts, None, noise)
+    return report(problem, scenes, run, parts, setup_seconds, noise=noise, max_steps=max_steps)
+
+
+def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, max_steps) -> FitResult:
+    """The `FitResult` of a solved `ArrayProblem`: values at the best point, with entries no
+    pixel reads set back to their start (the images say nothing of them), per-entry
+    standard errors sigma / sqrt(diag(J^T J)), and the scalar parameters' from their own
+    columns (the arrays held at their values)."""
+    values = [np.asarray(v) for v in problem.natural(run.best_u)]
+    diag, counts = (list(x) for x in _sensitivity(problem, run.best_u))
+    n_res = problem.n_residuals
+    rmse = float(np.sqrt(run.best_loss / n_res))
+    n_seen = sum(int(np.sum(np.asarray(c) > 0)) * 3 for c in counts if c is not None)
+    n_scalar = sum(int(np.size(v)) for p, v in zip(problem.params, values) if not is_array(p))
+    dof = n_res - n_seen - n_scalar
+    sigma = max(float(np.sqrt(run.best_loss / dof)) if dof > 0 else 0.0, noise_level(noise))
+    params, stderr, maps, unidentified = {}, {}, {}, []
+    for p, v, d, c, s in zip(problem.params, values, diag, counts, problem.start):
+        if not is_array(p):
+            params[p.name] = np.asarray(v, np.float64).tolist()
+            continue
+        c = np.asarray(c)
+        unseen = c == 0
+        v = np.where(unseen[..., None], np.asarray(s), v)  # never invented
+        d = np.asarray(d, np.float64)
+        se = np.where(d > 0, sigma / np.sqrt(np.where(d > 0, d, 1.0)), np.inf)
+        seen = se[~unseen]
+        kind = "texels" if p.field == "diffuse_map" else "vertices"
+        maps[p.name] = {
+            "values": v, "coverage": c, "stderr": se, "undetermined": int(unseen.sum()),
+            "size": list(c.shape), "kind": kind,
+            "stderr_median": float(np.median(seen)) if seen.size else float("inf"),
+            "stderr_p95": float(np.percentile(seen, 95)) if seen.size else float("inf"),
+            "well_seen": int(np.sum(c >= MIN_SAMPLES))}
+        values[problem.params.index(p)] = v
+        if unseen.any():
+            unidentified.append(f"{p.name}: {int(unseen.sum())} of {unseen.size} {kind} no pixel samples "
+                                "(kept at their starting values)")
+    if n_scalar:
+        jac = np.asarray(_scalar_jacobian(problem, run.best_u), np.float64)
+        jtj = jac.T @ jac
+        cov = sigma ** 2 * np.linalg.pinv(jtj)
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        se = np.where(np.diag(jtj) > 0, se, np.inf)
+        at = 0
+        for p, v in zip(problem.params, values):
+            if not is_array(p):
+                stderr[p.name] = se[at:at + int(np.size(v))].tolist()
+                at += int(np.size(v))
+    warnings = []
+    if rmse > 2 * noise_level(noise):
+        warnings.append(f"residual RMSE {rmse:.3g} is {rmse / noise_level(noise):.1f}x the noise level "
+                        f"{noise_level(noise):.3g}: the model does not explain the images")
+    fitted = [_scene_with(problem, s, values, i) for i, s in enumerate(scenes)]
+    report_seconds = parts.lap()
+    return FitResult(status=run.status, message=run.message, steps=run.steps, seconds=run.seconds,
+                     compile_seconds=parts.compile, trace_seconds=parts.trace, rmse=rmse, n_residuals=n_res,
+                     initial_rmse=float(np.sqrt(run.loss0 / n_res)), params=params, stderr=stderr,
+                     singular_values=[], unidentified=unidentified, warnings=warnings, scenes=fitted,
+                     setup_seconds=setup_seconds, report_seconds=report_seconds,
+                     free=[p.name for p in problem.params], solver="lm", noise=noise, max_steps=max_steps,
+                     losses=run.losses, maps=maps)
+
+
+def _scene_with(problem: ArrayProblem, scene, values, index):
+    import equinox as eqx
+    import jax
+
+    for p, v in zip(problem.params, values):
+        if p.field == "diffuse_map":
+            scene = set_map(scene, p.row, jax.device_put(np.asarray(v, np.asarray(get_map(scene, p.row).texels).dtype)))
+        elif p.field == "vertex_colors":
+            dtype = np.asarray(scene.mesh.vertex_colors).dtype
+            scene = eqx.tree_at(lambda s: s.mesh.vertex_colors, scene, jax.device_put(np.asarray(v, dtype)))
+        elif p.target is None or p.target == index:
+            scene = p.set(scene, v)
+    return scene
+
+
+def upsample(texels: np.ndarray, wrap: str, size: tuple) -> np.ndarray:
+    """`texels` (h, w, 4) resampled bilinearly at the texel centres of a map of `size`
+    (h2, w2): the finer map draws (nearly) the image the coarser one drew."""
+    h2, w2 = size
+    s = (np.arange(w2) + 0.5) / w2
+    t = (np.arange(h2) + 0.5) / h2
+    uv = np.stack(np.meshgrid(s, t), axis=-1).reshape(-1, 2).astype(texels.dtype)
+    index, weight = (np.asarray(x) for x in jp.texel_taps(texels.shape[:2], wrap, uv))
+    flat = texels.reshape(-1, 4)
+    return np.einsum("nk,nkc->nc", weight, flat[index]).reshape(h2, w2, 4).astype(texels.dtype)
+
+
+def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps, rtol, atol, noise, map_size,
+                    simplify, shared) -> FitResult:
+    """Materials without a map start from a 1x1 map of their diffuse colour (clipped to
+    [0, 1]; the diffuse colour becomes 1) and their maps double in size while the images
+    support it (MIN_SAMPLES, MIN_WELL_SEEN, Akaike's criterion), up to `map_size`."""
+    for p in missing:
+        kd = np.asarray(scenes[0].material.diffuse)
+        kd = kd[p.row] if p.row is not None else kd
+        texel = np.clip(np.asarray(kd, np.float64), 0.0, 1.0).reshape(1, 1, 4).astype(kd.dtype)
+        scenes = [add_map(s, p.row, texel) for s in scenes]
+    result = _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+    levels = [{"size": [1, 1], "rmse": result.rmse, "steps": result.steps, "kept": True}]
+    size = 1
+    sigma2 = noise_level(noise) ** 2
+    while size * 2 <= map_size:
+        size *= 2
+        finer = []
+        for s in result.scenes:
+            for p in missing:
+                texture = get_map(s, p.row)
+                s = add_map(s, p.row, upsample(np.asarray(texture.texels), texture.wrap, (size, size)), texture.wrap)
+            finer.append(s)
+        problem, _ = build(finer, targets, params, masks, weights, simplify, shared)
+        _, counts = _sensitivity(problem, problem.initial())
+        supported = True
+        for p, c in zip(params, counts):
+            if p in missing:
+                c = np.asarray(c)
+                if np.sum(c >= MIN_SAMPLES) < MIN_WELL_SEEN * max(np.sum(c > 0), 1):
+                    supported = False
+        if not supported:
+            levels.append({"size": [size, size], "kept": False, "why": f"fewer than half the texels any pixel "
+                                                                      f"samples are sampled by {MIN_SAMPLES}"})
+            break
+        trial = _fit_once(finer, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+        added = 3 * sum(int(np.sum(np.asarray(trial.maps[p.name]["coverage"]) > 0))
+                        - int(np.sum(np.asarray(result.maps[p.name]["coverage"]) > 0)) for p in missing)
+        gain = (result.rmse ** 2 - trial.rmse ** 2) * result.n_residuals
+        kept = gain > 2 * sigma2 * max(added, 1)
+        levels.append({"size": [size, size], "rmse": trial.rmse, "steps": trial.steps, "kept": bool(kept)})
+        for k in ("seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds"):
+            setattr(trial, k, getattr(trial, k) + getattr(result, k))
+        trial.steps += result.steps
+        if not kept:
+            result.steps, result.seconds = trial.steps, trial.seconds
+            break
+        result = trial
+    for p in missing:
+        result.maps[p.name]["levels"] = levels
+    final = result.maps[missing[0].name]["size"]
+    result.message += f" (coarse to fine: a {final[1]}x{final[0]} map, from 1x1)"
+    return result

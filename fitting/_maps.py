@@ -1,0 +1,314 @@
+"""Fits of arrays of values: texture maps (texels) and vertex colours, with the scalar
+parameters beside them, by Gauss-Newton whose linear solves are conjugate gradients on
+the normal equations, matrix-free.
+
+A pixel reads four texels of its material's map (bilinear) or three vertex colours (its
+triangle's, phong) and multiplies them by its lighting: the Jacobian in those values
+has at most four entries a pixel and channel. Nothing of size pixels x unknowns is
+formed: the solver's linear solves use the residual's linearisation and its transpose
+(`lineax.Normal(lineax.CG)`), and the report takes the diagonal of J^T J from the taps'
+squared weights times each pixel's squared shading factor (`_sensitivity`).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+import jaxphong as jp
+
+from ._checks import NOISE_FLOOR, FitError
+from ._params import ARRAY_FIELDS, Param, from_unconstrained, to_unconstrained
+from ._target import _residual
+
+# The conjugate-gradient solve of each Gauss-Newton step, inexact on purpose (an inexact
+# Newton method: the next step linearises again). Its tolerances are per unknown in
+# lineax (|r_i| <= atol + rtol |b_i|), and b_i is 0 for a texel no pixel sees, so atol
+# must be > 0 (at 0 the test is 0/0 and the solve stops after one iteration). Measured on
+# spot, four 160x160 views, a 64x64 map from grey: rtol 1e-3, atol 1e-6 converged in 8
+# steps in 2.3 s, the first two steps ~1.3 s each; rtol 0.1, atol 1e-5 in 14 steps in
+# 0.7-0.9 s, to the same texel errors (median 3e-8, 95th percentile 5e-5).
+CG_RTOL = 0.1
+CG_ATOL = 1e-5
+CG_MAX_STEPS = 2000
+
+
+def is_array(param: Param) -> bool:
+    return param.field in ARRAY_FIELDS
+
+
+class VertexTaps(eqx.Module):
+    """Which vertex colours each fitted pixel of a target reads, and their weights.
+
+    Fields:
+        index: (N, 3) int vertex indices of the pixel's triangle (phong), or its
+            provoking vertex three times (flat);
+        weight: (N, 3) perspective-correct barycentrics (phong), or (1, 0, 0) (flat).
+    """
+
+    index: jax.Array
+    weight: jax.Array
+
+
+class ArrayProblem(eqx.Module):
+    """A fit's problem whose free values include texture maps or vertex colours.
+
+    Fields:
+        targets: the `fitting._target.Target`s (their surfaces carry texture coordinates
+            and vertex colours).
+        taps: per target its `VertexTaps` (with vertex colours free), else None.
+        start: per parameter its value at the start in scene units: a map's (h, w, 4)
+            texels, the (V, 4) vertex colours, a scalar parameter's values; the fit
+            changes the RGB of the first two, never alpha.
+        scale: (n,) the unknowns' scale: the solver's y is the unconstrained u times it,
+            sqrt(diag(J^T J)) at the start (1 where a value is not seen), so that the
+            conjugate gradients see the normal matrix with a unit diagonal (a texel seen by
+            one pixel and one seen by a hundred differ by 100 in J^T J).
+        params: static, the free `Param`s.
+    """
+
+    targets: list
+    taps: list
+    start: list
+    scale: jax.Array
+    params: tuple = eqx.field(static=True)
+    matrix_free: ClassVar[bool] = True  # `fitting._loop`: a plain residual, no kept Jacobian
+
+    def sizes(self) -> list[int]:
+        return [int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s))
+                for p, s in zip(self.params, self.start)]
+
+    def natural(self, y: jax.Array) -> list[jax.Array]:
+        """The solver's y (n,) -> per parameter its value in scene units (maps and vertex
+        colours whole, with their alpha)."""
+        u = y / self.scale
+        out, at = [], 0
+        for p, s, n in zip(self.params, self.start, self.sizes()):
+            v = from_unconstrained(p, u[at:at + n])
+            if is_array(p):
+                v = jnp.concatenate([v.reshape(s.shape[:-1] + (3,)), s[..., 3:]], axis=-1)
+            out.append(v)
+            at += n
+        return out
+
+    def initial(self) -> jax.Array:
+        parts = [to_unconstrained(p, s[..., :3].reshape(-1) if is_array(p) else s)
+                 for p, s in zip(self.params, self.start)]
+        return jnp.concatenate(parts) * self.scale
+
+    def shaded(self, values, i: int):
+        """Target `i`'s (scene, surface) with the free parameters set to `values`."""
+        t = self.targets[i]
+        scene, surface = t.scene, t.surface
+        for p, v in zip(self.params, values):
+            if p.field == "diffuse_map":
+                scene = set_map(scene, p.row, v)
+            elif p.field == "vertex_colors":
+                taps = self.taps[i]
+                colors = jnp.sum(taps.weight[..., None] * v[taps.index], axis=1)
+                surface = eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
+            elif p.target is None or p.target == i:
+                scene = p.set(scene, v)
+        return scene, surface
+
+    def target_residual(self, values, i: int) -> jax.Array:
+        scene, surface = self.shaded(values, i)
+        t = self.targets[i]
+        clamped, colour = jp.shade_scene_both(scene, surface)
+        return _residual(clamped[..., :3], colour[..., :3], t.colour, t.weight)
+
+    def residuals_natural(self, values) -> jax.Array:
+        return jnp.concatenate([self.target_residual(values, i).ravel() for i in range(len(self.targets))])
+
+    def residuals(self, y, args=None) -> jax.Array:
+        return self.residuals_natural(self.natural(y))
+
+    @property
+    def n_pixels(self) -> int:
+        return sum(int(t.count) for t in self.targets)
+
+    @property
+    def n_residuals(self) -> int:
+        return max(self.n_pixels * 3, 1)
+
+
+def get_map(scene: jp.Scene, row: int | None):
+    maps = scene.material.diffuse_map
+    return maps[row] if isinstance(maps, tuple) else maps
+
+
+def set_map(scene: jp.Scene, row: int | None, texels) -> jp.Scene:
+    """`scene` with material `row`'s map (None: the one material's) holding `texels`."""
+    if isinstance(scene.material.diffuse_map, tuple):
+        return eqx.tree_at(lambda s: s.material.diffuse_map[row].texels, scene, texels)
+    return eqx.tree_at(lambda s: s.material.diffuse_map.texels, scene, texels)
+
+
+def add_map(scene: jp.Scene, row: int | None, texels, wrap: str = "repeat") -> jp.Scene:
+    """`scene` with material `row` given a map of `texels` (h, w, 4), or its map replaced
+    by one of another size; its diffuse colour then 1 (the map is the albedo, as an .mtl
+    with a map_Kd has it)."""
+    texture = jp.Texture(texels, wrap)
+    maps = scene.material.diffuse_map
+    none = lambda x: x is None
+    if scene.material_names is not None:
+        n = len(scene.material_names)
+        maps = list(maps) if isinstance(maps, tuple) else [maps] * n
+        maps[row] = texture
+        scene = eqx.tree_at(lambda s: s.material.diffuse_map, scene, tuple(maps), is_leaf=none)
+        diffuse = np.array(scene.material.diffuse)
+        diffuse[row, :3] = 1.0
+    else:
+        scene = eqx.tree_at(lambda s: s.material.diffuse_map, scene, texture, is_leaf=none)
+        diffuse = np.array(scene.material.diffuse)
+        diffuse[:3] = 1.0
+    return eqx.tree_at(lambda s: s.material.diffuse, scene, jax.device_put(diffuse.astype(diffuse.dtype)))
+
+
+def start_values(param: Param, scene: jp.Scene):
+    """A parameter's value in `scene`, in scene units (a map's whole texels)."""
+    if param.field == "diffuse_map":
+        texture = get_map(scene, param.row)
+        if texture is None:
+            raise FitError(f"{param.name}: the material has no map to start from")
+        return jnp.asarray(texture.texels)
+    if param.field == "vertex_colors":
+        return jnp.asarray(scene.mesh.vertex_colors)
+    return param.get(scene)
+
+
+def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
+    """The vertex colours the target's `pixels` (flat, top row first) read (see
+    `VertexTaps`), from the scene's rasterisation (its gouraud surface has each pixel's
+    corners and barycentrics)."""
+    from ._target import _visibility
+
+    if scene.shading == "gouraud":
+        raise FitError("vertex_colors: fitted in phong or flat shading (in gouraud each vertex's colour is "
+                       "lit and clamped before it is interpolated, which this fit does not model yet)")
+    geometry, vis, _ = _visibility(scene, False)
+    row, col = np.divmod(pixels, scene.width)
+    gl = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
+    at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl), scene.width, scene.height, "gouraud")
+    index, weight = (np.asarray(x).reshape(-1, 3) for x in jax.device_get((at.pixel_vertices, at.pixel_weights)))
+    if scene.shading == "flat":  # the provoking (last) vertex's colour
+        index = np.repeat(index[:, 2:], 3, axis=1)
+        weight = np.tile(np.array([1.0, 0.0, 0.0], weight.dtype), (index.shape[0], 1))
+    return VertexTaps(*jax.device_put([index.astype(np.int32), weight]))
+
+
+def _taps(problem: ArrayProblem, j: int, i: int):
+    """(index (N, K), weight (N, K), mine (N,)) of parameter j's entries each fitted pixel
+    of target i reads, `mine` where the pixel reads that parameter at all."""
+    p, t = problem.params[j], problem.targets[i]
+    real = t.weight[:, 0] > 0
+    if p.field == "vertex_colors":
+        taps = problem.taps[i]
+        return taps.index, taps.weight, real
+    texture = get_map(t.scene, p.row)
+    h, w = problem.start[j].shape[:2]
+    index, weight = jp.texel_taps((h, w), texture.wrap, t.surface.texcoords)
+    idx = t.surface.material_index
+    mine = real if idx is None or p.row is None else real & (idx.reshape(-1) == p.row)
+    return index, weight, mine
+
+
+@eqx.filter_jit
+def _sensitivity(problem: ArrayProblem, y):
+    """Per parameter, the diagonal of J^T J in scene units (arrays: (h, w, 3) or (V, 3);
+    scalars: (k,)) and, for arrays, how many fitted pixels read each entry ((h, w) or (V,)).
+
+    A pixel's residual in channel c is its shading factor times sum_k w_k x_k,c over the
+    entries it reads, so J^T J's diagonal is the scatter of w_k^2 times the factor
+    squared; the factor is J times a tangent of ones (the weights sum to 1), one forward
+    product per target, never a column per unknown."""
+    values = problem.natural(y)
+    diag, counts = [], []
+    for j, (p, v) in enumerate(zip(problem.params, values)):
+        if is_array(p):
+            ones = jnp.zeros_like(v).at[..., :3].set(1.0)
+            total = jnp.zeros((int(np.prod(v.shape[:-1])), 3), v.dtype)
+            count = jnp.zeros(total.shape[:1], jnp.int32)
+            for i in range(len(problem.targets)):
+                tangent = [ones if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+                f = lambda x: problem.target_residual(x, i).reshape(-1, 3)
+                factor = jax.jvp(f, (values,), (tangent,))[1]
+                index, weight, mine = _taps(problem, j, i)
+                w2 = jnp.where(mine[:, None], weight * weight, 0.0)
+                total = total.at[index.reshape(-1)].add(
+                    (w2[..., None] * (factor * factor)[:, None, :]).reshape(-1, 3))
+                count = count.at[index.reshape(-1)].add(((weight > 0) & mine[:, None]).reshape(-1).astype(jnp.int32))
+            diag.append(total.reshape(v.shape[:-1] + (3,)))
+            counts.append(count.reshape(v.shape[:-1]))
+        else:
+            basis = jnp.eye(v.size, dtype=v.dtype)
+
+            def column(e):
+                tangent = [e.reshape(x.shape) if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+                return jax.jvp(problem.residuals_natural, (values,), (tangent,))[1]
+            cols = jax.vmap(column)(basis)
+            diag.append(jnp.sum(cols * cols, axis=1))
+            counts.append(None)
+    return diag, counts
+
+
+@eqx.filter_jit
+def _scalar_jacobian(problem: ArrayProblem, y):
+    """(N, k) d residuals / d the scalar parameters (scene units), the arrays held."""
+    values = problem.natural(y)
+    cols = []
+    for j, (p, v) in enumerate(zip(problem.params, values)):
+        if is_array(p):
+            continue
+        def column(e, j=j):
+            tangent = [e.reshape(x.shape) if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+            return jax.jvp(problem.residuals_natural, (values,), (tangent,))[1]
+        cols.append(jax.vmap(column)(jnp.eye(v.size, dtype=v.dtype)))
+    return jnp.concatenate(cols, axis=0).T
+
+
+@eqx.filter_jit
+def _slopes(problem: ArrayProblem, y):
+    """d value / d u of every unknown (n,): the transforms are elementwise."""
+    u = y / problem.scale
+    out, at = [], 0
+    for p, n in zip(problem.params, problem.sizes()):
+        out.append(jax.vmap(jax.grad(lambda x, p=p: from_unconstrained(p, x)))(u[at:at + n]))
+        at += n
+    return jnp.concatenate(out)
+
+
+def flat_rgb(problem: ArrayProblem, per_param) -> np.ndarray:
+    """Per-parameter arrays in the unknowns' order, flattened (arrays' RGB only)."""
+    return np.concatenate([np.asarray(d).reshape(-1) for d in per_param])
+
+
+def with_scale(problem: ArrayProblem) -> ArrayProblem:
+    """`problem` with its `scale` set from J^T J's diagonal at the start."""
+    y0 = problem.initial()
+    diag, _ = _sensitivity(problem, y0)
+    d = flat_rgb(problem, diag) * np.asarray(_slopes(problem, y0)) ** 2
+    scale = np.where(d > 0, np.sqrt(np.where(d > 0, d, 1.0)), 1.0)
+    return eqx.tree_at(lambda q: q.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
+
+
+def make_solver(rtol: float, atol: float):
+    """Gauss-Newton with each step's least-squares problem solved by conjugate gradients
+    on its normal equations, matrix-free (`lineax.Normal(lineax.CG)` on the residual's
+    linearisation). Not Levenberg-Marquardt: its damped operator needs the same number of
+    conjugate-gradient iterations per step and its trust region took 21 steps where
+    Gauss-Newton took 14 (and ended in a failed linear solve); with the image linear in
+    the texels, Gauss-Newton's full step is what the problem needs, and the loop keeps the
+    best point seen."""
+    return optx.GaussNewton(rtol=rtol, atol=atol,
+                            linear_solver=lx.Normal(lx.CG(rtol=CG_RTOL, atol=CG_ATOL, max_steps=CG_MAX_STEPS)))
+
+
+def noise_level(noise: float | None) -> float:
+    return max(noise if noise is not None else NOISE_FLOOR, NOISE_FLOOR)

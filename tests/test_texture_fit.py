@@ -1,0 +1,85 @@
+"""Fitting texture maps and vertex colours (`fitting._maps`, `fitting._mapfit`): free names,
+recovery of a map from a few views, undetermined texels, the files a fit writes."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+import fitting
+import jaxphong as jp
+from fitting._params import ParameterError, resolve
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+import texture_fit  # noqa: E402  (the benchmark's problem: spot, views around it)
+
+MAP = "materials.spot.diffuse_map"
+
+
+@pytest.fixture(scope="module")
+def spot():
+    return jp.load_scene(jp.example_path("spot-textured.json"))
+
+
+def test_names(spot):
+    assert [p.name for p in resolve("kd_map,ks,shininess", spot)] == [MAP, "materials.spot.specular",
+                                                                      "materials.spot.shininess"]
+    assert [p.name for p in resolve(MAP, spot)] == [MAP]
+    with pytest.raises(ParameterError, match="no vertex colours"):
+        resolve("vertex_colors", spot)
+    with pytest.raises(ParameterError, match="no back materials"):
+        resolve("materials.spot.back.diffuse_map", spot)
+    with pytest.raises(ParameterError, match="given twice"):
+        resolve(f"kd_map,{MAP}", spot)
+
+
+@pytest.fixture(scope="module")
+def recovered():
+    # Small: two 64x64 views, a 16x16 map (the benchmark's figures are 160x160 and 64x64).
+    _, targets, starts, truth = texture_fit.problem(64, 16, n_views=2)
+    return fitting.fit(starts, targets, MAP), truth, starts
+
+
+def test_recovers_the_map(recovered):
+    result, truth, starts = recovered
+    assert result.converged, result.message
+    m = result.maps[MAP]
+    median, p95, undetermined, seen = texture_fit.errors(result, truth)
+    assert seen > 100
+    assert median <= 2e-3 and p95 <= 2e-2, (median, p95)
+    # Texels no pixel samples are reported and keep their start: never invented.
+    unseen = np.asarray(m["coverage"]) == 0
+    assert undetermined == int(unseen.sum()) > 0
+    assert any(MAP in u and "no pixel samples" for u in result.unidentified)
+    start = np.asarray(starts[0].material.diffuse_map[0].texels)
+    assert np.array_equal(np.asarray(m["values"])[unseen], start[unseen])
+    assert np.array_equal(np.asarray(result.scenes[0].material.diffuse_map[0].texels), np.asarray(m["values"]))
+    # Standard errors: finite where seen, inf where not, falling with coverage.
+    se = np.asarray(m["stderr"])
+    assert np.all(np.isfinite(se[~unseen])) and np.all(np.isinf(se[unseen]))
+    assert 0 < m["stderr_median"] <= m["stderr_p95"]
+    assert result.maps[MAP]["size"] == [16, 16]
+
+
+def test_writes_the_map(recovered, tmp_path):
+    from fitting._io import write_mtl, write_result
+
+    result, _, _ = recovered
+    write_result(str(tmp_path / "RESULT.json"), result)
+    record = json.loads((tmp_path / "RESULT.json").read_text())
+    entry = record["maps"][MAP]
+    assert entry["undetermined"] == result.maps[MAP]["undetermined"]
+    back = jp.read_texels(str(tmp_path / entry["file"]))
+    assert np.max(np.abs(back - np.asarray(result.maps[MAP]["values"]))) < 1e-4  # 16-bit
+    write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0])
+    text = (tmp_path / "fitted.mtl").read_text()
+    assert "map_Kd fitted-spot-diffuse-map.png" in text
+    assert (tmp_path / "fitted-spot-diffuse-map.png").exists()
+    with pytest.raises(fitting.FitError, match="overwrite an input"):
+        write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0], inputs=[str(tmp_path / "fitted-spot-diffuse-map.png")])
