@@ -25,9 +25,9 @@ def block_mean(texels: np.ndarray, side: int) -> np.ndarray:
     return texels.reshape(side, f, side, f, 4).mean(axis=(1, 3))
 
 
-def views(size: int, n: int = 4):
+def views(size: int, n: int = 4, example: str = "spot-textured.json"):
     """The spot scene at `size` x `size` with its map, from `n` cameras around it."""
-    scene = jp.load_scene(jp.example_path("spot-textured.json")).replace(width=size, height=size)
+    scene = jp.load_scene(jp.example_path(example)).replace(width=size, height=size)
     target = np.asarray(scene.camera.target, np.float64)
     offset = np.asarray(scene.camera.eye, np.float64) - target
     radius, elevation = np.linalg.norm(offset), np.arcsin(offset[1] / np.linalg.norm(offset))

@@ -83,3 +83,27 @@ def test_writes_the_map(recovered, tmp_path):
     assert (tmp_path / "fitted-spot-diffuse-map.png").exists()
     with pytest.raises(fitting.FitError, match="overwrite an input"):
         write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0], inputs=[str(tmp_path / "fitted-spot-diffuse-map.png")])
+
+
+def test_recovers_vertex_colours():
+    """Vertex colours (glColorMaterial: they replace ambient and diffuse) of spot, from two
+    phong views, fitted from grey; a vertex colour affects the pixels of its triangles."""
+    scenes = texture_fit.views(48, 2, "spot.json")
+    vertices = np.asarray(scenes[0].mesh.vertices, np.float64)
+    lo, hi = vertices.min(0), vertices.max(0)
+    truth = np.ones((vertices.shape[0], 4), np.float32)
+    truth[:, :3] = 0.2 + 0.7 * (vertices - lo) / (hi - lo)
+    with_colours = lambda s, c: eqx.tree_at(lambda x: x.mesh.vertex_colors, s, jax.device_put(c),
+                                            is_leaf=lambda x: x is None)
+    targets = [np.asarray(jp.render(with_colours(s, truth)), np.float64) for s in scenes]
+    grey = np.full_like(truth, 0.5)
+    grey[:, 3] = 1.0
+    result = fitting.fit([with_colours(s, grey) for s in scenes], targets, "vertex_colors")
+    assert result.converged, result.message
+    m = result.maps["vertex_colors"]
+    count = np.asarray(m["coverage"])
+    err = np.abs(np.asarray(m["values"])[:, :3] - truth[:, :3])
+    assert np.median(err[count >= 3]) <= 2e-3, np.median(err[count >= 3])
+    assert m["undetermined"] == int(np.sum(count == 0)) > 0
+    assert np.array_equal(np.asarray(m["values"])[count == 0], grey[count == 0])
+    assert np.array_equal(np.asarray(result.scenes[0].mesh.vertex_colors), np.asarray(m["values"]))
