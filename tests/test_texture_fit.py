@@ -107,3 +107,24 @@ def test_recovers_vertex_colours():
     assert m["undetermined"] == int(np.sum(count == 0)) > 0
     assert np.array_equal(np.asarray(m["values"])[count == 0], grey[count == 0])
     assert np.array_equal(np.asarray(result.scenes[0].mesh.vertex_colors), np.asarray(m["values"]))
+
+
+def test_coarse_to_fine_from_a_material_without_a_map():
+    """A material without a map starts from 1x1 (its diffuse colour) and doubles while the
+    images support it, up to map_size."""
+    true_scenes, targets, starts, truth = texture_fit.problem(48, 8, n_views=2)
+    plain = []
+    for s in starts:
+        s = eqx.tree_at(lambda x: x.material.diffuse_map, s, (None,), is_leaf=lambda x: x is None)
+        diffuse = np.array(s.material.diffuse)
+        diffuse[0, :3] = 0.5
+        plain.append(eqx.tree_at(lambda x: x.material.diffuse, s, jax.device_put(diffuse)))
+    result = fitting.fit(plain, targets, "kd_map", map_size=4)
+    m = result.maps[MAP]
+    sizes = [level["size"] for level in m["levels"]]
+    assert sizes[0] == [1, 1] and all(b[0] == 2 * a[0] for a, b in zip(sizes, sizes[1:]))
+    assert m["size"] == [4, 4], m["levels"]
+    rmses = [level["rmse"] for level in m["levels"]]
+    assert all(b < a for a, b in zip(rmses, rmses[1:])) and result.rmse < 0.6 * result.initial_rmse, rmses
+    assert "coarse to fine" in result.message
+    assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
