@@ -482,7 +482,9 @@ def finish(result, prepared: Prepared, weights=None):
                                                         else "given"}
                       for s, e, note in zip(prepared.sources, prepared.encodings,
                                             prepared.notes or [""] * len(prepared.sources))]
-    if not result.scenes or result.setup_error is not None or not result.free:
+    if not result.scenes or result.setup_error is not None or not result.free or result.maps:
+        # (A fit of texture maps or vertex colours: the encoding check refits scalar
+        # values by their dense Jacobian, which such a fit never forms.)
         return result
     targets, masks = prepared.targets, prepared.masks
     weights = weights if isinstance(weights, (list, tuple)) or weights is None else [weights]
