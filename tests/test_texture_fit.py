@@ -128,3 +128,20 @@ def test_coarse_to_fine_from_a_material_without_a_map():
     assert all(b < a for a, b in zip(rmses, rmses[1:])) and result.rmse < 0.6 * result.initial_rmse, rmses
     assert "coarse to fine" in result.message
     assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
+
+
+def test_map_with_scalar_parameters():
+    """kd_map with ks: both fitted in one solve, the scalar reported as today's are."""
+    true_scenes, targets, starts, truth = texture_fit.problem(48, 8, n_views=2)
+    ks = float(np.asarray(true_scenes[0].material.specular)[0, 0])
+    low = []
+    for s in starts:
+        specular = np.array(s.material.specular)
+        specular[0, :3] = 0.5 * ks
+        low.append(eqx.tree_at(lambda x: x.material.specular, s, jax.device_put(specular)))
+    result = fitting.fit(low, targets, "kd_map,ks")
+    assert result.converged, result.message
+    assert np.allclose(result.params["materials.spot.specular"], ks, atol=1e-3), result.params
+    assert all(np.isfinite(result.stderr["materials.spot.specular"]))
+    median, p95, _, _ = texture_fit.errors(result, truth)
+    assert median <= 2e-3 and p95 <= 2e-2, (median, p95)
