@@ -58,7 +58,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         weights=None, rtol: float = 1e-4, atol: float = 1e-6, learning_rate: float = 0.02,
         noise: float | None = None, coarse_to_fine: bool = False, simplify: bool = True,
         buckets: bool = True, callback: Callable | None = None, starts: int = 1, seed: int = 0,
-        encoding="auto", map_size: int | None = None) -> FitResult:
+        encoding="auto", map_size: int | None = None, map_smoothness: float = 0.0) -> FitResult:
     """Fit free material/light parameters to one or more target images.
 
     Args:
@@ -109,6 +109,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
             (2.2). Applies to paths and arrays; a `TargetImage` was decoded when read.
         map_size: with a free texture map of a material that has none: the largest side
             its map is refined to, coarse to fine from 1x1 (default 128; `fitting._mapfit`).
+        map_smoothness: the weight of a smoothness prior on free maps (squared differences
+            of neighbouring texels, beside the images' squared residuals); default 0, off.
+            When on it is named in `warnings` and `FitResult.maps[NAME]["smoothness"]`.
 
     Texture maps ("kd_map", "materials.NAME.diffuse_map") and "vertex_colors" are fitted
     matrix-free (`fitting._maps`: Levenberg-Marquardt with conjugate-gradient steps), by
@@ -134,7 +137,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
                      masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
                      noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
-                     starts=starts, seed=seed, map_size=map_size)
+                     starts=starts, seed=seed, map_size=map_size, map_smoothness=map_smoothness)
         return _photo.finish(result, prepared, weights)
     starts = check_starts(starts)
     max_steps = check_max_steps(max_steps)
@@ -163,7 +166,8 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
         if len(scenes) != len(targets):
             raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
         return _mapfit.fit_arrays(scenes, targets, free, masks=masks, weights=weights, max_steps=max_steps,
-                                  rtol=rtol, atol=atol, noise=noise, map_size=map_size, simplify=simplify)
+                                  rtol=rtol, atol=atol, noise=noise, map_size=map_size, simplify=simplify,
+                                  map_smoothness=map_smoothness)
     if coarse_to_fine:
         return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
                                max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,

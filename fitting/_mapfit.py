@@ -4,6 +4,8 @@ coverage, undetermined values, per-value standard errors."""
 
 from __future__ import annotations
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 import jaxphong as jp
@@ -32,13 +34,18 @@ def has_arrays(free, scene) -> bool:
 
 
 def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=None, rtol=1e-4, atol=1e-6,
-               noise=None, map_size: int | None = None, simplify: bool = True) -> FitResult:
+               noise=None, map_size: int | None = None, simplify: bool = True,
+               map_smoothness: float = 0.0) -> FitResult:
     """`fit` with texture maps or vertex colours free (see `fitting.fit`).
 
     A material that has a map is fitted at its map's resolution; one without is given a
     1x1 map of its diffuse colour and refined coarse to fine (`_coarse_to_fine`), doubling
-    up to `map_size` (default DEFAULT_MAP_SIZE) while the images support it."""
+    up to `map_size` (default DEFAULT_MAP_SIZE) while the images support it.
+    `map_smoothness` > 0 adds a smoothness prior on the maps (`ArrayProblem.smoothness`)."""
     map_size = DEFAULT_MAP_SIZE if map_size is None else int(map_size)
+    map_smoothness = float(map_smoothness)
+    if not np.isfinite(map_smoothness) or map_smoothness < 0:
+        raise FitError(f"map_smoothness: expected a weight >= 0, got {map_smoothness}")
     if map_size < 1 or map_size > 16384:
         raise FitError(f"map_size: expected a side from 1 to 16384, got {map_size}")
     params = _params(free, scenes)
@@ -49,8 +56,9 @@ def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=Non
     missing = [p for p in params if p.field == "diffuse_map" and get_map(scenes[0], p.row) is None]
     if missing:
         return _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps, rtol, atol, noise,
-                               map_size, simplify, shared)
-    return _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+                               map_size, simplify, (shared, map_smoothness))
+    return _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify,
+                     (shared, map_smoothness))
 
 
 def _params(free, scenes) -> tuple:
@@ -62,7 +70,7 @@ def _params(free, scenes) -> tuple:
     return params
 
 
-def build(scenes, targets, params, masks=None, weights=None, simplify=True, shared=None):
+def build(scenes, targets, params, masks=None, weights=None, simplify=True, shared=None, smoothness=0.0):
     """(the `ArrayProblem`, the scenes to put the fitted values in)."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
@@ -76,13 +84,15 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     taps = [vertex_taps(s, np.asarray(t.pixels)) if vertex else None for s, t in zip(scenes, made)]
     start = [start_values(p, scenes[0]) for p in params]
     y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
-    problem = ArrayProblem(made, taps, start, np.ones(y_size, np.asarray(start[0]).dtype), params)
+    problem = ArrayProblem(made, taps, start, np.ones(y_size, np.asarray(start[0]).dtype), params, smoothness)
     return with_scale(problem), [s.replace(terms=s.terms.union(keep)) for s in scenes]
 
 
-def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared) -> FitResult:
+def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, setup) -> FitResult:
+    """One solve; `setup` is (the targets' shared setup, the smoothness prior's weight)."""
     parts = _Parts()
-    problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared)
+    shared, smoothness = setup
+    problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
     opt = make_solver(rtol, atol)
     y0 = problem.initial()
     n_free = sum(int(np.size(s)) for s, p in zip(problem.start, params) if not is_array(p))
@@ -100,6 +110,10 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
     values = [np.asarray(v) for v in problem.natural(run.best_u)]
     diag, counts = (list(x) for x in _sensitivity(problem, run.best_u))
     n_res = problem.n_residuals
+    if problem.smoothness:  # the images' part of the loss (the prior's is reported apart)
+        image_loss = float(_image_loss(problem, run.best_u))
+        prior_loss, run.best_loss = run.best_loss - image_loss, image_loss
+        run.loss0 = float(_image_loss(problem, problem.initial()))
     rmse = float(np.sqrt(run.best_loss / n_res))
     n_seen = sum(int(np.sum(np.asarray(c) > 0)) * 3 for c in counts if c is not None)
     n_scalar = sum(int(np.size(v)) for p, v in zip(problem.params, values) if not is_array(p))
@@ -114,6 +128,11 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
         unseen = c == 0
         v = np.where(unseen[..., None], np.asarray(s), v)  # never invented
         d = np.asarray(d, np.float64)
+        if problem.smoothness and p.field == "diffuse_map":  # the prior's diagonal: weight x neighbours
+            h, w = d.shape[:2]
+            neighbours = np.zeros((h, w))
+            neighbours[1:] += 1; neighbours[:-1] += 1; neighbours[:, 1:] += 1; neighbours[:, :-1] += 1
+            d = d + problem.smoothness * neighbours[..., None] * (c > 0)[..., None]
         se = np.where(d > 0, sigma / np.sqrt(np.where(d > 0, d, 1.0)), np.inf)
         seen = se[~unseen]
         kind = "texels" if p.field == "diffuse_map" else "vertices"
@@ -123,6 +142,8 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
             "stderr_median": float(np.median(seen)) if seen.size else float("inf"),
             "stderr_p95": float(np.percentile(seen, 95)) if seen.size else float("inf"),
             "well_seen": int(np.sum(c >= MIN_SAMPLES))}
+        if problem.smoothness and p.field == "diffuse_map":
+            maps[p.name]["smoothness"] = {"weight": problem.smoothness, "prior_loss": prior_loss}
         values[problem.params.index(p)] = v
         if unseen.any():
             unidentified.append(f"{p.name}: {int(unseen.sum())} of {unseen.size} {kind} no pixel samples "
@@ -139,6 +160,9 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
                 stderr[p.name] = se[at:at + int(np.size(v))].tolist()
                 at += int(np.size(v))
     warnings = []
+    if problem.smoothness:
+        warnings.append(f"a smoothness prior of weight {problem.smoothness:g} on the maps: texels few pixels "
+                        "see lean to their neighbours (their standard errors include the prior)")
     if rmse > 2 * noise_level(noise):
         warnings.append(f"residual RMSE {rmse:.3g} is {rmse / noise_level(noise):.1f}x the noise level "
                         f"{noise_level(noise):.3g}: the model does not explain the images")
@@ -153,8 +177,12 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
                      losses=run.losses, maps=maps)
 
 
+@eqx.filter_jit
+def _image_loss(problem: ArrayProblem, y):
+    return jnp.sum(problem.residuals_natural(problem.natural(y)) ** 2)
+
+
 def _scene_with(problem: ArrayProblem, scene, values, index):
-    import equinox as eqx
     import jax
 
     for p, v in zip(problem.params, values):
@@ -181,7 +209,7 @@ def upsample(texels: np.ndarray, wrap: str, size: tuple) -> np.ndarray:
 
 
 def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps, rtol, atol, noise, map_size,
-                    simplify, shared) -> FitResult:
+                    simplify, setup) -> FitResult:
     """Materials without a map start from a 1x1 map of their diffuse colour (clipped to
     [0, 1]; the diffuse colour becomes 1) and their maps double in size while the images
     support it (MIN_SAMPLES, MIN_WELL_SEEN, Akaike's criterion), up to `map_size`."""
@@ -190,7 +218,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
         kd = kd[p.row] if p.row is not None else kd
         texel = np.clip(np.asarray(kd, np.float64), 0.0, 1.0).reshape(1, 1, 4).astype(kd.dtype)
         scenes = [add_map(s, p.row, texel) for s in scenes]
-    result = _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+    result = _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, setup)
     levels = [{"size": [1, 1], "rmse": result.rmse, "steps": result.steps, "kept": True}]
     size = 1
     sigma2 = noise_level(noise) ** 2
@@ -202,7 +230,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
                 texture = get_map(s, p.row)
                 s = add_map(s, p.row, upsample(np.asarray(texture.texels), texture.wrap, (size, size)), texture.wrap)
             finer.append(s)
-        problem, _ = build(finer, targets, params, masks, weights, simplify, shared)
+        problem, _ = build(finer, targets, params, masks, weights, simplify, *setup)
         _, counts = _sensitivity(problem, problem.initial())
         supported = True
         for p, c in zip(params, counts):
@@ -214,7 +242,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
             levels.append({"size": [size, size], "kept": False, "why": f"fewer than half the texels any pixel "
                                                                       f"samples are sampled by {MIN_SAMPLES}"})
             break
-        trial = _fit_once(finer, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, shared)
+        trial = _fit_once(finer, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, setup)
         added = 3 * sum(int(np.sum(np.asarray(trial.maps[p.name]["coverage"]) > 0))
                         - int(np.sum(np.asarray(result.maps[p.name]["coverage"]) > 0)) for p in missing)
         gain = (result.rmse ** 2 - trial.rmse ** 2) * result.n_residuals

@@ -71,6 +71,9 @@ class ArrayProblem(eqx.Module):
             conjugate gradients see the normal matrix with a unit diagonal (a texel seen by
             one pixel and one seen by a hundred differ by 100 in J^T J).
         params: static, the free `Param`s.
+        smoothness: static, the weight of the smoothness prior on the maps (0: none):
+            residuals sqrt(smoothness) * (x_i - x_j) for each pair of neighbouring texels
+            (along rows and columns, not across the map's edges), appended to the images'.
     """
 
     targets: list
@@ -78,6 +81,7 @@ class ArrayProblem(eqx.Module):
     start: list
     scale: jax.Array
     params: tuple = eqx.field(static=True)
+    smoothness: float = eqx.field(static=True, default=0.0)
     matrix_free: ClassVar[bool] = True  # `fitting._loop`: a plain residual, no kept Jacobian
 
     def sizes(self) -> list[int]:
@@ -127,7 +131,14 @@ class ArrayProblem(eqx.Module):
         return jnp.concatenate([self.target_residual(values, i).ravel() for i in range(len(self.targets))])
 
     def residuals(self, y, args=None) -> jax.Array:
-        return self.residuals_natural(self.natural(y))
+        values = self.natural(y)
+        r = self.residuals_natural(values)
+        if not self.smoothness:
+            return r
+        w = jnp.sqrt(jnp.asarray(self.smoothness, r.dtype))
+        prior = [w * d.ravel() for p, v in zip(self.params, values) if p.field == "diffuse_map"
+                 for d in (v[1:, :, :3] - v[:-1, :, :3], v[:, 1:, :3] - v[:, :-1, :3])]
+        return jnp.concatenate([r] + prior)
 
     @property
     def n_pixels(self) -> int:

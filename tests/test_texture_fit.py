@@ -145,3 +145,15 @@ def test_map_with_scalar_parameters():
     assert all(np.isfinite(result.stderr["materials.spot.specular"]))
     median, p95, _, _ = texture_fit.errors(result, truth)
     assert median <= 2e-3 and p95 <= 2e-2, (median, p95)
+
+
+def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered):
+    result, _, _ = recovered
+    assert "smoothness" not in result.maps[MAP] and not any("smoothness" in w for w in result.warnings)
+    _, targets, starts, truth = texture_fit.problem(48, 8, n_views=1)
+    smooth = fitting.fit(starts, targets, MAP, map_smoothness=1e-4)
+    assert smooth.maps[MAP]["smoothness"]["weight"] == 1e-4
+    assert any("smoothness prior" in w for w in smooth.warnings)
+    assert smooth.rmse < 0.1 * smooth.initial_rmse
+    with pytest.raises(fitting.FitError, match="map_smoothness"):
+        fitting.fit(starts, targets, MAP, map_smoothness=-1.0)
