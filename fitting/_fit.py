@@ -17,7 +17,7 @@ import jaxphong as jp
 from ._checks import FitError, check_max_steps, check_noise, check_starts
 from ._loop import _Parts, _run, step_limit
 from ._marquardt import ScaledLevenbergMarquardt, several_materials
-from ._params import exposures, resolve, split_names, terms_for
+from ._params import ARRAY_FIELDS, exposures, resolve, split_names, terms_for
 from ._problem import Problem, _initial, _loss
 from ._qr import TallQR
 from ._report import FitResult, _result
@@ -249,6 +249,9 @@ def _problem(scenes, targets, free, masks=None, weights=None, simplify=True,
     params = tuple(resolve(free, scenes[0]))
     for s in scenes[1:]:
         resolve(free, s)  # every scene must have every free parameter
+    if any(p.field in ARRAY_FIELDS for p in params):  # `fit` sends these to `fitting._mapfit`
+        raise FitError(f"{', '.join(p.name for p in params if p.field in ARRAY_FIELDS)}: texture maps and vertex "
+                       "colours are fitted by `fit` alone (not fit_many, several starts or free='auto')")
     if any(p.owner == "exposure" for p in params):  # a gain per target after the first, applied last
         params = tuple(p for p in params if p.owner != "exposure") + tuple(exposures(len(scenes)))
     # Compile only the lighting terms the scenes use or the free parameters can reach.
