@@ -16,16 +16,17 @@ class ParameterError(ValueError):
 
 # Each field's kind of value (`fitting._params` keeps each kind unconstrained its own way).
 MATERIAL_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
-                   "emission": "colour", "shininess": "shininess"}
+                   "emission": "colour", "shininess": "shininess", "diffuse_map": "map"}
 LIGHT_FIELDS = {"ambient": "colour", "diffuse": "colour", "specular": "colour",
                 "position": "position", "spot_direction": "direction", "spot_exponent": "exponent",
                 "constant_attenuation": "attenuation", "linear_attenuation": "attenuation",
                 "quadratic_attenuation": "attenuation"}
 SHORTHANDS = {"kd": "material.diffuse", "ks": "material.specular", "ka": "material.ambient",
-              "ke": "material.emission", "shininess": "material.shininess"}
-# Texture and vertex-colour names: whether a scene has them is `resolve`'s to say.
-MAP_FIELDS = ("diffuse_map",)
-WHOLE_NAMES = ("attenuation", "light_model.ambient", "exposure", "kd_map", "vertex_colors")
+              "ke": "material.emission", "shininess": "material.shininess", "kd_map": "material.diffuse_map"}
+# Free values that are arrays of texels or vertices (`fitting._maps` fits them, matrix-free);
+# whether a scene has them is `resolve`'s to say.
+ARRAY_FIELDS = ("diffuse_map", "vertex_colors")
+WHOLE_NAMES = ("attenuation", "light_model.ambient", "exposure", "vertex_colors")
 
 LIGHT_NAME = re.compile(r"^lights\[(\d+)\]\.(\w+)$")
 
@@ -80,7 +81,7 @@ def check_name(raw: str) -> None:
         material, _, field = name[len("materials."):].rpartition(".")
         if not material:
             raise ParameterError(f"{raw}: expected materials.NAME.FIELD")
-        if field not in MATERIAL_FIELDS and field not in MAP_FIELDS:
+        if field not in MATERIAL_FIELDS:
             raise ParameterError(f"{raw}: unknown material field {field!r} (expected one of "
                                  f"{sorted(MATERIAL_FIELDS)})")
         return
@@ -88,11 +89,11 @@ def check_name(raw: str) -> None:
     if parts[0] == "material":
         if len(parts) == 3 and parts[1] in ("front", "back"):
             parts = [parts[0], parts[2]]
-        if len(parts) != 2 or (parts[1] not in MATERIAL_FIELDS and parts[1] not in MAP_FIELDS):
+        if len(parts) != 2 or (parts[1] not in MATERIAL_FIELDS):
             raise ParameterError(f"{raw}: unknown parameter (material fields: {sorted(MATERIAL_FIELDS)})")
         return
     raise ParameterError(
-        f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, "
+        f"{raw}: unknown parameter (expected kd, ks, ka, ke, shininess, attenuation, kd_map, vertex_colors, "
         "material[.front|.back].FIELD, materials.NAME.FIELD, lights[i].FIELD, light_model.ambient "
         "or exposure)")
 
