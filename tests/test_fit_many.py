@@ -50,14 +50,32 @@ def six():
     return guesses, targets, fitting.fit_many(guesses, targets, FREE, batch="vmap")
 
 
-def assert_same(a, b, tol=1e-5):
-    """`a` reports what `b` does: values to `tol`, the rest exactly."""
-    assert (a.status, a.steps, a.unidentified, a.ok) == (b.status, b.steps, b.unidentified, b.ok), (a, b)
-    assert a.message == b.message
+def assert_same(a, b, tol=1e-5, batched=False):
+    """`a` reports what `b` does: values to `tol`, the rest exactly.
+
+    `batched`: one of them comes from a vmapped batch. Its programs may round otherwise
+    than one problem's (the suite compiles with fast-compile XLA options, see
+    conftest.py), and these noise-free targets are fitted to float rounding, where that
+    decides whether a last step is accepted (a step more or less, and which of the ways
+    to converge ends the fit) and sets the sum of squares that the standard errors scale
+    with. Those are then compared per unit of the
+    RMSE, a ratio that the Jacobian alone sets; the values to a few float32 roundings of
+    themselves too (1e-5: a shininess of 60 differed by 8e-7 of it, and a fit stopped at
+    its step limit, before converging, by 2.5e-6).
+    """
+    assert (a.status, a.unidentified, a.ok) == (b.status, b.unidentified, b.ok), (a, b)
+    assert abs(a.steps - b.steps) <= (1 if batched else 0), (a.steps, b.steps)
+    if batched and a.status == "converged":
+        assert a.message.startswith("converged") and b.message.startswith("converged")
+    else:
+        assert a.message == b.message
     assert a.params.keys() == b.params.keys()
     for name in a.params:
-        np.testing.assert_allclose(a.params[name], b.params[name], atol=tol, rtol=0)
-        np.testing.assert_allclose(a.stderr[name], b.stderr[name], rtol=1e-3, atol=1e-9)
+        np.testing.assert_allclose(a.params[name], b.params[name], atol=tol, rtol=1e-5 if batched else 0)
+        if batched:
+            np.testing.assert_allclose(np.divide(a.stderr[name], a.rmse), np.divide(b.stderr[name], b.rmse), rtol=1e-3)
+        else:
+            np.testing.assert_allclose(a.stderr[name], b.stderr[name], rtol=1e-3, atol=1e-9)
     assert a.warnings == b.warnings
     assert abs(a.rmse - b.rmse) <= 1e-6 + 1e-3 * b.rmse
 
@@ -66,7 +84,7 @@ def test_fit_many_equals_a_loop_of_fit(six):
     guesses, targets, many = six
     assert len(many) == len(CASES)
     for guess, target, result in zip(guesses, targets, many):
-        assert_same(result, fitting.fit(guess, target, FREE))
+        assert_same(result, fitting.fit(guess, target, FREE), batched=True)
     assert all(r.ok for r in many), [(r.status, r.message, r.unidentified, r.warnings) for r in many]
     # Each result's fitted scene is its own (the material set, the mesh kept).
     assert many[4].scenes[0].mesh.faces.shape == guesses[4].mesh.faces.shape
@@ -77,7 +95,7 @@ def test_loop_is_fit_itself(six):
     # One problem after another through fit's own programs: what fit gives, exactly.
     looped = fitting.fit_many(guesses[:2], targets[:2], FREE, batch="loop")
     for a, b in zip(looped, many):
-        assert_same(a, b)
+        assert_same(a, b, batched=True)
     alone = fitting.fit(guesses[0], targets[0], FREE)
     assert looped[0].params == alone.params and looped[0].stderr == alone.stderr
     with pytest.raises(fitting.FitError, match="batch"):
@@ -128,7 +146,7 @@ def test_bad_problems_are_reported_and_the_rest_finish(six, monkeypatch, batch):
     assert "no pixel to fit" in failed.setup_error and all(results[i].setup_error is None for i in (0, 2, 3, 4))
     assert failed.params == {} and failed.free == ["material.diffuse", "material.specular", "material.shininess"]
     for i in (0, 2, 3, 4):
-        assert_same(results[i], fitting.fit(scenes_[i], targets_[i], FREE, max_steps=8))
+        assert_same(results[i], fitting.fit(scenes_[i], targets_[i], FREE, max_steps=8), batched=batch == "vmap")
     assert results[4].status == "max_steps" and results[4].steps == 8 and not results[4].ok
     assert any(r.ok for r in results)
 
