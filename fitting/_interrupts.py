@@ -23,6 +23,7 @@ import signal
 import socket
 import sys
 import threading
+import time
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -36,6 +37,7 @@ class Stop:
         self.deferring = 0  # inside `deferred()`: a signal is recorded, raised after
         self.redelivered = 0  # the first signal raised again (`swallowed`), not a second one
         self._again = self._in_hook = False
+        self.delivered = False  # the KeyboardInterrupt reached code that catches it (`keep`, `raise_if_lost`)
         self.kept: list = []  # see `keep`
         self._collecting = None  # whether garbage collection was on before the signal (put back after)
 
@@ -75,10 +77,10 @@ def stop_signals():
         return
 
     def handler(signum, frame):
-        if stop._in_hook:  # (raised in the hook, it would be lost again: asked for once more)
-            watcher.raise_again()
-            return
-        if stop.signum is None or stop._again:
+        if stop._in_hook:  # (raised in the hook, it would be lost again: the hook asks for it
+            stop._again = True  # once more as it ends; asking here, from inside a handler
+            return  # the request interrupts, nests handlers without end: a RecursionError)
+        if stop.signum is None or (stop._again and not stop.delivered):
             if stop.signum is None:
                 # No collection (and no XLA callback of it) from here to the end: nothing
                 # of a cut-short compilation is freed under XLA's threads (see `keep`).
@@ -96,7 +98,7 @@ def stop_signals():
         if stop.signum is not None and isinstance(unraisable.exc_value, KeyboardInterrupt):
             stop._again, stop._in_hook = True, True
             try:
-                watcher.raise_again()
+                watcher.raise_again()  # (the watcher waits for the hook to end)
             finally:
                 stop._in_hook = False
             return
@@ -126,6 +128,20 @@ def keep(exc: BaseException) -> None:
     short, which XLA's threads may still use (a crash, exit -11, in 2 of 60 tries)."""
     if _active:
         _active[-1].kept.append(exc)
+        _active[-1].delivered = True  # (no redelivery after this: see `stop_signals`)
+
+
+def raise_if_lost() -> None:
+    """Raise KeyboardInterrupt if a signal came and no code has caught its KeyboardInterrupt
+    yet (outside `deferred()`): called at each solver step and between problems. The
+    redelivery `stop_signals` does for an interrupt Python swallowed can land in another
+    place that swallows it (a run of `__del__`s, as freeing a compilation's objects is):
+    this is where it is found for certain."""
+    if _active:
+        stop = _active[-1]
+        if stop.signum is not None and not stop.delivered and not stop.deferring:
+            stop.delivered = True
+            raise KeyboardInterrupt
 
 
 def current() -> Stop:
@@ -147,7 +163,8 @@ def deferred():
         yield
     finally:
         stop.deferring -= 1
-    if before is None and stop.signum is not None:
+    if before is None and stop.signum is not None and not stop.delivered:
+        stop.delivered = True
         raise KeyboardInterrupt
 
 
@@ -185,7 +202,12 @@ class _Watcher:
                 return
             if not data:  # closed
                 return
-            if self._AGAIN in data and self.stop.signum is not None:
+            if self._AGAIN in data and self.stop.signum is not None and not self.stop.delivered:
+                # Raised while the main thread is still in the hook, it would be lost
+                # again: delivered once the hook has returned.
+                deadline = time.monotonic() + 1.0
+                while self.stop._in_hook and time.monotonic() < deadline:
+                    time.sleep(0.001)
                 self.stop.redelivered += 1  # (before the signal's own wake-up byte comes)
                 _thread.interrupt_main(self.stop.signum)
             seen += sum(1 for b in data if b in SIGNALS)

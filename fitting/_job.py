@@ -37,7 +37,7 @@ from jaxphong.exit_codes import (
 
 from ._exit import exit_code
 from ._inputs import read_inputs, result_json
-from ._interrupts import deferred, keep, stop_signals
+from ._interrupts import deferred, keep, raise_if_lost, stop_signals
 from ._results_file import BAD_INPUT, ResultsFile, done_results, merge, part_path
 
 # A result line's "outcome", and the per-problem exit code it stands for (`exit_code`'s).
@@ -380,6 +380,7 @@ def _run_problems(job: Job, todo, writer: ResultsFile, done: dict, total: int) -
             groups.setdefault(p.options(), []).append(p)
     for group in groups.values():
         for i in range(0, len(group), job.chunk):
+            raise_if_lost()
             _run_chunk(job, group[i:i + job.chunk], record)
 
 

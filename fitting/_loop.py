@@ -21,7 +21,7 @@ import optimistix as optx
 
 from ._kept import kept_call
 from ._checks import NOISE_FLOOR
-from ._interrupts import keep
+from ._interrupts import keep, raise_if_lost
 from ._problem import Problem, _named, _natural
 
 # A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
@@ -337,6 +337,7 @@ def solve_loop(tracks: Sequence[Track], step: Callable, after: Callable | None =
     interrupted = False
     try:
         while running.any():
+            raise_if_lost()  # (a signal whose interrupt was swallowed: see the function)
             for i, outcome in step(running):
                 if tracks[i].advance(*outcome):
                     running[i] = False

@@ -147,6 +147,42 @@ def test_an_interrupt_python_swallowed_is_raised_again():
     assert signal.getsignal(signal.SIGINT) is before
 
 
+def test_an_interrupt_lost_in_a_run_of_deletions_is_raised_at_the_next_step():
+    # Freeing a compilation's objects is a long run of `__del__`s: the interrupt, and each
+    # redelivery of it, can land in one, where Python swallows it. The solver loop's check
+    # (`raise_if_lost`) raises it at its next step; no redelivery recurses.
+    code = """
+        import os, signal, sys, time
+        from fitting._interrupts import raise_if_lost, stop_signals
+        sent = []
+        class Deleted:
+            def __del__(self):
+                if not sent:
+                    sent.append(1)
+                    os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(20000):  # the handler, and its redeliveries, run in here
+                    pass
+        with stop_signals() as stop:
+            start = time.perf_counter()
+            try:
+                while time.perf_counter() - start < 20:
+                    objs = [Deleted() for _ in range(200)]
+                    del objs  # (no bytecode of this loop runs between the deletions)
+                    raise_if_lost()  # a step
+                print("not interrupted")
+            except KeyboardInterrupt:
+                print(f"interrupted {time.perf_counter() - start:.2f}", flush=True)
+            time.sleep(0.2)  # (a redelivery still on its way lands here)
+        print("done", stop.signum)
+    """
+    for _ in range(3):
+        p = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=60)
+        lines = p.stdout.split()
+        assert p.returncode == 0 and lines[0] == "interrupted" and float(lines[1]) < 5, (p.stdout, p.stderr)
+        assert lines[2:] == ["done", str(int(signal.SIGINT))], (p.stdout, p.stderr)
+        assert "RecursionError" not in p.stderr and "Exception ignored" not in p.stderr, p.stderr
+
+
 def test_problems_not_started_when_interrupted_are_not_setup_failures(problem, monkeypatch):
     import fitting
     from fitting import _many
