@@ -2,13 +2,13 @@
 
     python -m benchmarks.notebook_times [NAME ...] [--runs 2]
 
-Runs each notebook of `notebooks/` (default: all of them) top to bottom in a new kernel, as
-`tests/test_notebooks.py` does, with a compilation cache folder of its own that starts
-empty: the first run is a new user's, the next ones a user's who runs the notebook again.
+Runs each notebook of `notebooks/` (default: all of them) top to bottom in a new kernel in
+that folder, as Jupyter and `tests/test_notebooks.py` do, with a compilation cache folder
+of its own that starts empty: the first run is a new user's, the next ones a user's who runs the notebook again.
 Prints every code cell's wall time (from the kernel's execution timestamps, which
 nbclient records in the cell's metadata) and the whole run's, with the cell's first line.
 The kernel inherits this process's environment, `XLA_FLAGS` included: set them as the
-runs to compare were set. Nothing is written into `notebooks/`.
+runs to compare were set. The notebooks write no files.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def _seconds(cell) -> float | None:
     return (parse(end) - parse(start)).total_seconds()
 
 
-def run_once(name: str, cache: str, workdir: str) -> tuple[float, list]:
+def run_once(name: str, cache: str) -> tuple[float, list]:
     """(whole wall time, [(cell seconds, first line)]) of one run of notebook `name`."""
     import nbformat
     from nbclient import NotebookClient
@@ -42,7 +42,7 @@ def run_once(name: str, cache: str, workdir: str) -> tuple[float, list]:
     os.environ["JAXPHONG_CACHE_DIR"] = cache  # the kernel inherits it; `jp.enable_cache()` reads it
     try:
         start = time.perf_counter()
-        NotebookClient(nb, timeout=1200, kernel_name="python3", resources={"metadata": {"path": workdir}}).execute()
+        NotebookClient(nb, timeout=1200, kernel_name="python3", resources={"metadata": {"path": HERE}}).execute()
         wall = time.perf_counter() - start
     finally:
         if previous is None:
@@ -60,9 +60,9 @@ def main() -> None:
     args = parser.parse_args()
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     for name in args.names:
-        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as workdir:
+        with tempfile.TemporaryDirectory() as cache:
             for run in range(args.runs):
-                wall, cells = run_once(name, cache, workdir)
+                wall, cells = run_once(name, cache)
                 print(f"\n{name}, run {run + 1} ({'empty' if run == 0 else 'warm'} cache): {wall:.1f} s")
                 for seconds, line in cells:
                     shown = "    ?" if seconds is None else f"{seconds:5.1f}"

@@ -1,7 +1,7 @@
 """Writes the notebooks from the cells below (kept as code so diffs stay readable), and
 executes them, so that they are committed with their outputs and figures.
 
-    python notebooks/make_notebooks.py
+    python notebooks/make_notebooks.py [NAME.ipynb ...]     # default: all of them
 
 Each notebook's metadata holds `code_sha256`, the hash of its code cells when its outputs
 were made; `tests/test_notebooks.py` fails when the code no longer matches the outputs.
@@ -9,7 +9,6 @@ were made; `tests/test_notebooks.py` fails when the code no longer matches the o
 
 import hashlib
 import os
-import tempfile
 
 import nbformat as nbf
 
@@ -122,11 +121,21 @@ failure, reported), **silent failure** (claims success, is wrong: must never hap
 This notebook runs a reduced matrix at 64x64 so that the test suite can execute it; the
 full one is `python -m benchmarks.stability` (all five solvers, every case; its chart is on
 the documentation's fitting page, docs/fitting.md)."""),
-    ("code", """import matplotlib.pyplot as plt
+    ("code", """import os
+import sys
+
+import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxphong as jp
-from benchmarks import suite  # the repository's problems with known answers (not installed)
+
+# `benchmarks` (the repository's problems with known answers) is not installed: Jupyter runs
+# a notebook in its own folder, notebooks/, so the repository root is its parent.
+root = os.path.dirname(os.getcwd())
+if not os.path.isfile(os.path.join(root, "benchmarks", "suite.py")):
+    raise FileNotFoundError(f"benchmarks/suite.py is not in {root}: open this notebook from the repository's notebooks/ folder")
+sys.path.insert(0, root)
+from benchmarks import suite  # noqa: E402
 
 jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 
@@ -159,23 +168,17 @@ def code_sha256(nb) -> str:
     return hashlib.sha256("\0".join(c.source for c in nb.cells if c.cell_type == "code").encode()).hexdigest()
 
 
-def kernel_path() -> str:
-    """PYTHONPATH for a notebook's kernel: the repository root first (notebooks 02 and 03
-    import `benchmarks.suite`, which is not installed), then what this process has."""
-    root = os.path.dirname(HERE)
-    return os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
-
-
 def write(name, cells):
+    """Writes notebook `name` from `cells`, executed as a user's Jupyter runs it: a kernel of
+    this environment in `notebooks/` (notebooks 02 and 03 find `benchmarks`, not installed,
+    in its parent; the cells write no files)."""
     from nbclient import NotebookClient
 
     nb = nbf.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
                 for kind, src in cells]
-    os.environ["PYTHONPATH"] = kernel_path()  # (the kernel is a process of its own, of this environment)
-    with tempfile.TemporaryDirectory() as work:  # whatever the cells write stays out of the tree
-        NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": work}}).execute()
+    NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": HERE}}).execute()
     nb.metadata["code_sha256"] = code_sha256(nb)
     nbf.write(nb, os.path.join(HERE, name))
 
@@ -185,10 +188,21 @@ def notebooks() -> dict:
     import sys
     sys.path.insert(0, HERE)
     from nb02_cells import SPEED_VS_ACCURACY
+    from nb04_cells import RECOVER_TEXTURE
     return {"01_recover_material.ipynb": RECOVER, "02_speed_vs_accuracy.ipynb": SPEED_VS_ACCURACY,
-            "03_where_methods_fail.ipynb": FAILURES}
+            "03_where_methods_fail.ipynb": FAILURES, "04_recover_texture.ipynb": RECOVER_TEXTURE}
 
 
 if __name__ == "__main__":
-    for name, cells in notebooks().items():
-        write(name, cells)
+    import sys
+
+    chosen = sys.argv[1:] or list(notebooks())
+    unknown = [n for n in chosen if n not in notebooks()]
+    if unknown:
+        from jaxphong.exit_codes import EXIT_BAD_INPUT
+
+        print(f"make_notebooks.py: no notebook {', '.join(unknown)}; the notebooks: {', '.join(notebooks())}",
+              file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)
+    for name in chosen:
+        write(name, notebooks()[name])

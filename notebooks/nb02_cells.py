@@ -2,8 +2,8 @@
 (which registers `SPEED_VS_ACCURACY` and writes the notebook).
 
 The notebook runs a reduced version of `python -m benchmarks.speed_accuracy` (its problem
-from `benchmarks.suite`, which is not installed: the kernel needs the repository root on
-its path, as `tests/test_notebooks.py` and `make_notebooks.py` give it), so that
+from `benchmarks.suite`, which is not installed: its first cell puts the repository root,
+the parent of the folder Jupyter runs it in, on `sys.path`), so that
 the test suite can execute it in well under two minutes on two cores.
 """
 
@@ -27,7 +27,9 @@ It writes `results/speed_accuracy.csv` (one row per fit), the charts
 `speed_accuracy.png`, `speed_accuracy_rmse.png` and `speed_accuracy_by_problem.png`, and
 prints a recommendation of defaults per resolution. The documentation's fitting page
 (docs/fitting.md, "Speed against accuracy") shows its chart and the defaults chosen from it."""),
-    ("code", """import time
+    ("code", """import os
+import sys
+import time
 
 import jax
 import matplotlib.pyplot as plt
@@ -35,7 +37,14 @@ import numpy as np
 
 import fitting
 import jaxphong as jp
-from benchmarks import suite  # the repository's problems with known answers (not installed)
+
+# `benchmarks` (the repository's problems with known answers) is not installed: Jupyter runs
+# a notebook in its own folder, notebooks/, so the repository root is its parent.
+root = os.path.dirname(os.getcwd())
+if not os.path.isfile(os.path.join(root, "benchmarks", "suite.py")):
+    raise FileNotFoundError(f"benchmarks/suite.py is not in {root}: open this notebook from the repository's notebooks/ folder")
+sys.path.insert(0, root)
+from benchmarks import suite  # noqa: E402
 
 jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling
 print("jax", jax.__version__, jax.default_backend(), "| jaxphong", getattr(jp, "__version__", ""))"""),

@@ -9,21 +9,24 @@ from nbclient import NotebookClient
 HERE = os.path.join(os.path.dirname(__file__), "..", "notebooks")
 
 
-@pytest.mark.parametrize("name", ["01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb",
-                                  "03_where_methods_fail.ipynb"])
-def test_notebook_executes(name, tmp_path, monkeypatch):
-    # The kernel, a process of this environment, finds `benchmarks.suite` (not installed)
-    # in the repository root.
-    root = os.path.dirname(os.path.abspath(HERE))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])]))
+NAMES = ["01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb", "03_where_methods_fail.ipynb",
+         "04_recover_texture.ipynb"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_executes(name):
+    # As a user's Jupyter runs it: in notebooks/, with no path of the repository's added
+    # (notebooks 02 and 03 put the repository root, for `benchmarks`, on their own path).
+    # The cells write no files there.
     nb = nbformat.read(os.path.join(HERE, name), as_version=4)
-    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    before = set(os.listdir(HERE)) - {"__pycache__"}
+    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": HERE}}).execute()
+    assert set(os.listdir(HERE)) - {"__pycache__"} == before, "a notebook wrote into notebooks/"
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
 
 
-@pytest.mark.parametrize("name", ["01_recover_material.ipynb", "02_speed_vs_accuracy.ipynb",
-                                  "03_where_methods_fail.ipynb"])
+@pytest.mark.parametrize("name", NAMES)
 def test_notebook_is_committed_with_outputs_of_its_code(name):
     import sys
     sys.path.insert(0, HERE)
