@@ -54,6 +54,7 @@ nav:
       - Recovering a material: notebooks/01_recover_material.ipynb
       - Speed against accuracy: notebooks/02_speed_vs_accuracy.ipynb
       - Where methods fail: notebooks/03_where_methods_fail.ipynb
+      - Recovering a texture: notebooks/04_recover_texture.ipynb
   - API reference:
       - jaxphong: api/jaxphong.md
       - fitting: api/fitting.md
