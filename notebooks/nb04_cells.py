@@ -63,9 +63,10 @@ for k, (ax, image) in enumerate(zip(axes, targets)):
 plt.tight_layout()"""),
     ("md", """## Fit from flat grey
 
-The image is linear in the texels once the lighting is fixed, so the fit is Gauss-Newton
-with matrix-free conjugate-gradient steps: the Jacobian (a row per colour channel of every
-pixel the object covers in the four views, a column per texel channel) is never formed. `result.seconds` is the solve alone; compiling is reported apart
+The image is linear in the texels once the lighting is fixed, so the fit is
+Levenberg-Marquardt whose steps are matrix-free conjugate gradients: the Jacobian (a row
+per colour channel of every pixel the object covers in the four views, a column per texel
+channel) is never formed. `result.seconds` is the solve alone; compiling is reported apart
 (`compile_seconds`), and a second fit of the same sizes reuses the compiled programs."""),
     ("code", """result = fitting.fit([with_map(v, grey) for v in views], targets, MAP)
 m = result.maps[MAP]
@@ -88,7 +89,7 @@ print(f"{m['size'][0]}x{m['size'][1]} map: {well_seen.sum()} texels sampled by >
       f"{int(((coverage > 0) & ~well_seen).sum())} by 1 or 2, {m['undetermined']} by none")
 print(f"texel error where >= 3 pixels sample: median {median:.2g}, 95th percentile {p95:.2g}")
 print(f"texel standard errors (seen texels): median {m['stderr_median']:.2g}, 95th percentile {m['stderr_p95']:.2g}")"""),
-    ("code", """shown = dict(origin="lower", interpolation="nearest")  # row 0 is the map's bottom (t = 0), as in the file
+    ("code", """shown = {"origin": "lower", "interpolation": "nearest"}  # row 0 is the map's bottom (t = 0), as in the file
 fig, axes = plt.subplots(1, 5, figsize=(17, 3.6))
 for ax, (title, texels) in zip(axes, {"truth (64x64)": truth, "start: flat grey": grey, "recovered": values}.items()):
     ax.imshow(np.clip(texels[..., :3], 0, 1), **shown); ax.set_title(title)
