@@ -8,12 +8,14 @@ import os
 
 
 def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label: str = "--free",
-                encoding="auto", srgb: bool = False, allow_outside: bool = False):
+                encoding="auto", srgb: bool = False, allow_outside: bool = False, targets=None):
     """(scenes, targets, masks) of one fit, every file read and checked before any work:
     bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
     `free_label` names where `free` came from in a message. Targets are
     `fitting.TargetImage`s, read with `encoding` ("srgb" where `srgb` is set);
-    `allow_outside`: see `jaxphong.load_scene`."""
+    `allow_outside`: see `jaxphong.load_scene`; `targets`: the `TargetImage`s of
+    `target_paths` where they were read already (the command line's check), else read
+    here."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
@@ -23,7 +25,8 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
     scenes = [jp.load_scene(p, allow_outside=allow_outside) for p in scene_paths]
     masks = list(mask_paths or [])
     try:
-        targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
+        if targets is None:
+            targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
         mask_images = [load_mask(m) for m in masks]
         for path, scene, target in zip(target_paths, scenes, targets):
             if target.shape[:2] != (scene.height, scene.width):
@@ -44,6 +47,35 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
         from jaxphong.cli import CliError
         raise CliError(f"{free_label}: {e}") from None
     return scenes, targets, mask_images
+
+
+def check_images(paths, what: str) -> None:
+    """Each image file there and of a structure its reader decodes (CliError); no JAX.
+    What its pixels hold is checked as it is read (`fitting.read_target`)."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._image_kind import check_image_file
+
+    for path in paths:
+        try:
+            check_image_file(path, what)
+        except FitError as e:
+            raise CliError(str(e)) from None
+
+
+def read_targets(paths, encoding) -> list:
+    """The target images read and their pixels checked (`fitting.read_target`, NumPy
+    only: CliError before JAX loads), kept for the fit: each file is decoded once."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._photo import read_target
+
+    try:
+        return [read_target(p, encoding) for p in paths]
+    except FitError as e:
+        raise CliError(str(e)) from None
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,

@@ -19,7 +19,7 @@ from ._encoding import Encoding as Encoding
 from ._encoding import parse_encoding as parse_encoding
 from ._image_kind import FORMATS as FORMATS
 from ._image_kind import file_kind as file_kind
-from ._target import check_target
+from ._pixels import check_target  # (NumPy only: no JAX)
 
 # -- reading files -----------------------------------------------------------------------
 

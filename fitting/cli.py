@@ -20,7 +20,7 @@ from jaxphong.exit_codes import (  # (the command's exit statuses, one table; im
 )
 
 from ._exit import exit_code
-from ._inputs import read_inputs, result_json
+from ._inputs import check_images, read_inputs, read_targets, result_json
 
 
 def add_commands(sub, formatter=None) -> None:
@@ -252,23 +252,9 @@ def _check_fit(args) -> None:
     _check_free(args.free, len(args.target))
     for path in args.scene:
         check_scene_file(path, args.allow_outside_files)
-    _check_images(args.target, "image")
-    _check_images(masks, "mask")
-
-
-def _check_images(paths, what: str) -> None:
-    """Each image file there and of a structure its reader decodes (CliError); no JAX.
-    What its pixels hold is checked as it is read (`fitting.read_target`)."""
-    from jaxphong.cli import CliError
-
-    from ._checks import FitError
-    from ._image_kind import check_image_file
-
-    for path in paths:
-        try:
-            check_image_file(path, what)
-        except FitError as e:
-            raise CliError(str(e)) from None
+    check_images(args.target, "image")
+    check_images(masks, "mask")
+    args.targets_read = read_targets(args.target, args.encoding)
 
 
 def _check_demo(args) -> None:
@@ -296,7 +282,8 @@ def cmd_fit(args) -> int:
     outputs = _outputs(args)
     try:
         scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, encoding=args.encoding,
-                                                   free=args.free, allow_outside=args.allow_outside_files)
+                                                   free=args.free, allow_outside=args.allow_outside_files,
+                                                   targets=getattr(args, "targets_read", None))
         for flag, path in outputs:  # the scenes' meshes and their .mtl files are inputs too
             check_not_an_input(path, flag, [f for s, p in zip(scenes, args.scene) for f in scene_inputs(s, p)])
     except FitError as e:
