@@ -20,6 +20,11 @@ class MeshError(ValueError):
     """A mesh file that cannot be used: missing, unreadable, empty, or not a valid polygon mesh."""
 
 
+class TextureError(ValueError):
+    """An image file that cannot be used as a texture map (missing, unreadable, too large);
+    the message names the file, and the material file and line that named it."""
+
+
 class OutputError(OSError):
     """An output that could not be written (a full disk, a file-size limit), naming it;
     nothing of it was written (the old file, if any, is kept whole)."""

@@ -63,6 +63,7 @@ FOVY_LIMITS = (1e-6, MAX_FOVY_DEG)
 UP_MIN_SINE = 1e-3
 MIN_TRANSFORM_RATIO = 2.0 ** -24
 _MAX_JSON_DEPTH = 64
+MAX_TEXTURE_SIDE = 16384  # llvmpipe's GL_MAX_TEXTURE_SIZE
 
 
 # ----------------------------------------------------------------------------- defaults

@@ -10,6 +10,8 @@ from jaxtyping import Array, Float, Int
 from ._arrays import as_float, as_int32, float_dtype, is_traced
 from ._errors import MeshError as MeshError
 from ._model_matrix import model_matrix as model_matrix  # (NumPy only: scene files are checked before JAX loads)
+from ._model_matrix import transform_mesh as transform_mesh
+from ._obj_arrays import face_normals as face_normals, smooth_normals as smooth_normals
 
 
 class Mesh(eqx.Module):
@@ -168,76 +170,3 @@ def _check_values(vertices, faces, normals, face_material) -> None:
         if bad.any():
             i = _first_bad(bad)[0]
             raise ValueError(f"Mesh face_material: face {i} has material index {m[i]!r}, not a whole number >= 0")
-
-
-def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit geometric normals (F, 3) of triangles, by the right-hand rule; zero for zero area."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[np.asarray(faces)]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray, vertex_group=None) -> np.ndarray:
-    """The lecture's vertex normals: normalize(n_1 + n_2 + ...) over the faces around a vertex.
-
-    Faces are summed per vertex *position*, not per vertex index, so a mesh whose loader
-    split vertices at uv seams (the same position listed twice) does not crease there.
-    A vertex with no faces, or whose unit face normals cancel, gets the zero normal.
-
-    Args:
-        vertices: (V, 3) positions.
-        faces: (F, 3) vertex indices.
-        vertex_group: optional (V,) int: sum only over faces of the vertex's own group
-            (an OBJ's material groups: walls of a box that meet at an edge keep their own
-            normals, and each group is smooth within itself).
-
-    Returns:
-        (V, 3) float64 normals, unit or zero.
-    """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    key = vertices if vertex_group is None else np.column_stack([vertices, np.asarray(vertex_group, np.float64)])
-    _, position_id = np.unique(key, axis=0, return_inverse=True)
-    position_id = position_id.reshape(-1)
-    fn = face_normals(vertices, faces)
-    acc = np.zeros((position_id.max(initial=-1) + 1, 3))
-    for corner in range(3):
-        np.add.at(acc, position_id[faces[:, corner]], fn)
-    n = acc[position_id]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
-
-
-# --- Placing a mesh in the world -----------------------------------------------------------
-
-def transform_mesh(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray,
-                   matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A mesh moved by an affine (4, 4) model matrix, as OpenGL draws it under
-    glMultMatrix with GL_NORMALIZE.
-
-    Vertices go by the matrix; normals by the inverse transpose of its upper 3x3, then
-    normalised (a zero normal stays zero). A mirroring matrix (negative determinant)
-    turns each triangle's winding round, so that its faces stay front-facing outside and
-    its right-hand-rule normals point out: corners (0, 1, 2) become (1, 0, 2), the last
-    (provoking) vertex kept, as OpenGL draws it with glFrontFace(GL_CW) (what glTF asks of
-    renderers for a mirroring node).
-
-    Args:
-        vertices: (V, 3) positions; normals: (V, 3); faces: (F, 3) vertex indices.
-        matrix: (4, 4) with last row [0, 0, 0, 1] and an invertible upper 3x3.
-
-    Returns:
-        (vertices (V, 3), normals (V, 3), faces (F, 3)), float64 and the faces' dtype.
-    """
-    matrix = np.asarray(matrix, np.float64)
-    a, t = matrix[:3, :3], matrix[:3, 3]
-    v = np.asarray(vertices, np.float64) @ a.T + t
-    n = np.asarray(normals, np.float64) @ np.linalg.inv(a)  # rows: (A^-T n)^T = n^T A^-1
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-    faces = np.asarray(faces)
-    if np.linalg.det(a) < 0:
-        faces = faces[:, [1, 0, 2]]
-    return v, n, faces

@@ -7,11 +7,11 @@ from __future__ import annotations
 import os
 from typing import NamedTuple
 
-import numpy as np
-
-from ._mesh import Mesh, smooth_normals
+from ._mesh import Mesh
+from ._obj_arrays import _split_by_group as _split_by_group  # (the arrays, NumPy only)
+from ._obj_arrays import obj_arrays
 from ._obj_read import _read_obj as _read_obj  # (the parser, NumPy only)
-from ._obj_read import _read_text, _split_vertices, _statements, library_paths
+from ._obj_read import _read_text, _statements
 from ._obj_write import obj_text as obj_text  # (written where it was always imported from)
 
 
@@ -37,38 +37,8 @@ def load_obj(path: str | os.PathLike) -> Mesh:
             polygon-mesh statement: a malformed or non-finite number, a face with fewer
             than 3 vertices, an index that is 0 or out of range, curves or surfaces.
     """
-    data = _read_obj(path)
-    normals = data.normals
-    if normals is None:
-        normals = smooth_normals(data.vertices, data.faces)
-    return Mesh(data.vertices, data.faces, normals, None, data.texcoords, data.face_texcoords, data.vertex_colors)
-
-
-def _split_by_group(vertices, normals, faces, face_groups):
-    """Copy each vertex used by faces of several groups, one copy per further group
-    (`_split_vertices`).
-
-    OpenGL draws an OBJ's material groups one after another, lighting a shared vertex
-    once per group's material; a renderer that lights each vertex once (gouraud) needs a
-    vertex per (vertex, group).
-
-    Args:
-        vertices, normals: (V, 3) (normals may be None); faces: (F, 3); face_groups: (F,).
-
-    Returns:
-        vertices (V', 3), normals (V', 3) or None, faces (F, 3), vertex_group (V',) (the
-        group of each vertex; -2 for a vertex no face uses), copies (V' - V,) the
-        original vertex of each copy.
-    """
-    corner_g = np.repeat(face_groups, 3)
-    corner_new, pair_new, pair_corner, copies = _split_vertices(faces.reshape(-1), corner_g[:, None],
-                                                                len(vertices))
-    vertices = np.concatenate([vertices, vertices[copies]])
-    if normals is not None:
-        normals = np.concatenate([normals, normals[copies]])
-    vertex_group = np.full(len(vertices), -2, dtype=np.int64)
-    vertex_group[pair_new] = corner_g[pair_corner]
-    return vertices, normals, corner_new.reshape(-1, 3), vertex_group, copies
+    a = obj_arrays(path, groups=False)
+    return Mesh(a.vertices, a.faces, a.normals, None, a.texcoords, a.face_texcoords, a.vertex_colors)
 
 
 class ObjGroups(NamedTuple):
@@ -97,24 +67,9 @@ def load_obj_groups(path: str | os.PathLike) -> ObjGroups:
     smooth normals (when the file gives none) are summed within each group: walls of a
     box meeting at an edge keep their own normals.
     """
-    data = _read_obj(path)
-    groups = np.asarray(data.face_groups, np.int64)
-    names = tuple(data.group_names)
-    lines = tuple(data.group_lines)
-    libs = library_paths(path, data)
-    if not names:
-        normals = data.normals if data.normals is not None else smooth_normals(data.vertices, data.faces)
-        return ObjGroups(Mesh(data.vertices, data.faces, normals, None, data.texcoords, data.face_texcoords,
-                              data.vertex_colors), (), libs, ())
-    if np.any(groups < 0):  # faces before the first usemtl: a group of their own, last
-        groups = np.where(groups < 0, len(names), groups)
-        names, lines = names + ("",), lines + (0,)
-    vertices, normals, faces, vertex_group, copies = _split_by_group(data.vertices, data.normals, data.faces, groups)
-    if normals is None:
-        normals = smooth_normals(vertices, faces, vertex_group)
-    colors = None if data.vertex_colors is None else np.concatenate([data.vertex_colors, data.vertex_colors[copies]])
-    return ObjGroups(Mesh(vertices, faces, normals, groups, data.texcoords, data.face_texcoords, colors),
-                     names, libs, lines)
+    a = obj_arrays(path, groups=True)
+    return ObjGroups(Mesh(a.vertices, a.faces, a.normals, a.face_material, a.texcoords, a.face_texcoords,
+                          a.vertex_colors), a.names, a.mtllibs, a.lines)
 
 
 def mtllib_paths(path: str | os.PathLike) -> list[str]:

@@ -16,9 +16,9 @@ import numpy as np
 
 from ._arrays import as_float, float_dtype
 from ._camera import Camera
-from ._lights import Light, LightModel
+from ._lights import Light, LightModel, Material
 from ._mesh import Mesh
-from ._scene import LIGHT_DEFAULTS, MeshOrigin, Scene
+from ._scene import LIGHT_DEFAULTS, MATERIAL_DEFAULTS, MeshOrigin, Scene
 from ._scene_json import read_scene_json
 from ._scene_values import scene_values
 
@@ -46,27 +46,21 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         SceneWarning: a material the mesh's groups name and its .mtl files lack, a missing
             .mtl file, what the .mtl reader warns about.
     """
-    from ._scene_meshes import _material_stack, _read_mesh, _read_objects  # (they use `_scene_values`' reader)
+    from ._scene_meshes import diffuse_maps, read_geometry  # (they use `_scene_values`' reader)
 
     dt = np.dtype(dtype or float_dtype())
     r, top, v = scene_values(data, source=source, base_dir=base_dir, dtype=dt, allow_outside=allow_outside)
     width, height, background, camera = v["width"], v["height"], v["background"], v["camera"]
     shading, specular_model, lights = v["shading"], v["specular_model"], v["lights"]
     light_model = LightModel(*v["light_model"])
-    if "meshes" in top:
-        if mesh is not None:
-            r.fail("meshes", "a scene of several meshes is read from its files, not passed in")
-        geometry = _read_objects(r, v["objects"], base_dir)
-    else:
-        geometry = _read_mesh(r, top, base_dir, mesh, v["mesh"])
+    g = read_geometry(r, top, v, base_dir, mesh)
     arr = lambda x: as_float(x, dt)
-    g = geometry
     mesh = Mesh(arr(g.vertices), g.faces, arr(g.normals), g.face_material,
                 None if g.texcoords is None else arr(g.texcoords), g.face_texcoords,
                 None if g.vertex_colors is None else arr(g.vertex_colors))
     stacked = {k: arr([l[k] for l in lights]) for k in LIGHT_DEFAULTS}
-    material, back_material = _material_stack(arr, g.fronts, g.backs, stacked=g.names is not None,
-                                              textured=g.texcoords is not None, r=r)
+    maps = diffuse_maps(r, g.fronts, textured=g.texcoords is not None)
+    material, back_material = _material_stack(arr, g.fronts, g.backs, maps, stacked=g.names is not None)
     return Scene(
         mesh=mesh,
         camera=Camera(**{k: arr(v) for k, v in camera.items()}),
@@ -79,6 +73,29 @@ def scene_from_dict(data: dict, *, base_dir: str = ".", source: str = "<scene>",
         mesh_path=g.mesh_path, material_names=g.names,
         origin=MeshOrigin(g.objects, g.illum) if (g.objects or any(i is not None for i in g.illum)) else None,
     )
+
+
+def _material_stack(arr, fronts, backs, maps, stacked: bool):
+    """(material, back_material or None) from glMaterial dicts and the fronts' maps
+    (`_scene_meshes.diffuse_maps`): stacked (M, ...) for a scene of several materials (on
+    the host: `jnp.stack` of concrete arrays would compile a program); a back material
+    for all when any has one (the others' back is their front, as when glMaterial set
+    GL_FRONT_AND_BACK). A back's map is not used (OpenGL has one texture for both sides);
+    one file's texels are one `Texture`."""
+    from ._texture import Texture
+
+    backs = [f if b is None else b for f, b in zip(fronts, backs)] if any(b is not None for b in backs) else None
+    textures: dict = {}
+    for m in maps:
+        if m is not None and m[0] not in textures:
+            textures[m[0]] = Texture(arr(m[1]), m[2])
+    maps = [None if m is None else textures[m[0]] for m in maps]
+    if not stacked:
+        one = lambda m, t: Material(**{k: arr(m[k]) for k in MATERIAL_DEFAULTS}, diffuse_map=t)
+        return one(fronts[0], maps[0]), None if backs is None else one(backs[0], None)
+    stack = lambda ms, t: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
+                                      for k in MATERIAL_DEFAULTS}, diffuse_map=t)
+    return stack(fronts, tuple(maps)), None if backs is None else stack(backs, None)
 
 
 def load_scene(path: str | os.PathLike, **kwargs) -> Scene:

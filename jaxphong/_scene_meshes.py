@@ -1,6 +1,8 @@
 """A scene file's meshes and materials: the `mesh` key (one OBJ file, its `usemtl` groups
-and their `.mtl` libraries) and `meshes` (several placed objects), read for
-`jaxphong._scene_file`."""
+and their `.mtl` libraries) and `meshes` (several placed objects), read into host arrays
+(`read_geometry`) and their texture maps into texels (`diffuse_maps`), in NumPy only:
+`jaxphong._scene_file` makes the `Scene` of them, and the command line reads them
+(`check_meshes`) before JAX is loaded."""
 
 from __future__ import annotations
 
@@ -10,12 +12,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._lights import Material
-from ._mesh import Mesh, MeshError, transform_mesh
-from ._obj import load_obj, load_obj_groups
-from ._scene import (COORDINATE_LIMIT, MATERIAL_DEFAULTS, SceneError, SceneObject,
-                     SceneWarning)
+from ._errors import MeshError, SceneError, SceneWarning, TextureError
+from ._limits import COORDINATE_LIMIT, MATERIAL_DEFAULTS
+from ._model_matrix import transform_mesh
+from ._obj_arrays import obj_arrays
 from ._scene_libraries import read_libraries
+from ._scene_origin import SceneObject
 from ._scene_values import _interval, _Reader
 
 
@@ -34,20 +36,18 @@ class _Geometry(NamedTuple):
     mesh_path: str | None = None
     texcoords: np.ndarray | None = None  # (T, 2)
     face_texcoords: np.ndarray | None = None  # (F, 3)
-    vertex_colors: np.ndarray | None = None  # (V, 4)
+    vertex_colors: np.ndarray | None = None  # (V, 3) as files give them, or (V, 4)
 
 
-def _material_stack(arr, fronts, backs, stacked: bool, textured: bool = False, r: _Reader | None = None):
-    """(material, back_material or None) from glMaterial dicts: stacked (M, ...) for a
-    scene of several materials (on the host: `jnp.stack` of concrete arrays would compile
-    a program); a back material for all when any has one (the others' back is their
-    front, as when glMaterial set GL_FRONT_AND_BACK).
+def diffuse_maps(r: _Reader, fronts, textured: bool, keep: bool = False) -> list:
+    """Per front material (glMaterial dicts) its texture map as (key, texels (h, w, 4)
+    float64, wrap), or None. A "diffuse_map" (path, wrap, where) is read when the mesh has
+    texture coordinates (`textured`), else dropped with a `SceneWarning`; one image file
+    used by several materials is read once (one key). SceneError naming the file (and the
+    .mtl line or scene key that named it) where it cannot be read; `keep`: see
+    `read_texels`."""
+    from ._texture_file import read_texels
 
-    A front's "diffuse_map" (path, wrap, where) is read into its `Texture` when the mesh
-    has texture coordinates (`textured`), else dropped with a `SceneWarning` (one image
-    file used by several materials is read once); a back's is not used (OpenGL has one
-    texture for both sides)."""
-    backs = [f if b is None else b for f, b in zip(fronts, backs)] if any(b is not None for b in backs) else None
     read: dict = {}
     maps = []
     for m in fronts:
@@ -57,27 +57,34 @@ def _material_stack(arr, fronts, backs, stacked: bool, textured: bool = False, r
                           "corner); the map is not used", SceneWarning, stacklevel=4)
             spec = None
         if spec is not None and spec[:2] not in read:
-            read[spec[:2]] = _texture(arr, r, spec)
+            try:
+                read[spec[:2]] = (spec[:2], read_texels(spec[0], spec[2], keep=keep), spec[1])
+            except TextureError as e:
+                raise SceneError(str(e)) from None
         maps.append(None if spec is None else read[spec[:2]])
-    if not stacked:
-        one = lambda m, t: Material(**{k: arr(m[k]) for k in MATERIAL_DEFAULTS}, diffuse_map=t)
-        return one(fronts[0], maps[0]), None if backs is None else one(backs[0], None)
-    stack = lambda ms, t: Material(**{k: arr(np.stack([np.asarray(m[k], np.float64) for m in ms]))
-                                      for k in MATERIAL_DEFAULTS}, diffuse_map=t)
-    return stack(fronts, tuple(maps)), None if backs is None else stack(backs, None)
+    return maps
 
 
-def _texture(arr, r: _Reader, spec):
-    """The `Texture` of a (path, wrap, where) map: SceneError naming the file (and the
-    .mtl line or scene key that named it) where it cannot be read."""
-    from ._texture import Texture, TextureError
-    from ._texture_file import read_texels
+class Outline(NamedTuple):
+    """What a scene file's meshes give a scene beside its arrays, for the checks of names
+    that need it (`fitting`'s --free) before JAX loads: `material_names` (None: one
+    material for all faces), `back` (whether it has a back material), `vertex_colors`
+    (whether its mesh has them)."""
 
-    path, wrap, where = spec
-    try:
-        return Texture(arr(read_texels(path, where)), wrap)
-    except TextureError as e:
-        raise SceneError(str(e)) from None
+    material_names: tuple | None
+    back: bool
+    vertex_colors: bool
+
+
+def check_meshes(r: _Reader, top: dict, values: dict, base_dir: str) -> Outline:
+    """Read a scene's meshes, their .mtl files and texture maps as `jaxphong.load_scene`
+    does (`read_geometry`, `diffuse_maps`: SceneError the same), keeping what was read for
+    it; its warnings are said when it reads the scene. Returns the scene's `Outline`."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = read_geometry(r, top, values, base_dir, keep=True)
+        diffuse_maps(r, g.fronts, g.texcoords is not None, keep=True)
+    return Outline(g.names, any(b is not None for b in g.backs), g.vertex_colors is not None)
 
 
 def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool = False) -> None:
@@ -95,7 +102,19 @@ def _check_mesh(r: _Reader, vertices, normals, key: str, path: str, placed: bool
         r.fail(key, f"{path}: the mesh has a normal that is not finite")
 
 
-def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None, entry: dict) -> _Geometry:
+def read_geometry(r: _Reader, top: dict, values: dict, base_dir: str, mesh=None, keep: bool = False) -> _Geometry:
+    """A scene's mesh and materials as host arrays: its `mesh` or its `meshes` (`values`:
+    `_scene_values.scene_values`'), SceneError at the key that is wrong; `mesh`: a `Mesh`
+    given in place of the file's; `keep`: the OBJ files' arrays are kept for the next read
+    (`_obj_arrays.obj_arrays`)."""
+    if "meshes" in top:
+        if mesh is not None:
+            r.fail("meshes", "a scene of several meshes is read from its files, not passed in")
+        return _read_objects(r, values["objects"], base_dir, keep)
+    return _read_mesh(r, top, base_dir, mesh, values["mesh"], keep)
+
+
+def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh, entry: dict, keep: bool = False) -> _Geometry:
     """The `mesh` key: one OBJ file, with one material (`material`) or its groups'
     (`entry`: its keys as `_scene_values.mesh_entry` read them)."""
     front, back, mesh_path = entry["front"], entry["back"], entry["path"]
@@ -104,7 +123,7 @@ def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None, entry: d
     if mesh is None:
         full = mesh_path if os.path.isabs(mesh_path) else os.path.join(base_dir, mesh_path)
         try:
-            mesh, groups = _obj_mesh(full, one_material="material" in top)
+            mesh, groups = _obj_mesh(full, one_material="material" in top, keep=keep)
         except MeshError as e:
             r.fail("mesh.path", str(e))
     elif mesh.face_material is not None:
@@ -122,7 +141,7 @@ def _read_mesh(r: _Reader, top: dict, base_dir: str, mesh: Mesh | None, entry: d
                      tuple(m[3] for m in mats), **extra)
 
 
-def _surface_arrays(r: _Reader, mesh: Mesh, spec: dict, key: str) -> dict:
+def _surface_arrays(r: _Reader, mesh, spec: dict, key: str) -> dict:
     """A mesh's texture coordinates and (unless its entry says `"vertex_colors": false`)
     vertex colours, as host arrays for `_Geometry`."""
     use_colors = r.flag(spec.get("vertex_colors", True), f"{key}.vertex_colors")
@@ -162,7 +181,7 @@ class _Stack:
         return len(self.names) - 1
 
 
-def _read_objects(r: _Reader, entries: dict, base_dir: str) -> _Geometry:
+def _read_objects(r: _Reader, entries: dict, base_dir: str, keep: bool = False) -> _Geometry:
     """The `meshes` key: objects drawn in list order, each placed by its transform and
     concatenated into one mesh, their materials stacked (`_Stack`); `entries`: their keys
     as `_scene_values.object_entries` read them."""
@@ -178,7 +197,7 @@ def _read_objects(r: _Reader, entries: dict, base_dir: str) -> _Geometry:
         matrix = entries["matrices"][i]
         groups = None
         try:
-            mesh, groups = _obj_mesh(full, one_material="material" in spec)
+            mesh, groups = _obj_mesh(full, one_material="material" in spec, keep=keep)
         except MeshError as e:
             r.fail(f"{key}.path", str(e))
         if groups is None:
@@ -239,14 +258,12 @@ def _joined_surfaces(r: _Reader, surfaces: list, faces: list) -> dict:
     return out
 
 
-def _obj_mesh(path: str, one_material: bool):
-    """(the OBJ's mesh, its `ObjGroups` or None): one material for all faces when the scene
-    gives it (the file's usemtl groups are not read), else the file's groups (None when it
-    has none). Raises MeshError."""
-    if one_material:
-        return load_obj(path), None
-    groups = load_obj_groups(path)
-    return groups.mesh, groups if groups.names else None
+def _obj_mesh(path: str, one_material: bool, keep: bool = False):
+    """(the OBJ's `ObjArrays`, the same or None): one material for all faces when the
+    scene gives it (the file's usemtl groups are not read), else the file's groups (None
+    when it has none). Raises MeshError."""
+    arrays = obj_arrays(path, groups=not one_material, keep=keep)
+    return arrays, arrays if arrays.names else None
 
 
 def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materials",

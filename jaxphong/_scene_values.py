@@ -444,31 +444,3 @@ def _object_names(r: _Reader, specs: list) -> list[str]:
         taken.add(name)
         names.append(name)
     return names
-
-
-def read_meshes(r: _Reader, values: dict, base_dir: str) -> None:
-    """Parse the OBJ files the scene names (`_obj_read.check_obj`: what is read is kept
-    for `jaxphong.load_scene`, not read twice) and the .mtl libraries of those whose groups
-    give the materials, failing at the key that names a file as `jaxphong._scene_meshes`
-    does (its warnings are said when the scene is read)."""
-    import warnings
-
-    from ._errors import MeshError
-    from ._obj_read import check_obj, library_paths
-    from ._scene_libraries import read_libraries
-
-    if "mesh" in values:  # (the OBJ's path as `_read_mesh` and `_read_objects` name it)
-        path = values["mesh"]["path"]
-        paths = [("mesh.path", path if os.path.isabs(path) else os.path.join(base_dir, path), values["mesh"]["one"])]
-    else:
-        paths = [(f"meshes[{i}].path", os.path.abspath(os.path.join(base_dir, spec["path"])), "material" in spec)
-                 for i, spec in enumerate(values["objects"]["specs"])]
-    for key, full, one_material in paths:
-        try:
-            data = check_obj(full)
-        except MeshError as e:
-            r.fail(key, str(e))
-        if not one_material and data.group_names:  # (its groups' materials: `_scene_meshes._obj_mesh`)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                read_libraries(r, library_paths(full, data), full, key)

@@ -17,14 +17,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._arrays import as_float, is_traced
+from ._errors import TextureError as TextureError  # (with no JAX: maps are read before it loads)
+from ._limits import MAX_TEXTURE_SIDE as MAX_TEXTURE_SIDE
 
 WRAPS = ("repeat", "clamp")
-MAX_TEXTURE_SIDE = 16384  # llvmpipe's GL_MAX_TEXTURE_SIZE
-
-
-class TextureError(ValueError):
-    """An image file that cannot be used as a texture map (missing, unreadable, too large);
-    the message names the file, and the material file and line that named it."""
 
 
 class Texture(eqx.Module):

@@ -7,10 +7,36 @@ import os
 
 import numpy as np
 
-from ._texture import MAX_TEXTURE_SIDE, TextureError
+from ._errors import TextureError
+from ._limits import MAX_TEXTURE_SIDE
 
 
-def read_texels(path: str, where: str = "") -> np.ndarray:
+# Texels read by `read_texels(..., keep=True)` (the command line's check, before JAX
+# loads), each kept until the next read of the same unchanged file takes it.
+_kept: dict = {}
+
+
+def _identity(path: str):
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return os.path.abspath(path), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
+
+
+def read_texels(path: str, where: str = "", keep: bool = False) -> np.ndarray:
+    """`_read_texels` (see there), keeping the texels for the next read of the same
+    unchanged file where `keep` is set: a file is decoded once."""
+    key = _identity(path)
+    if key in _kept:
+        return _kept[key] if keep else _kept.pop(key)
+    texels = _read_texels(path, where)
+    if keep and key is not None and key == _identity(path):
+        _kept[key] = texels
+    return texels
+
+
+def _read_texels(path: str, where: str = "") -> np.ndarray:
     """The texels (h, w, 4) float64 of a PNG (8 or 16 bit) or JPEG file: k / 255 or
     k / 65535, no colour conversion; grey is copied to RGB, a missing alpha is 1. Row 0 is
     the image's bottom row (t = 0), as glTexImage2D takes it.

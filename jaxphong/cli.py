@@ -85,22 +85,28 @@ def check_not_an_input(path: str, flag: str, inputs) -> None:
                            "outputs never replace inputs, give another name")
 
 
-def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None) -> None:
-    """A scene file must be there, be JSON, hold values a scene may have and name OBJ files
-    that parse (SceneError naming it, the key and the value, or the OBJ's file:line):
-    checked without JAX (`jaxphong._scene_values`, `jaxphong._obj_read`). The meshes'
-    .mtl files and what their groups need are checked as it is read (`jaxphong.load_scene`).
-    `not_a_scene(data)`: whether parsed JSON is another kind of file the command reads
-    (the layer above's; its values are checked as it is read)."""
+def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None):
+    """A scene file must be there, be JSON, hold values a scene may have, and name OBJ,
+    .mtl and texture files that read as `jaxphong.load_scene` reads them (SceneError
+    naming it, the key and the value, or the file:line): checked without JAX
+    (`jaxphong._scene_values`, `jaxphong._scene_meshes`), what is read kept for
+    `load_scene`. `not_a_scene(data)`: whether parsed JSON is another kind of file the
+    command reads (the layer above's; its values are checked as it is read).
+
+    Returns:
+        (`_scene_meshes.Outline`, the lights' values as `_scene_values.scene_values` reads
+        them), or None for what `not_a_scene` takes."""
     from ._scene_json import read_scene_json
-    from ._scene_values import default_dtype, read_meshes, scene_values
+    from ._scene_meshes import check_meshes
+    from ._scene_values import default_dtype, scene_values
 
     data = read_scene_json(path)
     if not_a_scene is not None and not_a_scene(data):
-        return
+        return None
     base_dir = os.path.dirname(os.path.abspath(path))
-    r, _, values = scene_values(data, source=path, base_dir=base_dir, dtype=default_dtype(), allow_outside=allow_outside)
-    read_meshes(r, values, base_dir)
+    r, top, values = scene_values(data, source=path, base_dir=base_dir, dtype=default_dtype(),
+                                  allow_outside=allow_outside)
+    return check_meshes(r, top, values, base_dir), values["lights"]
 
 
 def check_input_file(path: str, what: str = "an image file") -> None:
