@@ -49,6 +49,34 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
     return scenes, targets, mask_images
 
 
+def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> None:
+    """--free against each scene as `jaxphong.cli.check_scene_file` read it ((outline,
+    lights) each): the lights and materials it names are the scene's (CliError, with the
+    message `fitting.resolve` gives, which checks the same with `_resolve.resolve_names`);
+    no JAX."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from jaxphong.cli import CliError
+
+    from ._names import ParameterError
+    from ._resolve import resolve_names
+
+    if free.strip() == "auto":
+        return
+    for outline, lights in read:
+        scene = SimpleNamespace(
+            lights=SimpleNamespace(count=len(lights), position=np.array([l["position"] for l in lights]),
+                                   spot_cutoff=np.array([l["spot_cutoff"] for l in lights])),
+            material_names=outline.material_names, back_material=True if outline.back else None,
+            mesh=SimpleNamespace(vertex_colors=True if outline.vertex_colors else None))
+        try:
+            resolve_names(free, scene)
+        except ParameterError as e:
+            raise CliError(f"{free_label}: {e}") from None
+
+
 def check_images(paths, what: str) -> None:
     """Each image file there and of a structure its reader decodes (CliError); no JAX.
     What its pixels hold is checked as it is read (`fitting.read_target`)."""

@@ -20,7 +20,7 @@ from jaxphong.exit_codes import (  # (the command's exit statuses, one table; im
 )
 
 from ._exit import exit_code
-from ._inputs import check_images, read_inputs, read_targets, result_json
+from ._inputs import check_free_in_scenes, check_images, read_inputs, read_targets, result_json
 
 
 def add_commands(sub, formatter=None) -> None:
@@ -227,8 +227,9 @@ def _outputs(args) -> list:
 def _check_fit(args) -> None:
     """What of `jaxphong fit`'s arguments can be checked before JAX is loaded (CliError,
     SceneError): counts, outputs, the options' values, --free's spelling, every scene's
-    values and its OBJ and .mtl files, and every image file's structure. What needs the
-    scene built (which lights and materials it has) or the pixels decoded comes after."""
+    values, its OBJ, .mtl and texture files, --free against each scene's lights and
+    materials, and every image file's structure and pixels. What needs the scenes built
+    (the images' sizes against theirs) comes after."""
     from jaxphong.cli import CliError
     from jaxphong.cli import check_not_an_input, check_out_dir, check_scene_file, same_file
 
@@ -250,8 +251,8 @@ def _check_fit(args) -> None:
     _check_solver_options(args)
     _check_encoding(args)
     _check_free(args.free, len(args.target))
-    for path in args.scene:
-        check_scene_file(path, args.allow_outside_files)
+    read = [check_scene_file(path, args.allow_outside_files) for path in args.scene]
+    check_free_in_scenes(args.free, read)
     check_images(args.target, "image")
     check_images(masks, "mask")
     args.targets_read = read_targets(args.target, args.encoding)
