@@ -120,7 +120,71 @@ def _bad_inputs(tmp_path):
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--encoding", "x"], "--encoding: expected auto"),
         (["fit-many", "m.jsonl", "--out", "r.jsonl", "--chunk", "0"], "--chunk: must be at least 1"),
     ] + [(fit("--target", str(tmp_path / name), "--scene", scene), f"{name}: {message}")
-         for name, message in _bad_images(tmp_path)] + _bad_scenes(tmp_path, target)
+         for name, message in _bad_images(tmp_path)] + _bad_scenes(tmp_path, target) + _bad_contents(tmp_path, target)
+
+
+def _bad_contents(tmp_path, target) -> list:
+    """(arguments, what the refusal says) of what the scene's files and the targets hold,
+    read before JAX is loaded too: by-name materials, texture maps, the mesh's numbers,
+    a target's pixels and --free against the scene."""
+    import json
+
+    import numpy as np
+
+    def scene(name, data):
+        (tmp_path / name).write_text(json.dumps(data))
+        return str(tmp_path / name)
+
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "far.obj").write_text("v 0 0 0\nv 1e30 0 0\nv 0 1 0\nf 1 2 3\n")
+    uv = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl red\n"
+    for name, face in (("uv", "f 1/1 2/2 3/3"), ("uv-out", "f 1/1 2/2 3/9")):
+        (tmp_path / f"{name}.obj").write_text(f"mtllib {name}.mtl\n{uv}{face}\n")
+        (tmp_path / f"{name}.mtl").write_text("newmtl red\nKd 1 0 0\n")
+    for name, body in (("no-map", "nowhere.png"), ("wide-map", "wide.png"), ("bad-map", "bad.png")):
+        (tmp_path / f"{name}.obj").write_text(f"mtllib {name}.mtl\n{uv}f 1/1 2/2 3/3\n")
+        (tmp_path / f"{name}.mtl").write_text(f"newmtl red\nKd 1 0 0\nmap_Kd {body}\n")
+    _write_png(tmp_path / "wide.png", width=16385, height=1)
+    (tmp_path / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot a picture")
+    nan, bright = np.full((2, 3, 3), 0.5), np.full((2, 3, 3), 0.5)
+    nan[1, 2, 0], bright[0, 1, 2] = np.nan, 1.5
+    np.save(tmp_path / "nan.npy", nan)
+    np.save(tmp_path / "bright.npy", bright)
+    cornell, spot = jp.example_path("cornell-box.json"), jp.example_path("spot.json")
+    render = lambda path: ["render", path, "--out", "x.png"]
+    fit = lambda scene, *more: ["fit", "--scene", scene, "--target", str(target), "--out", "r.json", *more]
+    mtl = lambda name: str(tmp_path / f"{name}.mtl")
+    return [
+        # (a) by-name materials that the mesh's .mtl lacks, and bad values in them
+        (render(scene("absent.json", {"mesh": {"path": "uv.obj"}, "materials": {"blue": {"shininess": 1}}})),
+         "absent.json: materials.blue: no such material in the mesh (its materials: red)"),
+        (fit(scene("over.json", {"mesh": {"path": "uv.obj"}, "materials": {"red": {"shininess": 300}}}), "--free", "kd"),
+         "over.json: materials.red.shininess: 300 is out of range [0, 128]"),
+        # (b) texture maps: missing, larger than OpenGL's largest, not an image; vt out of range
+        (render(scene("no-map.json", {"mesh": {"path": "no-map.obj"}})),
+         f"{mtl('no-map')}:3: map {tmp_path / 'nowhere.png'}: texture file not found"),
+        (["export", scene("wide-map.json", {"mesh": {"path": "wide-map.obj"}}), "--obj", "x.obj"],
+         f"{mtl('wide-map')}:3: map {tmp_path / 'wide.png'}: 16385x1 texels, larger than 16384 a side"),
+        (fit(scene("bad-map.json", {"mesh": {"path": "bad-map.obj"}}), "--free", "kd"),
+         f"{mtl('bad-map')}:3: map {tmp_path / 'bad.png'}: cannot read the texture image"),
+        (render(scene("uv-out.json", {"mesh": {"path": "uv-out.obj"}})),
+         f"uv-out.json: mesh.path: {tmp_path / 'uv-out.obj'}:9: texture coordinate index out of range: 9"),
+        # (c) the mesh's numbers: a vertex out of range, as read and as placed
+        (render(scene("far.json", {"mesh": {"path": "far.obj"}})),
+         "far.json: mesh.path: far.obj: vertex 2 has coordinate 1e+30, out of range [-1e+18, 1e+18]"),
+        (render(scene("placed.json", {"meshes": [{"path": "tri.obj", "transform": {"scale": 1e18,
+                                                                                   "translate": [1e18, 0, 0]}}]})),
+         "placed.json: meshes[0].transform: places tri.obj's vertex 2 at coordinate 2e+18, out of range"),
+        # (d) a target's pixels
+        (fit(spot, "--target", str(tmp_path / "nan.npy"), "--scene", spot, "--free", "kd"),
+         "nan.npy: 1 values that are not finite"),
+        (fit(spot, "--target", str(tmp_path / "bright.npy"), "--scene", spot, "--free", "kd"),
+         "bright.npy: values from 0.5 to 1.5; a target's values lie in [0, 1]"),
+        # (e) --free against the scene: a light it lacks, a material it lacks
+        (fit(spot, "--free", "lights[3].diffuse"), "--free: lights[3].diffuse: the scene has 1 light(s)"),
+        (fit(cornell, "--free", "materials.steel.diffuse"),
+         "--free: materials.steel.diffuse: no material 'steel' in the scene (its materials: floor, ceiling"),
+    ]
 
 
 def _bad_scenes(tmp_path, target) -> list:
@@ -266,6 +330,25 @@ def test_bad_input_is_refused_before_jax_is_loaded(tmp_path):
         assert len(lines) == 1 and message in lines[0] and "error:" in lines[0], (args, lines)
         assert not jax_loaded, args
     assert not (tmp_path / "result.json").exists()
+
+
+def test_a_map_on_a_mesh_without_texture_coordinates_is_no_refusal(tmp_path):
+    # Checked before JAX loads: not refused, and no warning yet (`load_scene` says it, once).
+    import json
+    import warnings
+
+    from jaxphong.cli import check_scene_file
+
+    (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.json").write_text(json.dumps({"mesh": {"path": "tri.obj"}, "material": {"diffuse_map": "x.png"}}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        outline, lights = check_scene_file(str(tmp_path / "s.json"))
+    assert outline.material_names is None and len(lights) == 1
+    with pytest.warns(jp.SceneWarning, match=r"s.json: material.diffuse_map: map .*x.png: the mesh has no texture "
+                                             r"coordinates \(vt at every face corner\); the map is not used"):
+        scene = jp.load_scene(tmp_path / "s.json")
+    assert scene.material.diffuse_map is None
 
 
 def test_a_usage_error_is_refused_before_jax_is_loaded(tmp_path):
