@@ -1,7 +1,7 @@
 """The spelling of free-parameter names and of the solvers, in a module that imports
 nothing of JAX (nor NumPy): the command line refuses a misspelt `--free` or `--solver`
 before JAX is loaded. Which of the names a scene has (a light, a material) is
-`fitting._params.resolve`'s check, once the scene is read."""
+`fitting._resolve.resolve_names`' check, once the scene is read."""
 
 from __future__ import annotations
 

@@ -28,7 +28,7 @@ def read_libraries(r, mtllibs, obj: str, path_key: str) -> tuple[dict, dict, lis
         if kind != "file":
             if kind != "missing":
                 warnings.warn(f"{obj}:{line}: mtllib {lib}: {kind}, not a material library; not read",
-                              SceneWarning, stacklevel=5)
+                              SceneWarning, stacklevel=6)
             missing.append((line, lib, kind))
             continue
         try:
@@ -36,7 +36,7 @@ def read_libraries(r, mtllibs, obj: str, path_key: str) -> tuple[dict, dict, lis
         except MaterialFileError as e:
             r.fail(path_key, str(e))
         for note in notes:
-            warnings.warn(note, SceneWarning, stacklevel=5)
+            warnings.warn(note, SceneWarning, stacklevel=6)
         for m in materials:
             values = m.values
             if m.diffuse_map is not None:

@@ -171,7 +171,7 @@ class _Stack:
             first = self.owner[k]
             warnings.warn(f"{self.r.source}: meshes[{index}]: material {name!r} differs from the one of that name "
                           f"in meshes[{first}]; named {new!r} here (fit it as materials.{new}.FIELD)",
-                          SceneWarning, stacklevel=3)
+                          SceneWarning, stacklevel=4)
             name = new
         self.names.append(name)
         self.fronts.append(front)
@@ -254,7 +254,7 @@ def _joined_surfaces(r: _Reader, surfaces: list, faces: list) -> dict:
         out["vertex_colors"] = np.concatenate([s["vertex_colors"] for s in surfaces])
     elif any(coloured):
         warnings.warn(f"{r.source}: meshes: vertex colours are drawn only when every object has them; "
-                      f"meshes[{coloured.index(False)}] has none, so none are used", SceneWarning, stacklevel=4)
+                      f"meshes[{coloured.index(False)}] has none, so none are used", SceneWarning, stacklevel=5)
     return out
 
 
@@ -287,13 +287,13 @@ def _group_materials(r: _Reader, groups, overrides, obj: str, key: str = "materi
             where = ", ".join(lib for _, lib in groups.mtllibs) or "no mtllib"
             why = "its .mtl file is missing or not read" if missing else f"not defined in {where}"
             warnings.warn(f"{obj}:{line}: usemtl {group_name}: {why}; drawn with the default material",
-                          SceneWarning, stacklevel=4)
+                          SceneWarning, stacklevel=5)
         front, back = r.sides(overrides.get(name, {}), f"{key}.{name}", base or MATERIAL_DEFAULTS)
         out.append((name, front, back, illum.get(group_name)))
     for line, lib, kind in missing:
         if kind == "missing" and any(library.get(g) is None and n not in overrides for g, n in zip(groups.names, names) if g):
             warnings.warn(f"{lib}: material library not found (named by mtllib on line {line})",
-                          SceneWarning, stacklevel=4)
+                          SceneWarning, stacklevel=5)
     return out
 
 
