@@ -96,13 +96,15 @@ def test_what_the_command_line_checks_before_jax_imports_no_jax():
         assert not {m.split(".")[0] for m in imports} & heavy, name
         assert not [m for m in imports if m.startswith("jaxphong.") and m.split(".")[1] not in
                     ("_errors", "_limits", "_scene_json", "_compile")], name
-    # A scene file's values, OBJ and .mtl files are checked in NumPy and Python
-    # (`check_scene_file`), no JAX.
-    for name in ("_scene_values", "_model_matrix", "_obj_read", "_scene_libraries", "_mtl"):
+    # A scene file's values, OBJ, .mtl and texture files, its meshes' arrays and their
+    # checks are read in NumPy and Python (`check_scene_file`), no JAX.
+    numpy_only = ("_scene_values", "_model_matrix", "_obj_read", "_obj_arrays", "_scene_libraries", "_mtl",
+                  "_scene_meshes", "_scene_origin", "_texture_file", "_io")
+    for name in numpy_only:
         imports = _imports(PACKAGE / f"{name}.py", "jaxphong")
         assert not {m.split(".")[0] for m in imports} & (heavy - {"numpy"}), name
         assert not [m for m in imports if m.startswith("jaxphong.") and m.split(".")[1] not in
-                    ("_errors", "_limits", "_model_matrix", "_obj_read", "_scene_libraries", "_mtl")], name
+                    ("_errors", "_limits") + numpy_only], name
 
 
 def test_what_fit_checks_before_jax_imports_no_jax():
@@ -121,6 +123,23 @@ def test_what_fit_checks_before_jax_imports_no_jax():
         at_import = {m for node in tree.body if isinstance(node, (ast.Import, ast.ImportFrom))
                      for m in _imports_of(node, "fitting")}
         assert not {m.split(".")[0] for m in at_import} & (heavy | {"numpy"}), name
+        assert not [m for m in at_import if m.startswith("fitting.") and m.split(".")[1] not in allowed], name
+
+
+def test_what_fit_reads_of_scenes_and_targets_before_jax_imports_no_jax():
+    # --free against the scenes (`_resolve`: not even NumPy) and the targets' pixels
+    # (`_photo`, `_pixels`: NumPy, and the image decoders inside the functions that decode).
+    heavy = {"jax", "jaxlib", "equinox", "jaxtyping", "optimistix", "lineax", "optax"}
+    for name, allowed in (("_resolve", {"_names"}),
+                          ("_pixels", {"_checks"}),
+                          ("_photo", {"_checks", "_encoding", "_image_kind", "_pixels"})):
+        path = ROOT / "fitting" / f"{name}.py"
+        tree = ast.parse(path.read_text(), str(path))
+        at_import = {m for node in tree.body if isinstance(node, (ast.Import, ast.ImportFrom))
+                     for m in _imports_of(node, "fitting")}
+        assert not {m.split(".")[0] for m in at_import} & (heavy | {"jaxphong", "PIL", "png"}), name
+        if name == "_resolve":
+            assert "numpy" not in {m.split(".")[0] for m in _imports(path, "fitting")}, name
         assert not [m for m in at_import if m.startswith("fitting.") and m.split(".")[1] not in allowed], name
 
 
