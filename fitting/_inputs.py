@@ -28,10 +28,7 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
         if targets is None:
             targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
         mask_images = [load_mask(m) for m in masks]
-        for path, scene, target in zip(target_paths, scenes, targets):
-            if target.shape[:2] != (scene.height, scene.width):
-                raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
-                               f"{scene.width}x{scene.height} (targets are not resized)")
+        check_sizes(target_paths, targets, [(s.width, s.height) for s in scenes])
         if len(mask_images) == 1:
             mask_images = mask_images * len(targets)
         for m, path, scene in zip(mask_images, masks * len(targets), scenes):
@@ -49,9 +46,19 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
     return scenes, targets, mask_images
 
 
+def check_sizes(target_paths, targets, sizes) -> None:
+    """Each target the size (width, height) its scene renders (FitError); no JAX."""
+    from ._checks import FitError
+
+    for path, target, (width, height) in zip(target_paths, targets, sizes):
+        if target.shape[:2] != (height, width):
+            raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
+                           f"{width}x{height} (targets are not resized)")
+
+
 def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> None:
     """--free against each scene as `jaxphong.cli.check_scene_file` read it ((outline,
-    lights) each): the lights and materials it names are the scene's (CliError, with the
+    values) each): the lights and materials it names are the scene's (CliError, with the
     message `fitting.resolve` gives, which checks the same with `_resolve.resolve_names`);
     no JAX."""
     from types import SimpleNamespace
@@ -65,7 +72,8 @@ def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> N
 
     if free.strip() == "auto":
         return
-    for outline, lights in read:
+    for outline, values in read:
+        lights = values["lights"]
         scene = SimpleNamespace(
             lights=SimpleNamespace(count=len(lights), position=np.array([l["position"] for l in lights]),
                                    spot_cutoff=np.array([l["spot_cutoff"] for l in lights])),
@@ -92,18 +100,22 @@ def check_images(paths, what: str) -> None:
             raise CliError(str(e)) from None
 
 
-def read_targets(paths, encoding) -> list:
+def read_targets(paths, encoding, sizes=None) -> list:
     """The target images read and their pixels checked (`fitting.read_target`, NumPy
-    only: CliError before JAX loads), kept for the fit: each file is decoded once."""
+    only: CliError before JAX loads), and each the size (width, height) of `sizes` (its
+    scene's), kept for the fit: each file is decoded once."""
     from jaxphong.cli import CliError
 
     from ._checks import FitError
     from ._photo import read_target
 
     try:
-        return [read_target(p, encoding) for p in paths]
+        targets = [read_target(p, encoding) for p in paths]
+        if sizes is not None:
+            check_sizes(paths, targets, sizes)
     except FitError as e:
         raise CliError(str(e)) from None
+    return targets
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,

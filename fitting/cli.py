@@ -255,7 +255,7 @@ def _check_fit(args) -> None:
     check_free_in_scenes(args.free, read)
     check_images(args.target, "image")
     check_images(masks, "mask")
-    args.targets_read = read_targets(args.target, args.encoding)
+    args.targets_read = read_targets(args.target, args.encoding, [(v["width"], v["height"]) for _, v in read])
 
 
 def _check_demo(args) -> None:

@@ -94,8 +94,8 @@ def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None):
     command reads (the layer above's; its values are checked as it is read).
 
     Returns:
-        (`_scene_meshes.Outline`, the lights' values as `_scene_values.scene_values` reads
-        them), or None for what `not_a_scene` takes."""
+        (`_scene_meshes.Outline`, the values `_scene_values.scene_values` reads: "lights",
+        "width", "height", ...), or None for what `not_a_scene` takes."""
     from ._scene_json import read_scene_json
     from ._scene_meshes import check_meshes
     from ._scene_values import default_dtype, scene_values
@@ -106,7 +106,7 @@ def check_scene_file(path: str, allow_outside: bool = False, not_a_scene=None):
     base_dir = os.path.dirname(os.path.abspath(path))
     r, top, values = scene_values(data, source=path, base_dir=base_dir, dtype=default_dtype(),
                                   allow_outside=allow_outside)
-    return check_meshes(r, top, values, base_dir), values["lights"]
+    return check_meshes(r, top, values, base_dir), values
 
 
 def check_input_file(path: str, what: str = "an image file") -> None:

@@ -180,6 +180,7 @@ def _bad_contents(tmp_path, target) -> list:
          "nan.npy: 1 values that are not finite"),
         (fit(spot, "--target", str(tmp_path / "bright.npy"), "--scene", spot, "--free", "kd"),
          "bright.npy: values from 0.5 to 1.5; a target's values lie in [0, 1]"),
+        (fit(spot, "--free", "kd"), "target.png: target is 3x2 but its scene renders 256x256 (targets are not resized)"),
         # (e) --free against the scene: a light it lacks, a material it lacks
         (fit(spot, "--free", "lights[3].diffuse"), "--free: lights[3].diffuse: the scene has 1 light(s)"),
         (fit(cornell, "--free", "materials.steel.diffuse"),
@@ -343,8 +344,8 @@ def test_a_map_on_a_mesh_without_texture_coordinates_is_no_refusal(tmp_path):
     (tmp_path / "s.json").write_text(json.dumps({"mesh": {"path": "tri.obj"}, "material": {"diffuse_map": "x.png"}}))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        outline, lights = check_scene_file(str(tmp_path / "s.json"))
-    assert outline.material_names is None and len(lights) == 1
+        outline, values = check_scene_file(str(tmp_path / "s.json"))
+    assert outline.material_names is None and len(values["lights"]) == 1
     with pytest.warns(jp.SceneWarning, match=r"s.json: material.diffuse_map: map .*x.png: the mesh has no texture "
                                              r"coordinates \(vt at every face corner\); the map is not used"):
         scene = jp.load_scene(tmp_path / "s.json")
