@@ -12,13 +12,10 @@ import numpy as np
 
 import jaxphong as jp
 
-from ._names import LIGHT_FIELDS as _LIGHT_FIELDS
-from ._names import LIGHT_NAME as _LIGHT_RE
-from ._names import MATERIAL_FIELDS as _MATERIAL_FIELDS
 from ._names import ARRAY_FIELDS as ARRAY_FIELDS
 from ._names import SHORTHANDS as SHORTHANDS
 from ._names import ParameterError as ParameterError
-from ._names import check_exposure, check_names
+from ._names import check_exposure
 from ._names import split_names as split_names
 from ._resolve import resolve_names
 
