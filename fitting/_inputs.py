@@ -8,12 +8,14 @@ import os
 
 
 def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label: str = "--free",
-                encoding="auto", srgb: bool = False, allow_outside: bool = False):
+                encoding="auto", srgb: bool = False, allow_outside: bool = False, targets=None):
     """(scenes, targets, masks) of one fit, every file read and checked before any work:
     bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
     `free_label` names where `free` came from in a message. Targets are
     `fitting.TargetImage`s, read with `encoding` ("srgb" where `srgb` is set);
-    `allow_outside`: see `jaxphong.load_scene`."""
+    `allow_outside`: see `jaxphong.load_scene`; `targets`: the `TargetImage`s of
+    `target_paths` where they were read already (the command line's check), else read
+    here."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
@@ -23,12 +25,10 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
     scenes = [jp.load_scene(p, allow_outside=allow_outside) for p in scene_paths]
     masks = list(mask_paths or [])
     try:
-        targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
+        if targets is None:
+            targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
         mask_images = [load_mask(m) for m in masks]
-        for path, scene, target in zip(target_paths, scenes, targets):
-            if target.shape[:2] != (scene.height, scene.width):
-                raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
-                               f"{scene.width}x{scene.height} (targets are not resized)")
+        check_sizes(target_paths, targets, [(s.width, s.height) for s in scenes])
         if len(mask_images) == 1:
             mask_images = mask_images * len(targets)
         for m, path, scene in zip(mask_images, masks * len(targets), scenes):
@@ -44,6 +44,78 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
         from jaxphong.cli import CliError
         raise CliError(f"{free_label}: {e}") from None
     return scenes, targets, mask_images
+
+
+def check_sizes(target_paths, targets, sizes) -> None:
+    """Each target the size (width, height) its scene renders (FitError); no JAX."""
+    from ._checks import FitError
+
+    for path, target, (width, height) in zip(target_paths, targets, sizes):
+        if target.shape[:2] != (height, width):
+            raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
+                           f"{width}x{height} (targets are not resized)")
+
+
+def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> None:
+    """--free against each scene as `jaxphong.cli.check_scene_file` read it ((outline,
+    values) each): the lights and materials it names are the scene's (CliError, with the
+    message `fitting.resolve` gives, which checks the same with `_resolve.resolve_names`);
+    no JAX."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from jaxphong.cli import CliError
+
+    from ._names import ParameterError
+    from ._resolve import resolve_names
+
+    if free.strip() == "auto":
+        return
+    for outline, values in read:
+        lights = values["lights"]
+        scene = SimpleNamespace(
+            lights=SimpleNamespace(count=len(lights), position=np.array([l["position"] for l in lights]),
+                                   spot_cutoff=np.array([l["spot_cutoff"] for l in lights])),
+            material_names=outline.material_names, back_material=True if outline.back else None,
+            mesh=SimpleNamespace(vertex_colors=True if outline.vertex_colors else None))
+        try:
+            resolve_names(free, scene)
+        except ParameterError as e:
+            raise CliError(f"{free_label}: {e}") from None
+
+
+def check_images(paths, what: str) -> None:
+    """Each image file there and of a structure its reader decodes (CliError); no JAX.
+    What its pixels hold is checked as it is read (`fitting.read_target`)."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._image_kind import check_image_file
+
+    for path in paths:
+        try:
+            check_image_file(path, what)
+        except FitError as e:
+            raise CliError(str(e)) from None
+
+
+def read_targets(paths, encoding, sizes=None) -> list:
+    """The target images read and their pixels checked (`fitting.read_target`, NumPy
+    only: CliError before JAX loads), and each the size (width, height) of `sizes` (its
+    scene's), kept for the fit: each file is decoded once."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._photo import read_target
+
+    try:
+        targets = [read_target(p, encoding) for p in paths]
+        if sizes is not None:
+            check_sizes(paths, targets, sizes)
+    except FitError as e:
+        raise CliError(str(e)) from None
+    return targets
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,
