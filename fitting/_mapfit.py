@@ -78,8 +78,10 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     fitted = [jp.simplify(s, keep=keep) if simplify else s.replace(terms=jp.Terms()) for s in scenes]
     # The exact pixel count, not a slot per pixel of the image: every product with the
     # Jacobian costs a gather and a scatter per slot, and the map's shape makes each fit's
-    # programs its own anyway.
-    made = [_make_target(s, t, m, w, False, shared) for s, t, m, w in zip(fitted, targets, masks, weights)]
+    # programs its own anyway. (Visibility and the surface are the image size's programs,
+    # shared with rendering and every other fit.)
+    made = [_make_target(s, t, m, w, False, shared, exact_pixels=True)
+            for s, t, m, w in zip(fitted, targets, masks, weights)]
     vertex = any(p.field == "vertex_colors" for p in params)
     taps = [vertex_taps(s, np.asarray(t.pixels)) if vertex else None for s, t in zip(scenes, made)]
     start = [start_values(p, scenes[0]) for p in params]

@@ -78,7 +78,8 @@ def make_target(scene: jp.Scene, image, mask=None, weight=None, *, buckets: bool
     return _make_target(scene, image, mask, weight, buckets, None)
 
 
-def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: dict | None) -> Target:
+def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: dict | None,
+                 exact_pixels: bool = False) -> Target:
     """`make_target`; `shared`, a dict kept by the caller over several targets, holds the
     visibility of each mesh, camera and image size and the surface at each set of pixels
     already prepared (keyed by their values: `_geometry_key`), so that targets of one
@@ -88,8 +89,11 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     if image.shape[:2] != (scene.height, scene.width):
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
-    view_key = None if shared is None else _geometry_key(scene, buckets)
-    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, buckets))
+    # `exact_pixels` (a fit of texture maps, whose Jacobian products cost a gather and a
+    # scatter per slot): the fitted pixels alone, on the padded geometry all fits share.
+    padded = buckets or exact_pixels
+    view_key = None if shared is None else _geometry_key(scene, padded)
+    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, padded))
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -106,11 +110,12 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     real = np.flatnonzero(w.reshape(-1) > 0).astype(np.int32)
     if real.size == 0:
         raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
-    pixels = _slots.slots(real, scene.width, scene.height, buckets)
+    pixels = _slots.slots(real, scene.width, scene.height, buckets and not exact_pixels)
     n = pixels.size
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
+    pad_to = scene.width * scene.height if exact_pixels else None
     surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
-                      lambda: _surface(scene, geometry, vis, pixels, n, buckets))
+                      lambda: _surface(scene, geometry, vis, pixels, n, buckets and not exact_pixels, pad_to))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
@@ -128,17 +133,28 @@ def _shared(shared: dict | None, key, compute):
     return shared[k]
 
 
-def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, buckets: bool) -> jp.Surface:
+def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: int, buckets: bool,
+             pad_to: int | None = None) -> jp.Surface:
     """The surface a target is shaded on: at `pixels` (n flat indices, top row first),
-    and in gouraud shading the vertices they use only."""
+    and in gouraud shading the vertices they use only. With `pad_to` the surface is
+    computed at that many pixels (the first repeated) and cut back to `pixels`: one
+    program for every pixel count at an image size."""
     row, col = np.divmod(pixels, scene.width)
     gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
+    if pad_to is not None and pad_to > n:
+        gl_pixels = np.concatenate([gl_pixels, np.full(pad_to - n, gl_pixels[0], np.int32)])
     at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
                     scene.width, scene.height, scene.shading)
     # One transfer for all of the surface's arrays.
     (points, normals, corners, pixel_weights, front_facing, covered, view, index, texcoords, colors) = jax.device_get(
         (at.points, at.normals, at.pixel_vertices, at.pixel_weights, at.front_facing, at.coverage, at.view,
          at.material_index, at.texcoords, at.colors))
+    if gl_pixels.size > n:  # the per-pixel arrays cut back to `pixels`
+        cut = lambda x: None if x is None else x[:n]
+        corners, pixel_weights, front_facing, covered, texcoords = map(
+            cut, (corners, pixel_weights, front_facing, covered, texcoords))
+        if scene.shading != "gouraud":  # (in gouraud these are the mesh's vertices')
+            points, normals, index, colors = map(cut, (points, normals, index, colors))
     if scene.shading == "gouraud":
         # Light only the vertices the fitted pixels use, numbered afresh in their order
         # (np.unique's result, by marking instead of sorting: linear in the pixels).

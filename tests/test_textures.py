@@ -209,16 +209,18 @@ def test_no_map_renders_todays_image_bit_for_bit():
 
 @pytest.mark.parametrize("shading", ["flat", "gouraud", "phong"])
 def test_jit_vmap_and_padding_agree(shading):
+    # One program for the three (compiling the whole renderer is what this costs): jitted,
+    # vmapped over two texture maps, on the padded mesh; each image against an eager render.
     scene = _spot(shading, colours=True)
-    eager = np.asarray(jp.render(scene))
-    np.testing.assert_allclose(np.asarray(jax.jit(jp.render)(scene)), eager, atol=2e-6)
     padded = scene.replace(mesh=pad_mesh(scene.mesh))
     assert padded.mesh.texcoords.shape[0] > scene.mesh.texcoords.shape[0]
-    np.testing.assert_allclose(np.asarray(jax.jit(jp.render)(padded)), eager, atol=2e-6)
     texels = scene.material.diffuse_map.texels
-    batch = jax.vmap(lambda t: jp.render(eqx.tree_at(lambda s: s.material.diffuse_map.texels, scene, t)))(
-        jnp.stack([texels, texels * 0.5]))
-    np.testing.assert_allclose(np.asarray(batch[0]), eager, atol=2e-6)
+    with_texels = lambda s, t: eqx.tree_at(lambda s: s.material.diffuse_map.texels, s, t)
+    batch = jax.jit(jax.vmap(lambda t: jp.render(with_texels(padded, t))))(jnp.stack([texels, texels * 0.5]))
+    for image, t in zip(batch, (texels, texels * 0.5)):
+        eager = np.asarray(jp.render(with_texels(scene, t)))  # (texels are data: one eager program)
+        np.testing.assert_allclose(np.asarray(image), eager, atol=2e-6)
+    assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
 
 
 def _central(f, x, where, eps=1e-6):
