@@ -190,7 +190,7 @@ class _Parts:
 
 
 def _solver_fn(solver, problem):
-    if getattr(problem, "matrix_free", False):
+    if problem.matrix_free:
         # Texture maps and vertex colours (`fitting._maps`): the solver's linear solves use
         # the residual's linearisation as an operator; its Jacobian is never formed.
         return lambda u, args: (problem.residuals(u), None)

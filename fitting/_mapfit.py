@@ -12,9 +12,10 @@ import jaxphong as jp
 
 from ._checks import FitError
 from ._loop import _Parts, _run, step_limit
-from ._maps import (ArrayProblem, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver,
-                    noise_level, set_map, start_values, vertex_taps, with_scale)
+from ._maps import (Arrays, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver, noise_level,
+                    start_values, vertex_taps, with_scale)
 from ._params import exposures, resolve, terms_for
+from ._problem import Problem
 from ._report import FitResult
 from ._target import _make_target
 
@@ -41,7 +42,7 @@ def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=Non
     A material that has a map is fitted at its map's resolution; one without is given a
     1x1 map of its diffuse colour and refined coarse to fine (`_coarse_to_fine`), doubling
     up to `map_size` (default DEFAULT_MAP_SIZE) while the images support it.
-    `map_smoothness` > 0 adds a smoothness prior on the maps (`ArrayProblem.smoothness`)."""
+    `map_smoothness` > 0 adds a smoothness prior on the maps (`fitting._maps.Arrays.smoothness`)."""
     map_size = DEFAULT_MAP_SIZE if map_size is None else int(map_size)
     map_smoothness = float(map_smoothness)
     if not np.isfinite(map_smoothness) or map_smoothness < 0:
@@ -71,7 +72,7 @@ def _params(free, scenes) -> tuple:
 
 
 def build(scenes, targets, params, masks=None, weights=None, simplify=True, shared=None, smoothness=0.0):
-    """(the `ArrayProblem`, the scenes to put the fitted values in)."""
+    """(the `Problem`, with its `arrays` set, and the scenes to put the fitted values in)."""
     masks = masks or [None] * len(scenes)
     weights = weights or [None] * len(scenes)
     keep = terms_for(params)
@@ -84,7 +85,7 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     taps = [vertex_taps(s, np.asarray(t.pixels)) if vertex else None for s, t in zip(scenes, made)]
     start = [start_values(p, scenes[0]) for p in params]
     y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
-    problem = ArrayProblem(made, taps, start, np.ones(y_size, np.asarray(start[0]).dtype), params, smoothness)
+    problem = Problem(made, params, Arrays(taps, start, np.ones(y_size, np.asarray(start[0]).dtype), smoothness))
     return with_scale(problem), [s.replace(terms=s.terms.union(keep)) for s in scenes]
 
 
@@ -95,22 +96,22 @@ def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, no
     problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
     opt = make_solver(rtol, atol)
     y0 = problem.initial()
-    n_free = sum(int(np.size(s)) for s, p in zip(problem.start, params) if not is_array(p))
+    n_free = sum(int(np.size(s)) for s, p in zip(problem.arrays.start, params) if not is_array(p))
     max_steps = step_limit(max_steps, n_free)
     setup_seconds = parts.lap()
     run = _run(opt, problem, y0, max_steps, parts, None, noise)
     return report(problem, scenes, run, parts, setup_seconds, noise=noise, max_steps=max_steps)
 
 
-def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, max_steps) -> FitResult:
-    """The `FitResult` of a solved `ArrayProblem`: values at the best point, with entries no
+def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_steps) -> FitResult:
+    """The `FitResult` of a solved `Problem` with `arrays`: values at the best point, with entries no
     pixel reads set back to their start (the images say nothing of them), per-entry
     standard errors sigma / sqrt(diag(J^T J)), and the scalar parameters' from their own
     columns (the arrays held at their values)."""
     values = [np.asarray(v) for v in problem.natural(run.best_u)]
     diag, counts = (list(x) for x in _sensitivity(problem, run.best_u))
     n_res = problem.n_residuals
-    if problem.smoothness:  # the images' part of the loss (the prior's is reported apart)
+    if problem.arrays.smoothness:  # the images' part of the loss (the prior's is reported apart)
         image_loss = float(_image_loss(problem, run.best_u))
         prior_loss, run.best_loss = run.best_loss - image_loss, image_loss
         run.loss0 = float(_image_loss(problem, problem.initial()))
@@ -120,7 +121,7 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
     dof = n_res - n_seen - n_scalar
     sigma = max(float(np.sqrt(run.best_loss / dof)) if dof > 0 else 0.0, noise_level(noise))
     params, stderr, maps, unidentified = {}, {}, {}, []
-    for p, v, d, c, s in zip(problem.params, values, diag, counts, problem.start):
+    for p, v, d, c, s in zip(problem.params, values, diag, counts, problem.arrays.start):
         if not is_array(p):
             params[p.name] = np.asarray(v, np.float64).tolist()
             continue
@@ -128,11 +129,11 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
         unseen = c == 0
         v = np.where(unseen[..., None], np.asarray(s), v)  # never invented
         d = np.asarray(d, np.float64)
-        if problem.smoothness and p.field == "diffuse_map":  # the prior's diagonal: weight x neighbours
+        if problem.arrays.smoothness and p.field == "diffuse_map":  # the prior's diagonal: weight x neighbours
             h, w = d.shape[:2]
             neighbours = np.zeros((h, w))
             neighbours[1:] += 1; neighbours[:-1] += 1; neighbours[:, 1:] += 1; neighbours[:, :-1] += 1
-            d = d + problem.smoothness * neighbours[..., None] * (c > 0)[..., None]
+            d = d + problem.arrays.smoothness * neighbours[..., None] * (c > 0)[..., None]
         se = np.where(d > 0, sigma / np.sqrt(np.where(d > 0, d, 1.0)), np.inf)
         seen = se[~unseen]
         kind = "texels" if p.field == "diffuse_map" else "vertices"
@@ -142,8 +143,8 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
             "stderr_median": float(np.median(seen)) if seen.size else float("inf"),
             "stderr_p95": float(np.percentile(seen, 95)) if seen.size else float("inf"),
             "well_seen": int(np.sum(c >= MIN_SAMPLES))}
-        if problem.smoothness and p.field == "diffuse_map":
-            maps[p.name]["smoothness"] = {"weight": problem.smoothness, "prior_loss": prior_loss}
+        if problem.arrays.smoothness and p.field == "diffuse_map":
+            maps[p.name]["smoothness"] = {"weight": problem.arrays.smoothness, "prior_loss": prior_loss}
         values[problem.params.index(p)] = v
         if unseen.any():
             unidentified.append(f"{p.name}: {int(unseen.sum())} of {unseen.size} {kind} no pixel samples "
@@ -160,13 +161,13 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
                 stderr[p.name] = se[at:at + int(np.size(v))].tolist()
                 at += int(np.size(v))
     warnings = []
-    if problem.smoothness:
-        warnings.append(f"a smoothness prior of weight {problem.smoothness:g} on the maps: texels few pixels "
+    if problem.arrays.smoothness:
+        warnings.append(f"a smoothness prior of weight {problem.arrays.smoothness:g} on the maps: texels few pixels "
                         "see lean to their neighbours (their standard errors include the prior)")
     if rmse > 2 * noise_level(noise):
         warnings.append(f"residual RMSE {rmse:.3g} is {rmse / noise_level(noise):.1f}x the noise level "
                         f"{noise_level(noise):.3g}: the model does not explain the images")
-    fitted = [_scene_with(problem, s, values, i) for i, s in enumerate(scenes)]
+    fitted = [problem.scene_with(s, values, i) for i, s in enumerate(scenes)]
     report_seconds = parts.lap()
     return FitResult(status=run.status, message=run.message, steps=run.steps, seconds=run.seconds,
                      compile_seconds=parts.compile, trace_seconds=parts.trace, rmse=rmse, n_residuals=n_res,
@@ -178,22 +179,8 @@ def report(problem: ArrayProblem, scenes, run, parts, setup_seconds, *, noise, m
 
 
 @eqx.filter_jit
-def _image_loss(problem: ArrayProblem, y):
+def _image_loss(problem: Problem, y):
     return jnp.sum(problem.residuals_natural(problem.natural(y)) ** 2)
-
-
-def _scene_with(problem: ArrayProblem, scene, values, index):
-    import jax
-
-    for p, v in zip(problem.params, values):
-        if p.field == "diffuse_map":
-            scene = set_map(scene, p.row, jax.device_put(np.asarray(v, np.asarray(get_map(scene, p.row).texels).dtype)))
-        elif p.field == "vertex_colors":
-            dtype = np.asarray(scene.mesh.vertex_colors).dtype
-            scene = eqx.tree_at(lambda s: s.mesh.vertex_colors, scene, jax.device_put(np.asarray(v, dtype)))
-        elif p.target is None or p.target == index:
-            scene = p.set(scene, v)
-    return scene
 
 
 def upsample(texels: np.ndarray, wrap: str, size: tuple) -> np.ndarray:

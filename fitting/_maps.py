@@ -12,8 +12,6 @@ squared weights times each pixel's squared shading factor (`_sensitivity`).
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -25,7 +23,6 @@ import jaxphong as jp
 
 from ._checks import NOISE_FLOOR, FitError
 from ._params import ARRAY_FIELDS, Param, from_unconstrained, to_unconstrained
-from ._target import _residual
 
 # The conjugate-gradient solve of each Gauss-Newton step, inexact on purpose (an inexact
 # Newton method: the next step linearises again). Its tolerances are per unknown in
@@ -56,12 +53,11 @@ class VertexTaps(eqx.Module):
     weight: jax.Array
 
 
-class ArrayProblem(eqx.Module):
-    """A fit's problem whose free values include texture maps or vertex colours.
+class Arrays(eqx.Module):
+    """How a `fitting._problem.Problem` with texture maps or vertex colours free maps the
+    solver's vector to values: the parameterisation of its `arrays` field.
 
     Fields:
-        targets: the `fitting._target.Target`s (their surfaces carry texture coordinates
-            and vertex colours).
         taps: per target its `VertexTaps` (with vertex colours free), else None.
         start: per parameter its value at the start in scene units: a map's (h, w, 4)
             texels, the (V, 4) vertex colours, a scalar parameter's values; the fit
@@ -70,30 +66,26 @@ class ArrayProblem(eqx.Module):
             sqrt(diag(J^T J)) at the start (1 where a value is not seen), so that the
             conjugate gradients see the normal matrix with a unit diagonal (a texel seen by
             one pixel and one seen by a hundred differ by 100 in J^T J).
-        params: static, the free `Param`s.
         smoothness: static, the weight of the smoothness prior on the maps (0: none):
             residuals sqrt(smoothness) * (x_i - x_j) for each pair of neighbouring texels
             (along rows and columns, not across the map's edges), appended to the images'.
     """
 
-    targets: list
     taps: list
     start: list
     scale: jax.Array
-    params: tuple = eqx.field(static=True)
     smoothness: float = eqx.field(static=True, default=0.0)
-    matrix_free: ClassVar[bool] = True  # `fitting._loop`: a plain residual, no kept Jacobian
 
-    def sizes(self) -> list[int]:
+    def sizes(self, params) -> list[int]:
         return [int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s))
-                for p, s in zip(self.params, self.start)]
+                for p, s in zip(params, self.start)]
 
-    def natural(self, y: jax.Array) -> list[jax.Array]:
+    def natural(self, params, y: jax.Array) -> list[jax.Array]:
         """The solver's y (n,) -> per parameter its value in scene units (maps and vertex
         colours whole, with their alpha)."""
         u = y / self.scale
         out, at = [], 0
-        for p, s, n in zip(self.params, self.start, self.sizes()):
+        for p, s, n in zip(params, self.start, self.sizes(params)):
             v = from_unconstrained(p, u[at:at + n])
             if is_array(p):
                 v = jnp.concatenate([v.reshape(s.shape[:-1] + (3,)), s[..., 3:]], axis=-1)
@@ -101,52 +93,23 @@ class ArrayProblem(eqx.Module):
             at += n
         return out
 
-    def initial(self) -> jax.Array:
+    def initial(self, params) -> jax.Array:
         parts = [to_unconstrained(p, s[..., :3].reshape(-1) if is_array(p) else s)
-                 for p, s in zip(self.params, self.start)]
+                 for p, s in zip(params, self.start)]
         return jnp.concatenate(parts) * self.scale
 
-    def shaded(self, values, i: int):
-        """Target `i`'s (scene, surface) with the free parameters set to `values`."""
-        t = self.targets[i]
-        scene, surface = t.scene, t.surface
-        for p, v in zip(self.params, values):
-            if p.field == "diffuse_map":
-                scene = set_map(scene, p.row, v)
-            elif p.field == "vertex_colors":
-                taps = self.taps[i]
-                colors = jnp.sum(taps.weight[..., None] * v[taps.index], axis=1)
-                surface = eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
-            elif p.target is None or p.target == i:
-                scene = p.set(scene, v)
-        return scene, surface
+    def prior(self, params, values, dtype) -> list[jax.Array]:
+        """The smoothness prior's residuals, per map its row and column differences."""
+        w = jnp.sqrt(jnp.asarray(self.smoothness, dtype))
+        return [w * d.ravel() for p, v in zip(params, values) if p.field == "diffuse_map"
+                for d in (v[1:, :, :3] - v[:-1, :, :3], v[:, 1:, :3] - v[:, :-1, :3])]
 
-    def target_residual(self, values, i: int) -> jax.Array:
-        scene, surface = self.shaded(values, i)
-        t = self.targets[i]
-        clamped, colour = jp.shade_scene_both(scene, surface)
-        return _residual(clamped[..., :3], colour[..., :3], t.colour, t.weight)
 
-    def residuals_natural(self, values) -> jax.Array:
-        return jnp.concatenate([self.target_residual(values, i).ravel() for i in range(len(self.targets))])
-
-    def residuals(self, y, args=None) -> jax.Array:
-        values = self.natural(y)
-        r = self.residuals_natural(values)
-        if not self.smoothness:
-            return r
-        w = jnp.sqrt(jnp.asarray(self.smoothness, r.dtype))
-        prior = [w * d.ravel() for p, v in zip(self.params, values) if p.field == "diffuse_map"
-                 for d in (v[1:, :, :3] - v[:-1, :, :3], v[:, 1:, :3] - v[:, :-1, :3])]
-        return jnp.concatenate([r] + prior)
-
-    @property
-    def n_pixels(self) -> int:
-        return sum(int(t.count) for t in self.targets)
-
-    @property
-    def n_residuals(self) -> int:
-        return max(self.n_pixels * 3, 1)
+def shaded_vertex_colors(surface, taps: VertexTaps, colors):
+    """`surface` (a target's) shading the vertex colours `colors` (V, 4): each fitted
+    pixel's from its taps."""
+    colors = jnp.sum(taps.weight[..., None] * colors[taps.index], axis=1)
+    return eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
 
 
 def get_map(scene: jp.Scene, row: int | None):
@@ -214,16 +177,16 @@ def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
     return VertexTaps(*jax.device_put([index.astype(np.int32), weight]))
 
 
-def _taps(problem: ArrayProblem, j: int, i: int):
+def _taps(problem, j: int, i: int):
     """(index (N, K), weight (N, K), mine (N,)) of parameter j's entries each fitted pixel
     of target i reads, `mine` where the pixel reads that parameter at all."""
     p, t = problem.params[j], problem.targets[i]
     real = t.weight[:, 0] > 0
     if p.field == "vertex_colors":
-        taps = problem.taps[i]
+        taps = problem.arrays.taps[i]
         return taps.index, taps.weight, real
     texture = get_map(t.scene, p.row)
-    h, w = problem.start[j].shape[:2]
+    h, w = problem.arrays.start[j].shape[:2]
     index, weight = jp.texel_taps((h, w), texture.wrap, t.surface.texcoords)
     idx = t.surface.material_index
     mine = real if idx is None or p.row is None else real & (idx.reshape(-1) == p.row)
@@ -231,7 +194,7 @@ def _taps(problem: ArrayProblem, j: int, i: int):
 
 
 @eqx.filter_jit
-def _sensitivity(problem: ArrayProblem, y):
+def _sensitivity(problem, y):
     """Per parameter, the diagonal of J^T J in scene units (arrays: (h, w, 3) or (V, 3);
     scalars: (k,)) and, for arrays, how many fitted pixels read each entry ((h, w) or (V,)).
 
@@ -270,7 +233,7 @@ def _sensitivity(problem: ArrayProblem, y):
 
 
 @eqx.filter_jit
-def _scalar_jacobian(problem: ArrayProblem, y):
+def _scalar_jacobian(problem, y):
     """(N, k) d residuals / d the scalar parameters (scene units), the arrays held."""
     values = problem.natural(y)
     cols = []
@@ -285,9 +248,9 @@ def _scalar_jacobian(problem: ArrayProblem, y):
 
 
 @eqx.filter_jit
-def _slopes(problem: ArrayProblem, y):
+def _slopes(problem, y):
     """d value / d u of every unknown (n,): the transforms are elementwise."""
-    u = y / problem.scale
+    u = y / problem.arrays.scale
     out, at = [], 0
     for p, n in zip(problem.params, problem.sizes()):
         out.append(jax.vmap(jax.grad(lambda x, p=p: from_unconstrained(p, x)))(u[at:at + n]))
@@ -295,18 +258,18 @@ def _slopes(problem: ArrayProblem, y):
     return jnp.concatenate(out)
 
 
-def flat_rgb(problem: ArrayProblem, per_param) -> np.ndarray:
+def flat_rgb(problem, per_param) -> np.ndarray:
     """Per-parameter arrays in the unknowns' order, flattened (arrays' RGB only)."""
     return np.concatenate([np.asarray(d).reshape(-1) for d in per_param])
 
 
-def with_scale(problem: ArrayProblem) -> ArrayProblem:
+def with_scale(problem):
     """`problem` with its `scale` set from J^T J's diagonal at the start."""
     y0 = problem.initial()
     diag, _ = _sensitivity(problem, y0)
     d = flat_rgb(problem, diag) * np.asarray(_slopes(problem, y0)) ** 2
     scale = np.where(d > 0, np.sqrt(np.where(d > 0, d, 1.0)), 1.0)
-    return eqx.tree_at(lambda q: q.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
+    return eqx.tree_at(lambda q: q.arrays.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
 
 
 def make_solver(rtol: float, atol: float):
