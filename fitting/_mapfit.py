@@ -82,7 +82,7 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     # programs its own anyway.
     made = [_make_target(s, t, m, w, False, shared) for s, t, m, w in zip(fitted, targets, masks, weights)]
     vertex = any(p.field == "vertex_colors" for p in params)
-    taps = [vertex_taps(s, np.asarray(t.pixels)) if vertex else None for s, t in zip(scenes, made)]
+    taps = [vertex_taps(s, np.asarray(t.pixels), t.surface) if vertex else None for s, t in zip(scenes, made)]
     start = [start_values(p, scenes[0]) for p in params]
     y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
     problem = Problem(made, params, Arrays(taps, start, np.ones(y_size, np.asarray(start[0]).dtype), smoothness))
@@ -141,7 +141,7 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
             "values": v, "coverage": c, "stderr": se, "undetermined": int(unseen.sum()),
             "size": list(c.shape), "kind": kind,
             "stderr_median": float(np.median(seen)) if seen.size else float("inf"),
-            "stderr_p95": float(np.percentile(seen, 95)) if seen.size else float("inf"),
+            "stderr_p95": _p95(seen),
             "well_seen": int(np.sum(c >= MIN_SAMPLES))}
         if problem.arrays.smoothness and p.field == "diffuse_map":
             maps[p.name]["smoothness"] = {"weight": problem.arrays.smoothness, "prior_loss": prior_loss}
@@ -149,6 +149,11 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
         if unseen.any():
             unidentified.append(f"{p.name}: {int(unseen.sum())} of {unseen.size} {kind} no pixel samples "
                                 "(kept at their starting values)")
+        flat = ~unseen & np.any(d == 0, axis=-1)  # seen, but a channel the residual does not move with
+        if flat.any():
+            unidentified.append(f"{p.name}: {int(flat.sum())} of {unseen.size} {kind} are seen only where a channel "
+                                "of their colour has no effect on the image (it clamps, or the light does not "
+                                "reach it): standard error inf there")
     if n_scalar:
         jac = np.asarray(_scalar_jacobian(problem, run.best_u), np.float64)
         jtj = jac.T @ jac
@@ -176,6 +181,14 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
                      setup_seconds=setup_seconds, report_seconds=report_seconds,
                      free=[p.name for p in problem.params], solver="lm", noise=noise, max_steps=max_steps,
                      losses=run.losses, maps=maps)
+
+
+def _p95(x: np.ndarray) -> float:
+    """The 95th percentile of standard errors, inf where there are none; where some are
+    inf, the value above it (interpolating between two infs is inf - inf, NaN)."""
+    if not x.size:
+        return float("inf")
+    return float(np.percentile(x, 95) if np.all(np.isfinite(x)) else np.percentile(x, 95, method="higher"))
 
 
 @eqx.filter_jit

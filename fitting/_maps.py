@@ -3,12 +3,15 @@ parameters beside them, by Gauss-Newton whose linear solves are conjugate gradie
 the normal equations, matrix-free.
 
 A pixel reads four texels of its material's map (bilinear) or three vertex colours (its
-triangle's, phong) and multiplies them by its lighting: the Jacobian in those values
-has at most four entries a pixel and channel. Nothing of size pixels x unknowns is
-formed: the solver's linear solves use the residual's linearisation and its transpose
-(`lineax.Normal(lineax.CG)`), and the report takes the diagonal of J^T J from the taps'
-squared weights times each pixel's squared shading factor (`_sensitivity`).
-"""
+triangle's; its provoking vertex's in flat shading): the Jacobian in those values has at
+most four entries a pixel and channel. In phong and flat shading a pixel multiplies what
+it reads by its lighting; in gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)) each
+vertex's colour is lit at the vertex, clamped, and the lit colours are interpolated, so
+the image is linear in a vertex's colour wherever the vertex's lit colour does not clamp
+(where it does, that vertex's derivative is 0: those pixels say nothing of it). Nothing
+of size pixels x unknowns is formed: the solver's linear solves use the residual's
+linearisation and its transpose (`lineax.Normal(lineax.CG)`), and the report takes the
+diagonal of J^T J from the taps (`_sensitivity`)."""
 
 from __future__ import annotations
 
@@ -46,11 +49,21 @@ class VertexTaps(eqx.Module):
     Fields:
         index: (N, 3) int vertex indices of the pixel's triangle (phong), or its
             provoking vertex three times (flat);
-        weight: (N, 3) perspective-correct barycentrics (phong), or (1, 0, 0) (flat).
+        weight: (N, 3) perspective-correct barycentrics (phong, gouraud), or (1, 0, 0)
+            (flat).
+
+        groups: gouraud only, (V,) int a colouring of the vertices in which no triangle
+            has two vertices of one colour (`vertex_groups`), else None.
+        slots: gouraud only, (S,) int the mesh vertex of each vertex the target's surface
+            lights (it lights those its pixels use, renumbered: `fitting._target`).
+        n_groups: static, how many colours `groups` has (0 without).
     """
 
     index: jax.Array
     weight: jax.Array
+    groups: jax.Array | None = None
+    slots: jax.Array | None = None
+    n_groups: int = eqx.field(static=True, default=0)
 
 
 class Arrays(eqx.Module):
@@ -106,9 +119,13 @@ class Arrays(eqx.Module):
 
 
 def shaded_vertex_colors(surface, taps: VertexTaps, colors):
-    """`surface` (a target's) shading the vertex colours `colors` (V, 4): each fitted
-    pixel's from its taps."""
-    colors = jnp.sum(taps.weight[..., None] * colors[taps.index], axis=1)
+    """`surface` (a target's) shading the vertex colours `colors` (V, 4): in gouraud
+    shading the vertices' own (it lights vertices), else each fitted pixel's from its
+    taps."""
+    if surface.shading == "gouraud":
+        colors = colors[taps.slots]
+    else:
+        colors = jnp.sum(taps.weight[..., None] * colors[taps.index], axis=1)
     return eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
 
 
@@ -157,15 +174,13 @@ def start_values(param: Param, scene: jp.Scene):
     return param.get(scene)
 
 
-def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
+def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface) -> VertexTaps:
     """The vertex colours the target's `pixels` (flat, top row first) read (see
     `VertexTaps`), from the scene's rasterisation (its gouraud surface has each pixel's
-    corners and barycentrics)."""
+    corners and barycentrics); `surface` is the target's (in gouraud, which vertices it
+    lights)."""
     from ._target import _visibility
 
-    if scene.shading == "gouraud":
-        raise FitError("vertex_colors: fitted in phong or flat shading (in gouraud each vertex's colour is "
-                       "lit and clamped before it is interpolated, which this fit does not model yet)")
     geometry, vis, _ = _visibility(scene, False)
     row, col = np.divmod(pixels, scene.width)
     gl = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
@@ -174,7 +189,40 @@ def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
     if scene.shading == "flat":  # the provoking (last) vertex's colour
         index = np.repeat(index[:, 2:], 3, axis=1)
         weight = np.tile(np.array([1.0, 0.0, 0.0], weight.dtype), (index.shape[0], 1))
+    if scene.shading == "gouraud":
+        n_vertices = int(scene.mesh.vertices.shape[0])
+        # The target's surface lights the vertices its pixels use, in their order, padded
+        # with the first (`fitting._target._surface`): the same numbering here.
+        used = np.flatnonzero(np.bincount(index.reshape(-1), minlength=n_vertices) > 0)
+        number = np.zeros(n_vertices, np.int64)
+        number[used] = np.arange(used.size)
+        if not np.array_equal(number[index], np.asarray(surface.pixel_vertices).reshape(-1, 3)):
+            raise FitError("vertex_colors: the target's surface and the rasterisation disagree on the pixels' "
+                           "vertices")
+        slots = np.concatenate([used, np.full(surface.points.shape[0] - used.size, used[0])])
+        groups = vertex_groups(np.asarray(scene.mesh.faces), n_vertices)
+        return VertexTaps(*jax.device_put([index.astype(np.int32), weight, groups, slots.astype(np.int32)]),
+                          int(groups.max(initial=0)) + 1)
     return VertexTaps(*jax.device_put([index.astype(np.int32), weight]))
+
+
+def vertex_groups(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(V,) int32 a greedy colouring of the mesh's vertices (in their order) in which the
+    three vertices of every triangle differ: a tangent on one colour's vertices reaches
+    each pixel through one vertex at most, so one forward product per colour gives every
+    pixel's Jacobian entry of each vertex it reads (`_sensitivity`, gouraud). A triangle
+    mesh needs at most its largest vertex degree + 1 colours (about 7 for a regular one)."""
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.unique(np.concatenate([edges, edges[:, ::-1]]), axis=0)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    starts = np.searchsorted(edges[:, 0], np.arange(n_vertices + 1))
+    groups = np.full(n_vertices, -1, np.int64)
+    for v in range(n_vertices):
+        taken = groups[edges[starts[v]:starts[v + 1], 1]]
+        free = np.flatnonzero(~np.isin(np.arange(taken.size + 1), taken))
+        groups[v] = free[0]
+    return groups.astype(np.int32)
 
 
 def _taps(problem, j: int, i: int):
@@ -198,10 +246,12 @@ def _sensitivity(problem, y):
     """Per parameter, the diagonal of J^T J in scene units (arrays: (h, w, 3) or (V, 3);
     scalars: (k,)) and, for arrays, how many fitted pixels read each entry ((h, w) or (V,)).
 
-    A pixel's residual in channel c is its shading factor times sum_k w_k x_k,c over the
-    entries it reads, so J^T J's diagonal is the scatter of w_k^2 times the factor
-    squared; the factor is J times a tangent of ones (the weights sum to 1), one forward
-    product per target, never a column per unknown."""
+    In phong and flat shading and for maps, a pixel's residual in channel c is its shading
+    factor times sum_k w_k x_k,c over the entries it reads, so J^T J's diagonal is the
+    scatter of w_k^2 times the factor squared; the factor is J times a tangent of ones
+    (the weights sum to 1), one forward product per target, never a column per unknown.
+    In gouraud shading each vertex has its own factor (its lighting, 0 where its lit
+    colour clamps): `_gouraud_entries` takes a forward product per vertex colour group."""
     values = problem.natural(y)
     diag, counts = [], []
     for j, (p, v) in enumerate(zip(problem.params, values)):
@@ -210,13 +260,18 @@ def _sensitivity(problem, y):
             total = jnp.zeros((int(np.prod(v.shape[:-1])), 3), v.dtype)
             count = jnp.zeros(total.shape[:1], jnp.int32)
             for i in range(len(problem.targets)):
-                tangent = [ones if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
-                f = lambda x: problem.target_residual(x, i).reshape(-1, 3)
-                factor = jax.jvp(f, (values,), (tangent,))[1]
+                f = lambda x, i=i: problem.target_residual(x, i).reshape(-1, 3)
                 index, weight, mine = _taps(problem, j, i)
-                w2 = jnp.where(mine[:, None], weight * weight, 0.0)
-                total = total.at[index.reshape(-1)].add(
-                    (w2[..., None] * (factor * factor)[:, None, :]).reshape(-1, 3))
+                taps = problem.arrays.taps[i] if p.field == "vertex_colors" else None
+                if taps is not None and taps.groups is not None:
+                    entries = _gouraud_entries(f, values, j, ones, taps)
+                    squares = jnp.where(mine[:, None, None], entries * entries, 0.0)
+                else:
+                    tangent = [ones if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+                    factor = jax.jvp(f, (values,), (tangent,))[1]
+                    w2 = jnp.where(mine[:, None], weight * weight, 0.0)
+                    squares = w2[..., None] * (factor * factor)[:, None, :]
+                total = total.at[index.reshape(-1)].add(squares.reshape(-1, 3))
                 count = count.at[index.reshape(-1)].add(((weight > 0) & mine[:, None]).reshape(-1).astype(jnp.int32))
             diag.append(total.reshape(v.shape[:-1] + (3,)))
             counts.append(count.reshape(v.shape[:-1]))
@@ -230,6 +285,22 @@ def _sensitivity(problem, y):
             diag.append(jnp.sum(cols * cols, axis=1))
             counts.append(None)
     return diag, counts
+
+
+def _gouraud_entries(f, values, j, ones, taps: VertexTaps):
+    """(N, 3, 3) d residual (pixel, channel) / d the colour of each of the pixel's three
+    vertices, in gouraud shading: for each group of `taps.groups` one forward product of
+    the residual `f` with a tangent of ones on the group's vertices (parameter j of
+    `values`); a pixel's triangle has at most one vertex in a group, so what reaches the
+    pixel is that vertex's entry alone."""
+    group_of_tap = taps.groups[taps.index]  # (N, 3)
+    entries = jnp.zeros(taps.index.shape + (3,), ones.dtype)
+    for g in range(taps.n_groups):
+        on = ones * (taps.groups == g).astype(ones.dtype)[:, None]
+        tangent = [on if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+        column = jax.jvp(f, (values,), (tangent,))[1]  # (N, 3)
+        entries = jnp.where((group_of_tap == g)[..., None], column[:, None, :], entries)
+    return entries
 
 
 @eqx.filter_jit

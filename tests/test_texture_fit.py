@@ -157,3 +157,124 @@ def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered):
     assert smooth.rmse < 0.1 * smooth.initial_rmse
     with pytest.raises(fitting.FitError, match="map_smoothness"):
         fitting.fit(starts, targets, MAP, map_smoothness=-1.0)
+
+
+# -- vertex colours in gouraud shading: lit per vertex, clamped, then interpolated --------
+
+def _ball(tmp_path, n_lat=6, n_lon=10):
+    """A small UV sphere (radius 1) written as an OBJ with `v x y z r g b` colours."""
+    rows = [(0.0, 1.0, 0.0)]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        rows += [(np.sin(th) * np.cos(2 * np.pi * k / n_lon), np.cos(th), np.sin(th) * np.sin(2 * np.pi * k / n_lon))
+                 for k in range(n_lon)]
+    rows.append((0.0, -1.0, 0.0))
+    ring = lambda i, k: 1 + (i - 1) * n_lon + k % n_lon
+    faces = [(0, ring(1, k + 1), ring(1, k)) for k in range(n_lon)]
+    for i in range(1, n_lat - 1):
+        for k in range(n_lon):
+            faces += [(ring(i, k), ring(i, k + 1), ring(i + 1, k)), (ring(i, k + 1), ring(i + 1, k + 1), ring(i + 1, k))]
+    last = len(rows) - 1
+    faces += [(last, ring(n_lat - 1, k), ring(n_lat - 1, k + 1)) for k in range(n_lon)]
+    path = tmp_path / "ball.obj"
+    path.write_text("".join(f"v {x:.9g} {y:.9g} {z:.9g} 0.5 0.5 0.5\n" for x, y, z in rows)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    return path
+
+
+def _ball_views(tmp_path, light=(0.3, 0.5, 1.0, 0.0), diffuse=0.8):
+    path = _ball(tmp_path)
+    out = []
+    for eye in ([0, 1.5, 4], [3.5, 1.0, -2], [-3.5, -1.0, -2], [0, -3, 2.5]):
+        out.append(jp.scene_from_dict({
+            "image": {"width": 32, "height": 32}, "shading": "gouraud",
+            "camera": {"eye": eye, "target": [0, 0, 0], "fovy_deg": 40, "near": 1, "far": 10},
+            "mesh": {"path": str(path)},
+            "light_model": {"ambient": [0.2, 0.2, 0.2, 1]},
+            "lights": [{"position": list(light), "diffuse": [diffuse] * 3 + [1], "specular": [0, 0, 0, 1]}],
+            "material": {"ambient": [0.5, 0.5, 0.5, 1], "diffuse": [0.5, 0.5, 0.5, 1], "specular": [0, 0, 0, 1]}},
+            base_dir=str(tmp_path), source="test ball"))
+    return out
+
+
+def _coloured(scene, colors):
+    return eqx.tree_at(lambda x: x.mesh.vertex_colors, scene, jax.device_put(np.asarray(colors, np.float32)))
+
+
+def _ball_truth(scene):
+    vertices = np.asarray(scene.mesh.vertices, np.float64)
+    truth = np.ones((vertices.shape[0], 4), np.float32)
+    truth[:, :3] = 0.2 + 0.6 * (vertices + 1) / 2  # lit at most (0.2 + 0.8) * 0.8: never clamps
+    return truth
+
+
+def test_recovers_vertex_colours_in_gouraud_shading(tmp_path):
+    """Gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)): each vertex's colour is lit at
+    the vertex, clamped, then interpolated; from grey, four views of a small ball give
+    back its vertex colours, with standard errors that cover the error."""
+    views = _ball_views(tmp_path)
+    truth = _ball_truth(views[0])
+    targets = [np.asarray(jp.render(_coloured(s, truth)), np.float64) for s in views]
+    result = fitting.fit(views, targets, "vertex_colors")
+    assert result.converged, result.message
+    m = result.maps["vertex_colors"]
+    count, values = np.asarray(m["coverage"]), np.asarray(m["values"])
+    err = np.abs(values[:, :3] - truth[:, :3])
+    seen = count > 0
+    assert seen.sum() >= 0.9 * seen.size, count
+    assert np.max(err[seen]) <= 1e-4, np.max(err[seen])  # reached: ~2e-6
+    assert not any("no effect" in u for u in result.unidentified), result.unidentified
+    assert result.rmse < 1e-4 * result.initial_rmse + 1e-6, (result.rmse, result.initial_rmse)
+    assert np.all(values[~seen, :3] == np.float32(0.5))  # kept at the start: never invented
+    assert np.all(np.isfinite(np.asarray(m["stderr"])[seen]))
+
+
+def test_gouraud_vertex_colour_derivatives(tmp_path):
+    """The gouraud vertex-colour fit's derivatives: the residual's forward derivative in
+    one vertex's colour against central differences, and the matrix-free diagonal of
+    J^T J (one forward product per vertex group) against the dense Jacobian's, also
+    where some vertices' lit colours clamp (their entries 0)."""
+    from fitting._mapfit import build
+    from fitting._maps import _sensitivity
+    from fitting._params import resolve
+
+    for diffuse in (0.8, 3.0):  # 3.0: the start's lit colours clamp on the lit side
+        views = _ball_views(tmp_path, diffuse=diffuse)  # the views of the fit above: its programs
+        truth = _ball_truth(views[0])
+        if diffuse > 1:  # targets that never saturate (a censored pixel reads the unclamped colour)
+            truth[:, :3] *= 0.25
+        targets = [np.asarray(jp.render(_coloured(s, truth)), np.float64) for s in views]
+        start = truth.copy()
+        start[:, :3] = 0.35 + 0.1 * np.cos(np.arange(truth.shape[0]))[:, None]
+        scenes = [_coloured(s, start) for s in views]
+        problem, _ = build(scenes, targets, tuple(resolve("vertex_colors", scenes[0])))
+        y = problem.initial()
+        values = problem.natural(y)
+        residual = jax.jit(lambda v: problem.residuals_natural([v]))
+        jac = np.asarray(jax.jit(jax.jacfwd(lambda v: problem.residuals_natural([v])))(values[0]), np.float64)
+        dense = np.sum(jac[:, :, :3] ** 2, axis=0)  # (V, 3)
+        diag, counts = _sensitivity(problem, y)
+        diag, seen = np.asarray(diag[0], np.float64), np.asarray(counts[0]) > 0
+        assert np.max(np.abs(diag - dense)) <= 1e-5 * np.max(dense), np.max(np.abs(diag - dense))
+        assert np.all(dense[~seen] == 0) and seen.sum() > 20
+        # Seen vertex channels with no derivative: those whose lit colour clamps.
+        assert np.any(dense[seen] == 0) == (diffuse > 1), np.sum(dense[seen] == 0)
+        if diffuse > 1:  # reported so by the fit, with a standard error inf
+            # (a clamped vertex has no gradient: the solver leaves it where it was)
+            result = fitting.fit(scenes, targets, "vertex_colors", max_steps=2)
+            stuck = seen & np.any(dense == 0, axis=1)
+            assert any(f"{int(stuck.sum())} of {seen.size} vertices are seen only where" in u
+                       for u in result.unidentified), result.unidentified
+            assert np.all(np.isinf(np.asarray(result.maps["vertex_colors"]["stderr"])[dense == 0]))
+            assert np.isinf(result.maps["vertex_colors"]["stderr_p95"])  # not NaN
+        if diffuse > 1:
+            continue
+        # Central differences of the residual in the red of the vertex it depends on most
+        # (linear in it: nothing clamps).
+        k = int(np.argmax(dense[:, 0]))
+        f = lambda x: np.asarray(residual(values[0].at[k, 0].set(x)), np.float64)
+        x0, h = float(values[0][k, 0]), 1e-2
+        numeric = (f(x0 + h) - f(x0 - h)) / (2 * h)
+        assert np.max(np.abs(jac[:, k, 0])) > 0.1
+        assert np.max(np.abs(numeric - jac[:, k, 0])) <= 1e-3 * np.max(np.abs(jac[:, k, 0])), \
+            np.max(np.abs(numeric - jac[:, k, 0]))
