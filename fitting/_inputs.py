@@ -47,7 +47,7 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,
-                free_given: str, encoding="auto", map_files=None) -> dict:
+                free_given: str, encoding="auto", map_files=None, mesh_file=None) -> dict:
     """What RESULT.json holds for one fit (`fitting._io.result_to_dict`): the outcome, the
     values, and the inputs that repeat it, the scenes naming their meshes by full path."""
     from ._io import result_to_dict
@@ -57,4 +57,4 @@ def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), sr
               "masks": [os.path.abspath(p) for p in mask_paths], "encoding": "srgb" if srgb else str(encoding),
               "free_given": free_given}
     return result_to_dict(result, mesh_dirs=[os.path.dirname(os.path.abspath(p)) for p in scene_paths],
-                          inputs=record, map_files=map_files)
+                          inputs=record, map_files=map_files, mesh_file=mesh_file)

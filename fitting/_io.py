@@ -121,7 +121,45 @@ def write_maps(path: str, scene: jp.Scene, inputs=()) -> list:
     return names
 
 
-def _maps_summary(result: FitResult, files=None) -> dict:
+def write_vertex_colors(path: str, scene: jp.Scene, inputs=()) -> str:
+    """The scene's mesh (placed, as drawn) with its vertex colours, as a Wavefront OBJ
+    beside `path` (STEM-vertex-colors.obj: `v x y z r g b`, `vn`, `vt`, `usemtl` runs of
+    its materials' names), written atomically; its file name.
+
+    Raises:
+        FitError: where the file would be one of `inputs` (paths the fit read).
+    """
+    from jaxphong.files import obj_text
+
+    folder = os.path.dirname(os.path.abspath(path))
+    name = f"{os.path.splitext(os.path.basename(path))[0]}-vertex-colors.obj"
+    full = os.path.join(folder, name)
+    if os.path.realpath(full) in {os.path.realpath(p) for p in inputs}:
+        raise FitError(f"{full}: the fitted vertex colours would overwrite an input of the fit; give the output "
+                       "another name")
+    m = scene.mesh
+    names = list(scene.material_names or ("material",))
+    atomic_write_text(full, obj_text(np.asarray(m.vertices), np.asarray(m.normals), np.asarray(m.faces),
+                                     None if m.face_material is None else np.asarray(m.face_material), names,
+                                     header="vertex colours fitted by jaxphong",
+                                     texcoords=None if m.texcoords is None else np.asarray(m.texcoords),
+                                     face_texcoords=None if m.face_texcoords is None else np.asarray(m.face_texcoords),
+                                     vertex_colors=np.asarray(m.vertex_colors)))
+    return name
+
+
+def write_outputs(path: str, result: FitResult, inputs=()) -> tuple:
+    """The files a fit's RESULT.json at `path` names, written beside it: (the map file
+    names, one per material (`write_maps`), the OBJ of fitted vertex colours
+    (`write_vertex_colors`) or None)."""
+    if not result.scenes:
+        return None, None
+    maps = write_maps(path, result.scenes[0], inputs)
+    mesh = write_vertex_colors(path, result.scenes[0], inputs) if "vertex_colors" in result.maps else None
+    return maps, mesh
+
+
+def _maps_summary(result: FitResult, files=None, mesh_file=None) -> dict:
     """RESULT.json's summary of each free map or vertex colours (`FitResult.maps`)."""
     out = {}
     names = dict(zip([m for m, _ in _map_entries(result.scenes[0])], files or [])) if result.scenes else {}
@@ -134,11 +172,13 @@ def _maps_summary(result: FitResult, files=None) -> dict:
         material = name[len("materials."):].rsplit(".", 1)[0] if name.startswith("materials.") else "material"
         if m["kind"] == "texels" and names.get(material):
             entry["file"] = names[material]
+        if m["kind"] == "vertices" and mesh_file:
+            entry["file"] = mesh_file
         out[name] = entry
     return out
 
 
-def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=None) -> dict:
+def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=None, mesh_file=None) -> dict:
     """A fit's result as JSON-ready data: the outcome, the values, and what is needed to
     repeat it (free parameters, solver, noise, step limit, versions; `inputs`, e.g. the
     command line and file paths, as the caller gives them).
@@ -151,12 +191,18 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=Non
         map_files: the file names the scenes' texture maps were written to (`write_maps`),
             one per material; the recorded scenes name them, and "maps" summarises each
             free map (its file, coverage, undetermined texels, standard errors).
+        mesh_file: the OBJ the fitted vertex colours were written to beside RESULT.json
+            (`write_vertex_colors`): the recorded scenes of one mesh name it, and "maps"
+            names it as the vertex colours' file. (A scene of several objects keeps
+            naming their own files: its fitted colours are in this OBJ alone.)
     """
     scenes = []
     for i, s in enumerate(result.scenes):
         mesh_path = s.mesh_path
         if mesh_dirs is not None and mesh_path and not os.path.isabs(mesh_path):
             mesh_path = os.path.abspath(os.path.join(mesh_dirs[i], mesh_path))
+        if mesh_file is not None:
+            mesh_path = mesh_file  # beside RESULT.json, whose folder its scenes are read from
         scenes.append(jp.scene_to_dict(s, mesh_path, map_names=map_files) if map_files is not None
                       else jp.scene_to_dict(s, mesh_path))
     return _json_safe({
@@ -184,7 +230,7 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=Non
         "targets_read": result.sources,
         "tone_curve": result.tone_curve,
         "losses": result.losses,
-        "maps": _maps_summary(result, map_files),
+        "maps": _maps_summary(result, map_files, mesh_file),
         "start_status": result.start_status,
         "free": result.free,
         "solver": result.solver,
@@ -197,9 +243,11 @@ def result_to_dict(result: FitResult, mesh_dirs=None, inputs=None, map_files=Non
 
 
 def write_result(path: str, result: FitResult, mesh_dirs=None, inputs=None) -> None:
-    """`result_to_dict` as indented JSON, written atomically (strict JSON: no NaN or inf)."""
-    files = write_maps(path, result.scenes[0]) if result.scenes else None
-    text = json.dumps(result_to_dict(result, mesh_dirs, inputs, files), indent=2, allow_nan=False)
+    """`result_to_dict` as indented JSON, written atomically (strict JSON: no NaN or inf),
+    and the files it names beside it (`write_outputs`: maps, an OBJ of fitted vertex
+    colours)."""
+    files, mesh = write_outputs(path, result)
+    text = json.dumps(result_to_dict(result, mesh_dirs, inputs, files, mesh), indent=2, allow_nan=False)
     atomic_write_text(path, text + "\n")
 
 

@@ -290,7 +290,7 @@ def cmd_fit(args) -> int:
 
     from . import FitError, fit
     from ._interrupts import current, deferred
-    from ._io import write_maps, write_mtl
+    from ._io import write_mtl, write_outputs
 
     masks = args.mask or []
     outputs = _outputs(args)
@@ -318,13 +318,14 @@ def cmd_fit(args) -> int:
     read = [*args.scene, *args.target, *masks] + [f for s, p in zip(scenes, args.scene) for f in scene_inputs(s, p)]
     with deferred():  # a signal now is handled once the result is written whole
         try:
-            map_files = write_maps(args.out, result.scenes[0], read)  # beside RESULT.json, named in it
+            map_files, mesh_file = write_outputs(args.out, result, read)  # beside RESULT.json, named in it
             if args.mtl:
                 write_mtl(args.mtl, result.scenes[0], inputs=read)
         except FitError as e:
             raise CliError(str(e)) from None
         record = result_json(result, command=_command(args), scene_paths=args.scene, target_paths=args.target,
-                             mask_paths=masks, encoding=args.encoding, free_given=args.free, map_files=map_files)
+                             mask_paths=masks, encoding=args.encoding, free_given=args.free, map_files=map_files,
+                             mesh_file=mesh_file)
         atomic_write_text(args.out, json.dumps(record, indent=2, allow_nan=False) + "\n")
         if args.picture:
             from ._plot import plot_fit

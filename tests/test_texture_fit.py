@@ -71,12 +71,18 @@ def test_writes_the_map(recovered, tmp_path):
     from fitting._io import write_mtl, write_result
 
     result, _, _ = recovered
-    write_result(str(tmp_path / "RESULT.json"), result)
+    write_result(str(tmp_path / "RESULT.json"), result, mesh_dirs=[jp.example_path(".")] * len(result.scenes))
     record = json.loads((tmp_path / "RESULT.json").read_text())
     entry = record["maps"][MAP]
     assert entry["undetermined"] == result.maps[MAP]["undetermined"]
     back = jp.read_texels(str(tmp_path / entry["file"]))
     assert np.max(np.abs(back - np.asarray(result.maps[MAP]["values"]))) < 1e-4  # 16-bit
+    # The recorded scene names that file, beside RESULT.json, and reads it back.
+    from fitting._result_scene import load_scene_or_result
+    assert record["scenes"][0]["materials"]["spot"]["diffuse_map"]["path"] == entry["file"]
+    scene = load_scene_or_result(str(tmp_path / "RESULT.json"))
+    assert np.array_equal(np.asarray(scene.material.diffuse_map[0].texels), back.astype(np.float32))
+    assert "vertex_colors" not in record["maps"] and not list(tmp_path.glob("*.obj"))
     write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0])
     text = (tmp_path / "fitted.mtl").read_text()
     assert "map_Kd fitted-spot-diffuse-map.png" in text
@@ -182,19 +188,20 @@ def _ball(tmp_path, n_lat=6, n_lon=10):
     return path
 
 
-def _ball_views(tmp_path, light=(0.3, 0.5, 1.0, 0.0), diffuse=0.8):
+def _ball_dicts(path, light=(0.3, 0.5, 1.0, 0.0), diffuse=0.8):
+    """Scene files of four 32x32 gouraud views of the ball at `path`."""
+    return [{"image": {"width": 32, "height": 32}, "shading": "gouraud",
+             "camera": {"eye": eye, "target": [0, 0, 0], "fovy_deg": 40, "near": 1, "far": 10},
+             "mesh": {"path": str(path)},
+             "light_model": {"ambient": [0.2, 0.2, 0.2, 1]},
+             "lights": [{"position": list(light), "diffuse": [diffuse] * 3 + [1], "specular": [0, 0, 0, 1]}],
+             "material": {"ambient": [0.5, 0.5, 0.5, 1], "diffuse": [0.5, 0.5, 0.5, 1], "specular": [0, 0, 0, 1]}}
+            for eye in ([0, 1.5, 4], [3.5, 1.0, -2], [-3.5, -1.0, -2], [0, -3, 2.5])]
+
+
+def _ball_views(tmp_path, **light):
     path = _ball(tmp_path)
-    out = []
-    for eye in ([0, 1.5, 4], [3.5, 1.0, -2], [-3.5, -1.0, -2], [0, -3, 2.5]):
-        out.append(jp.scene_from_dict({
-            "image": {"width": 32, "height": 32}, "shading": "gouraud",
-            "camera": {"eye": eye, "target": [0, 0, 0], "fovy_deg": 40, "near": 1, "far": 10},
-            "mesh": {"path": str(path)},
-            "light_model": {"ambient": [0.2, 0.2, 0.2, 1]},
-            "lights": [{"position": list(light), "diffuse": [diffuse] * 3 + [1], "specular": [0, 0, 0, 1]}],
-            "material": {"ambient": [0.5, 0.5, 0.5, 1], "diffuse": [0.5, 0.5, 0.5, 1], "specular": [0, 0, 0, 1]}},
-            base_dir=str(tmp_path), source="test ball"))
-    return out
+    return [jp.scene_from_dict(d, base_dir=str(tmp_path), source="test ball") for d in _ball_dicts(path, **light)]
 
 
 def _coloured(scene, colors):
@@ -208,14 +215,19 @@ def _ball_truth(scene):
     return truth
 
 
-def test_recovers_vertex_colours_in_gouraud_shading(tmp_path):
-    """Gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)): each vertex's colour is lit at
-    the vertex, clamped, then interpolated; from grey, four views of a small ball give
-    back its vertex colours, with standard errors that cover the error."""
-    views = _ball_views(tmp_path)
+@pytest.fixture(scope="module")
+def ball_fit(tmp_path_factory):
+    views = _ball_views(tmp_path_factory.mktemp("ball"))
     truth = _ball_truth(views[0])
     targets = [np.asarray(jp.render(_coloured(s, truth)), np.float64) for s in views]
-    result = fitting.fit(views, targets, "vertex_colors")
+    return truth, fitting.fit(views, targets, "vertex_colors")
+
+
+def test_recovers_vertex_colours_in_gouraud_shading(ball_fit):
+    """Gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)): each vertex's colour is lit at
+    the vertex, clamped, then interpolated; from grey, four views of a small ball give
+    back its vertex colours."""
+    truth, result = ball_fit
     assert result.converged, result.message
     m = result.maps["vertex_colors"]
     count, values = np.asarray(m["coverage"]), np.asarray(m["values"])
@@ -250,8 +262,8 @@ def test_gouraud_vertex_colour_derivatives(tmp_path):
         problem, _ = build(scenes, targets, tuple(resolve("vertex_colors", scenes[0])))
         y = problem.initial()
         values = problem.natural(y)
-        residual = jax.jit(lambda v: problem.residuals_natural([v]))
-        jac = np.asarray(jax.jit(jax.jacfwd(lambda v: problem.residuals_natural([v])))(values[0]), np.float64)
+        residual = jax.jit(lambda v, problem=problem: problem.residuals_natural([v]))
+        jac = np.asarray(jax.jit(jax.jacfwd(residual))(values[0]), np.float64)
         dense = np.sum(jac[:, :, :3] ** 2, axis=0)  # (V, 3)
         diag, counts = _sensitivity(problem, y)
         diag, seen = np.asarray(diag[0], np.float64), np.asarray(counts[0]) > 0
@@ -272,9 +284,64 @@ def test_gouraud_vertex_colour_derivatives(tmp_path):
         # Central differences of the residual in the red of the vertex it depends on most
         # (linear in it: nothing clamps).
         k = int(np.argmax(dense[:, 0]))
-        f = lambda x: np.asarray(residual(values[0].at[k, 0].set(x)), np.float64)
+        f = lambda x, r=residual, v=values[0], k=k: np.asarray(r(v.at[k, 0].set(x)), np.float64)
         x0, h = float(values[0][k, 0]), 1e-2
         numeric = (f(x0 + h) - f(x0 - h)) / (2 * h)
         assert np.max(np.abs(jac[:, k, 0])) > 0.1
         assert np.max(np.abs(numeric - jac[:, k, 0])) <= 1e-3 * np.max(np.abs(jac[:, k, 0])), \
             np.max(np.abs(numeric - jac[:, k, 0]))
+
+
+def test_fitted_vertex_colours_are_written_as_an_obj_named_in_the_result(ball_fit, tmp_path):
+    """RESULT.json names an OBJ beside it with the fitted vertex colours (`v x y z r g b`),
+    written atomically and never over an input; its scene, read back, draws the fit."""
+    from fitting._io import write_result, write_vertex_colors
+    from fitting._result_scene import load_scene_or_result
+
+    _, result = ball_fit
+    out = tmp_path / "RESULT.json"
+    write_result(str(out), result)
+    record = json.loads(out.read_text())
+    name = record["maps"]["vertex_colors"]["file"]
+    assert name == "RESULT-vertex-colors.obj" and record["scenes"][0]["mesh"]["path"] == name
+    fitted = np.asarray(result.maps["vertex_colors"]["values"])
+    rows = [line.split()[1:] for line in (tmp_path / name).read_text().splitlines() if line.startswith("v ")]
+    assert np.max(np.abs(np.asarray(rows, np.float64)[:, 3:] - fitted[:, :3])) < 1e-7
+    back = load_scene_or_result(str(out))
+    assert np.array_equal(np.asarray(back.mesh.vertex_colors)[:, :3], fitted[:, :3].astype(np.float32))
+    drawn, fit = (np.asarray(jp.render(s)) for s in (back, result.scenes[0]))
+    assert np.max(np.abs(drawn - fit)) < 1e-6
+    with pytest.raises(fitting.FitError, match="overwrite an input"):
+        write_vertex_colors(str(out), result.scenes[0], inputs=[str(tmp_path / name)])
+
+
+def test_fit_command_writes_fitted_vertex_colours(ball_fit, tmp_path):
+    """`jaxphong fit --free vertex_colors`: RESULT.json and the OBJ it names beside it;
+    an OBJ that would replace an input is refused in one line, the input untouched."""
+    from test_cli import run
+
+    from fitting._result_scene import load_scene_or_result
+
+    truth, _ = ball_fit
+    mesh = _ball(tmp_path)
+    args = []
+    for i, d in enumerate(_ball_dicts(mesh)):
+        (tmp_path / f"view{i}.json").write_text(json.dumps(d))
+        scene = jp.load_scene(str(tmp_path / f"view{i}.json"))
+        np.save(tmp_path / f"target{i}.npy", np.asarray(jp.render(_coloured(scene, truth)), np.float64))
+        args += ["--scene", str(tmp_path / f"view{i}.json"), "--target", str(tmp_path / f"target{i}.npy")]
+    r = run("fit", *args, "--free", "vertex_colors", "--out", str(tmp_path / "fit.json"))
+    assert r.returncode == 0, r.stderr
+    record = json.loads((tmp_path / "fit.json").read_text())
+    assert record["maps"]["vertex_colors"]["file"] == "fit-vertex-colors.obj"
+    assert (tmp_path / "fit-vertex-colors.obj").exists()
+    colours = np.asarray(load_scene_or_result(str(tmp_path / "fit.json")).mesh.vertex_colors)
+    assert np.max(np.abs(colours[:, :3] - truth[:, :3])) < 1e-4
+    before = mesh.read_text()
+    mesh.rename(tmp_path / "R-vertex-colors.obj")
+    for i, d in enumerate(_ball_dicts(tmp_path / "R-vertex-colors.obj")):
+        (tmp_path / f"view{i}.json").write_text(json.dumps(d))
+    r = run("fit", *args, "--free", "vertex_colors", "--out", str(tmp_path / "R.json"))
+    assert r.returncode != 0 and "would overwrite an input" in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+        r.stderr
+    assert (tmp_path / "R-vertex-colors.obj").read_text() == before and not (tmp_path / "R.json").exists()
