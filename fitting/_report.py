@@ -96,7 +96,7 @@ class FitResult:
         "coverage" (h, w) or (V,) how many fitted pixels sample each, "undetermined" how
         many no pixel samples (kept at their start, and named in `unidentified`),
         "stderr" (h, w, 3) or (V, 3) standard errors sigma / sqrt(diag(J^T J)) (inf where
-        unseen), "stderr_median" and "stderr_p95" over the sampled ones, "well_seen" how
+        unseen, or where a channel has no effect on the image), "stderr_median" and "stderr_p95" over the sampled ones, "well_seen" how
         many >= 3 pixels sample, "size", "kind"; with coarse to fine, "levels" the sizes
         tried. Empty for a fit of scalar values alone.
 
