@@ -82,7 +82,8 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     # programs its own anyway.
     made = [_make_target(s, t, m, w, False, shared) for s, t, m, w in zip(fitted, targets, masks, weights)]
     vertex = any(p.field == "vertex_colors" for p in params)
-    taps = [vertex_taps(s, np.asarray(t.pixels), t.surface) if vertex else None for s, t in zip(scenes, made)]
+    groups: dict = {}  # one vertex colouring per mesh
+    taps = [vertex_taps(s, np.asarray(t.pixels), t.surface, groups) if vertex else None for s, t in zip(scenes, made)]
     start = [start_values(p, scenes[0]) for p in params]
     y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
     problem = Problem(made, params, Arrays(taps, start, np.ones(y_size, np.asarray(start[0]).dtype), smoothness))

@@ -174,11 +174,11 @@ def start_values(param: Param, scene: jp.Scene):
     return param.get(scene)
 
 
-def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface) -> VertexTaps:
+def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface, groups: dict | None = None) -> VertexTaps:
     """The vertex colours the target's `pixels` (flat, top row first) read (see
     `VertexTaps`), from the scene's rasterisation (its gouraud surface has each pixel's
     corners and barycentrics); `surface` is the target's (in gouraud, which vertices it
-    lights)."""
+    lights); `groups` keeps `vertex_groups` by mesh for targets of one mesh."""
     from ._target import _visibility
 
     geometry, vis, _ = _visibility(scene, False)
@@ -200,7 +200,12 @@ def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface) -> Ver
             raise FitError("vertex_colors: the target's surface and the rasterisation disagree on the pixels' "
                            "vertices")
         slots = np.concatenate([used, np.full(surface.points.shape[0] - used.size, used[0])])
-        groups = vertex_groups(np.asarray(scene.mesh.faces), n_vertices)
+        faces = np.asarray(scene.mesh.faces)
+        key = (n_vertices, faces.shape, faces.tobytes())
+        groups = {} if groups is None else groups
+        if key not in groups:
+            groups[key] = vertex_groups(faces, n_vertices)
+        groups = groups[key]
         return VertexTaps(*jax.device_put([index.astype(np.int32), weight, groups, slots.astype(np.int32)]),
                           int(groups.max(initial=0)) + 1)
     return VertexTaps(*jax.device_put([index.astype(np.int32), weight]))
@@ -214,15 +219,19 @@ def vertex_groups(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     mesh needs at most its largest vertex degree + 1 colours (about 7 for a regular one)."""
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    edges = np.unique(np.concatenate([edges, edges[:, ::-1]]), axis=0)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    starts = np.searchsorted(edges[:, 0], np.arange(n_vertices + 1))
-    groups = np.full(n_vertices, -1, np.int64)
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    keys = np.unique(edges[edges[:, 0] != edges[:, 1]] @ np.array([n_vertices, 1], np.int64))  # sorted pairs
+    edges = np.stack(np.divmod(keys, n_vertices), axis=1)
+    starts = np.searchsorted(edges[:, 0], np.arange(n_vertices + 1)).tolist()
+    # Python lists, not numpy calls per vertex: ~20x faster.
+    neighbours, groups = edges[:, 1].tolist(), [-1] * n_vertices
     for v in range(n_vertices):
-        taken = groups[edges[starts[v]:starts[v + 1], 1]]
-        free = np.flatnonzero(~np.isin(np.arange(taken.size + 1), taken))
-        groups[v] = free[0]
-    return groups.astype(np.int32)
+        taken = {groups[u] for u in neighbours[starts[v]:starts[v + 1]]}
+        g = 0
+        while g in taken:
+            g += 1
+        groups[v] = g
+    return np.asarray(groups, np.int32)
 
 
 def _taps(problem, j: int, i: int):
@@ -335,7 +344,7 @@ def flat_rgb(problem, per_param) -> np.ndarray:
 
 
 def with_scale(problem):
-    """`problem` with its `scale` set from J^T J's diagonal at the start."""
+    """`problem` with its `arrays.scale` set from J^T J's diagonal at the start."""
     y0 = problem.initial()
     diag, _ = _sensitivity(problem, y0)
     d = flat_rgb(problem, diag) * np.asarray(_slopes(problem, y0)) ** 2
