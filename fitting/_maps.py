@@ -3,16 +3,17 @@ parameters beside them, by Gauss-Newton whose linear solves are conjugate gradie
 the normal equations, matrix-free.
 
 A pixel reads four texels of its material's map (bilinear) or three vertex colours (its
-triangle's, phong) and multiplies them by its lighting: the Jacobian in those values
-has at most four entries a pixel and channel. Nothing of size pixels x unknowns is
-formed: the solver's linear solves use the residual's linearisation and its transpose
-(`lineax.Normal(lineax.CG)`), and the report takes the diagonal of J^T J from the taps'
-squared weights times each pixel's squared shading factor (`_sensitivity`).
-"""
+triangle's; its provoking vertex's in flat shading): the Jacobian in those values has at
+most four entries a pixel and channel. In phong and flat shading a pixel multiplies what
+it reads by its lighting; in gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)) each
+vertex's colour is lit at the vertex, clamped, and the lit colours are interpolated, so
+the image is linear in a vertex's colour wherever the vertex's lit colour does not clamp
+(where it does, that vertex's derivative is 0: those pixels say nothing of it). Nothing
+of size pixels x unknowns is formed: the solver's linear solves use the residual's
+linearisation and its transpose (`lineax.Normal(lineax.CG)`), and the report takes the
+diagonal of J^T J from the taps (`_sensitivity`)."""
 
 from __future__ import annotations
-
-from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -25,7 +26,6 @@ import jaxphong as jp
 
 from ._checks import NOISE_FLOOR, FitError
 from ._params import ARRAY_FIELDS, Param, from_unconstrained, to_unconstrained
-from ._target import _residual
 
 # The conjugate-gradient solve of each Gauss-Newton step, inexact on purpose (an inexact
 # Newton method: the next step linearises again). Its tolerances are per unknown in
@@ -49,19 +49,28 @@ class VertexTaps(eqx.Module):
     Fields:
         index: (N, 3) int vertex indices of the pixel's triangle (phong), or its
             provoking vertex three times (flat);
-        weight: (N, 3) perspective-correct barycentrics (phong), or (1, 0, 0) (flat).
+        weight: (N, 3) perspective-correct barycentrics (phong, gouraud), or (1, 0, 0)
+            (flat).
+
+        groups: gouraud only, (V,) int a colouring of the vertices in which no triangle
+            has two vertices of one colour (`vertex_groups`), else None.
+        slots: gouraud only, (S,) int the mesh vertex of each vertex the target's surface
+            lights (it lights those its pixels use, renumbered: `fitting._target`).
+        n_groups: static, how many colours `groups` has (0 without).
     """
 
     index: jax.Array
     weight: jax.Array
+    groups: jax.Array | None = None
+    slots: jax.Array | None = None
+    n_groups: int = eqx.field(static=True, default=0)
 
 
-class ArrayProblem(eqx.Module):
-    """A fit's problem whose free values include texture maps or vertex colours.
+class Arrays(eqx.Module):
+    """How a `fitting._problem.Problem` with texture maps or vertex colours free maps the
+    solver's vector to values: the parameterisation of its `arrays` field.
 
     Fields:
-        targets: the `fitting._target.Target`s (their surfaces carry texture coordinates
-            and vertex colours).
         taps: per target its `VertexTaps` (with vertex colours free), else None.
         start: per parameter its value at the start in scene units: a map's (h, w, 4)
             texels, the (V, 4) vertex colours, a scalar parameter's values; the fit
@@ -70,30 +79,26 @@ class ArrayProblem(eqx.Module):
             sqrt(diag(J^T J)) at the start (1 where a value is not seen), so that the
             conjugate gradients see the normal matrix with a unit diagonal (a texel seen by
             one pixel and one seen by a hundred differ by 100 in J^T J).
-        params: static, the free `Param`s.
         smoothness: static, the weight of the smoothness prior on the maps (0: none):
             residuals sqrt(smoothness) * (x_i - x_j) for each pair of neighbouring texels
             (along rows and columns, not across the map's edges), appended to the images'.
     """
 
-    targets: list
     taps: list
     start: list
     scale: jax.Array
-    params: tuple = eqx.field(static=True)
     smoothness: float = eqx.field(static=True, default=0.0)
-    matrix_free: ClassVar[bool] = True  # `fitting._loop`: a plain residual, no kept Jacobian
 
-    def sizes(self) -> list[int]:
+    def sizes(self, params) -> list[int]:
         return [int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s))
-                for p, s in zip(self.params, self.start)]
+                for p, s in zip(params, self.start)]
 
-    def natural(self, y: jax.Array) -> list[jax.Array]:
+    def natural(self, params, y: jax.Array) -> list[jax.Array]:
         """The solver's y (n,) -> per parameter its value in scene units (maps and vertex
         colours whole, with their alpha)."""
         u = y / self.scale
         out, at = [], 0
-        for p, s, n in zip(self.params, self.start, self.sizes()):
+        for p, s, n in zip(params, self.start, self.sizes(params)):
             v = from_unconstrained(p, u[at:at + n])
             if is_array(p):
                 v = jnp.concatenate([v.reshape(s.shape[:-1] + (3,)), s[..., 3:]], axis=-1)
@@ -101,52 +106,27 @@ class ArrayProblem(eqx.Module):
             at += n
         return out
 
-    def initial(self) -> jax.Array:
+    def initial(self, params) -> jax.Array:
         parts = [to_unconstrained(p, s[..., :3].reshape(-1) if is_array(p) else s)
-                 for p, s in zip(self.params, self.start)]
+                 for p, s in zip(params, self.start)]
         return jnp.concatenate(parts) * self.scale
 
-    def shaded(self, values, i: int):
-        """Target `i`'s (scene, surface) with the free parameters set to `values`."""
-        t = self.targets[i]
-        scene, surface = t.scene, t.surface
-        for p, v in zip(self.params, values):
-            if p.field == "diffuse_map":
-                scene = set_map(scene, p.row, v)
-            elif p.field == "vertex_colors":
-                taps = self.taps[i]
-                colors = jnp.sum(taps.weight[..., None] * v[taps.index], axis=1)
-                surface = eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
-            elif p.target is None or p.target == i:
-                scene = p.set(scene, v)
-        return scene, surface
+    def prior(self, params, values, dtype) -> list[jax.Array]:
+        """The smoothness prior's residuals, per map its row and column differences."""
+        w = jnp.sqrt(jnp.asarray(self.smoothness, dtype))
+        return [w * d.ravel() for p, v in zip(params, values) if p.field == "diffuse_map"
+                for d in (v[1:, :, :3] - v[:-1, :, :3], v[:, 1:, :3] - v[:, :-1, :3])]
 
-    def target_residual(self, values, i: int) -> jax.Array:
-        scene, surface = self.shaded(values, i)
-        t = self.targets[i]
-        clamped, colour = jp.shade_scene_both(scene, surface)
-        return _residual(clamped[..., :3], colour[..., :3], t.colour, t.weight)
 
-    def residuals_natural(self, values) -> jax.Array:
-        return jnp.concatenate([self.target_residual(values, i).ravel() for i in range(len(self.targets))])
-
-    def residuals(self, y, args=None) -> jax.Array:
-        values = self.natural(y)
-        r = self.residuals_natural(values)
-        if not self.smoothness:
-            return r
-        w = jnp.sqrt(jnp.asarray(self.smoothness, r.dtype))
-        prior = [w * d.ravel() for p, v in zip(self.params, values) if p.field == "diffuse_map"
-                 for d in (v[1:, :, :3] - v[:-1, :, :3], v[:, 1:, :3] - v[:, :-1, :3])]
-        return jnp.concatenate([r] + prior)
-
-    @property
-    def n_pixels(self) -> int:
-        return sum(int(t.count) for t in self.targets)
-
-    @property
-    def n_residuals(self) -> int:
-        return max(self.n_pixels * 3, 1)
+def shaded_vertex_colors(surface, taps: VertexTaps, colors):
+    """`surface` (a target's) shading the vertex colours `colors` (V, 4): in gouraud
+    shading the vertices' own (it lights vertices), else each fitted pixel's from its
+    taps."""
+    if surface.shading == "gouraud":
+        colors = colors[taps.slots]
+    else:
+        colors = jnp.sum(taps.weight[..., None] * colors[taps.index], axis=1)
+    return eqx.tree_at(lambda s: s.colors, surface, colors.astype(surface.points.dtype))
 
 
 def get_map(scene: jp.Scene, row: int | None):
@@ -194,15 +174,13 @@ def start_values(param: Param, scene: jp.Scene):
     return param.get(scene)
 
 
-def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
+def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface, groups: dict | None = None) -> VertexTaps:
     """The vertex colours the target's `pixels` (flat, top row first) read (see
     `VertexTaps`), from the scene's rasterisation (its gouraud surface has each pixel's
-    corners and barycentrics)."""
+    corners and barycentrics); `surface` is the target's (in gouraud, which vertices it
+    lights); `groups` keeps `vertex_groups` by mesh for targets of one mesh."""
     from ._target import _visibility
 
-    if scene.shading == "gouraud":
-        raise FitError("vertex_colors: fitted in phong or flat shading (in gouraud each vertex's colour is "
-                       "lit and clamped before it is interpolated, which this fit does not model yet)")
     geometry, vis, _ = _visibility(scene, False)
     row, col = np.divmod(pixels, scene.width)
     gl = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
@@ -211,19 +189,61 @@ def vertex_taps(scene: jp.Scene, pixels: np.ndarray) -> VertexTaps:
     if scene.shading == "flat":  # the provoking (last) vertex's colour
         index = np.repeat(index[:, 2:], 3, axis=1)
         weight = np.tile(np.array([1.0, 0.0, 0.0], weight.dtype), (index.shape[0], 1))
+    if scene.shading == "gouraud":
+        n_vertices = int(scene.mesh.vertices.shape[0])
+        # The target's surface lights the vertices its pixels use, in their order, padded
+        # with the first (`fitting._target._surface`): the same numbering here.
+        used = np.flatnonzero(np.bincount(index.reshape(-1), minlength=n_vertices) > 0)
+        number = np.zeros(n_vertices, np.int64)
+        number[used] = np.arange(used.size)
+        if not np.array_equal(number[index], np.asarray(surface.pixel_vertices).reshape(-1, 3)):
+            raise FitError("vertex_colors: the target's surface and the rasterisation disagree on the pixels' "
+                           "vertices")
+        slots = np.concatenate([used, np.full(surface.points.shape[0] - used.size, used[0])])
+        faces = np.asarray(scene.mesh.faces)
+        key = (n_vertices, faces.shape, faces.tobytes())
+        groups = {} if groups is None else groups
+        if key not in groups:
+            groups[key] = vertex_groups(faces, n_vertices)
+        groups = groups[key]
+        return VertexTaps(*jax.device_put([index.astype(np.int32), weight, groups, slots.astype(np.int32)]),
+                          int(groups.max(initial=0)) + 1)
     return VertexTaps(*jax.device_put([index.astype(np.int32), weight]))
 
 
-def _taps(problem: ArrayProblem, j: int, i: int):
+def vertex_groups(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(V,) int32 a greedy colouring of the mesh's vertices (in their order) in which the
+    three vertices of every triangle differ: a tangent on one colour's vertices reaches
+    each pixel through one vertex at most, so one forward product per colour gives every
+    pixel's Jacobian entry of each vertex it reads (`_sensitivity`, gouraud). A triangle
+    mesh needs at most its largest vertex degree + 1 colours (about 7 for a regular one)."""
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    keys = np.unique(edges[edges[:, 0] != edges[:, 1]] @ np.array([n_vertices, 1], np.int64))  # sorted pairs
+    edges = np.stack(np.divmod(keys, n_vertices), axis=1)
+    starts = np.searchsorted(edges[:, 0], np.arange(n_vertices + 1)).tolist()
+    # Python lists, not numpy calls per vertex: ~20x faster.
+    neighbours, groups = edges[:, 1].tolist(), [-1] * n_vertices
+    for v in range(n_vertices):
+        taken = {groups[u] for u in neighbours[starts[v]:starts[v + 1]]}
+        g = 0
+        while g in taken:
+            g += 1
+        groups[v] = g
+    return np.asarray(groups, np.int32)
+
+
+def _taps(problem, j: int, i: int):
     """(index (N, K), weight (N, K), mine (N,)) of parameter j's entries each fitted pixel
     of target i reads, `mine` where the pixel reads that parameter at all."""
     p, t = problem.params[j], problem.targets[i]
     real = t.weight[:, 0] > 0
     if p.field == "vertex_colors":
-        taps = problem.taps[i]
+        taps = problem.arrays.taps[i]
         return taps.index, taps.weight, real
     texture = get_map(t.scene, p.row)
-    h, w = problem.start[j].shape[:2]
+    h, w = problem.arrays.start[j].shape[:2]
     index, weight = jp.texel_taps((h, w), texture.wrap, t.surface.texcoords)
     idx = t.surface.material_index
     mine = real if idx is None or p.row is None else real & (idx.reshape(-1) == p.row)
@@ -231,14 +251,16 @@ def _taps(problem: ArrayProblem, j: int, i: int):
 
 
 @eqx.filter_jit
-def _sensitivity(problem: ArrayProblem, y):
+def _sensitivity(problem, y):
     """Per parameter, the diagonal of J^T J in scene units (arrays: (h, w, 3) or (V, 3);
     scalars: (k,)) and, for arrays, how many fitted pixels read each entry ((h, w) or (V,)).
 
-    A pixel's residual in channel c is its shading factor times sum_k w_k x_k,c over the
-    entries it reads, so J^T J's diagonal is the scatter of w_k^2 times the factor
-    squared; the factor is J times a tangent of ones (the weights sum to 1), one forward
-    product per target, never a column per unknown."""
+    In phong and flat shading and for maps, a pixel's residual in channel c is its shading
+    factor times sum_k w_k x_k,c over the entries it reads, so J^T J's diagonal is the
+    scatter of w_k^2 times the factor squared; the factor is J times a tangent of ones
+    (the weights sum to 1), one forward product per target, never a column per unknown.
+    In gouraud shading each vertex has its own factor (its lighting, 0 where its lit
+    colour clamps): `_gouraud_entries` takes a forward product per vertex colour group."""
     values = problem.natural(y)
     diag, counts = [], []
     for j, (p, v) in enumerate(zip(problem.params, values)):
@@ -247,13 +269,18 @@ def _sensitivity(problem: ArrayProblem, y):
             total = jnp.zeros((int(np.prod(v.shape[:-1])), 3), v.dtype)
             count = jnp.zeros(total.shape[:1], jnp.int32)
             for i in range(len(problem.targets)):
-                tangent = [ones if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
-                f = lambda x: problem.target_residual(x, i).reshape(-1, 3)
-                factor = jax.jvp(f, (values,), (tangent,))[1]
+                f = lambda x, i=i: problem.target_residual(x, i).reshape(-1, 3)
                 index, weight, mine = _taps(problem, j, i)
-                w2 = jnp.where(mine[:, None], weight * weight, 0.0)
-                total = total.at[index.reshape(-1)].add(
-                    (w2[..., None] * (factor * factor)[:, None, :]).reshape(-1, 3))
+                taps = problem.arrays.taps[i] if p.field == "vertex_colors" else None
+                if taps is not None and taps.groups is not None:
+                    entries = _gouraud_entries(f, values, j, ones, taps)
+                    squares = jnp.where(mine[:, None, None], entries * entries, 0.0)
+                else:
+                    tangent = [ones if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+                    factor = jax.jvp(f, (values,), (tangent,))[1]
+                    w2 = jnp.where(mine[:, None], weight * weight, 0.0)
+                    squares = w2[..., None] * (factor * factor)[:, None, :]
+                total = total.at[index.reshape(-1)].add(squares.reshape(-1, 3))
                 count = count.at[index.reshape(-1)].add(((weight > 0) & mine[:, None]).reshape(-1).astype(jnp.int32))
             diag.append(total.reshape(v.shape[:-1] + (3,)))
             counts.append(count.reshape(v.shape[:-1]))
@@ -269,8 +296,24 @@ def _sensitivity(problem: ArrayProblem, y):
     return diag, counts
 
 
+def _gouraud_entries(f, values, j, ones, taps: VertexTaps):
+    """(N, 3, 3) d residual (pixel, channel) / d the colour of each of the pixel's three
+    vertices, in gouraud shading: for each group of `taps.groups` one forward product of
+    the residual `f` with a tangent of ones on the group's vertices (parameter j of
+    `values`); a pixel's triangle has at most one vertex in a group, so what reaches the
+    pixel is that vertex's entry alone."""
+    group_of_tap = taps.groups[taps.index]  # (N, 3)
+    entries = jnp.zeros(taps.index.shape + (3,), ones.dtype)
+    for g in range(taps.n_groups):
+        on = ones * (taps.groups == g).astype(ones.dtype)[:, None]
+        tangent = [on if k == j else jnp.zeros_like(x) for k, x in enumerate(values)]
+        column = jax.jvp(f, (values,), (tangent,))[1]  # (N, 3)
+        entries = jnp.where((group_of_tap == g)[..., None], column[:, None, :], entries)
+    return entries
+
+
 @eqx.filter_jit
-def _scalar_jacobian(problem: ArrayProblem, y):
+def _scalar_jacobian(problem, y):
     """(N, k) d residuals / d the scalar parameters (scene units), the arrays held."""
     values = problem.natural(y)
     cols = []
@@ -285,9 +328,9 @@ def _scalar_jacobian(problem: ArrayProblem, y):
 
 
 @eqx.filter_jit
-def _slopes(problem: ArrayProblem, y):
+def _slopes(problem, y):
     """d value / d u of every unknown (n,): the transforms are elementwise."""
-    u = y / problem.scale
+    u = y / problem.arrays.scale
     out, at = [], 0
     for p, n in zip(problem.params, problem.sizes()):
         out.append(jax.vmap(jax.grad(lambda x, p=p: from_unconstrained(p, x)))(u[at:at + n]))
@@ -295,18 +338,18 @@ def _slopes(problem: ArrayProblem, y):
     return jnp.concatenate(out)
 
 
-def flat_rgb(problem: ArrayProblem, per_param) -> np.ndarray:
+def flat_rgb(problem, per_param) -> np.ndarray:
     """Per-parameter arrays in the unknowns' order, flattened (arrays' RGB only)."""
     return np.concatenate([np.asarray(d).reshape(-1) for d in per_param])
 
 
-def with_scale(problem: ArrayProblem) -> ArrayProblem:
-    """`problem` with its `scale` set from J^T J's diagonal at the start."""
+def with_scale(problem):
+    """`problem` with its `arrays.scale` set from J^T J's diagonal at the start."""
     y0 = problem.initial()
     diag, _ = _sensitivity(problem, y0)
     d = flat_rgb(problem, diag) * np.asarray(_slopes(problem, y0)) ** 2
     scale = np.where(d > 0, np.sqrt(np.where(d > 0, d, 1.0)), 1.0)
-    return eqx.tree_at(lambda q: q.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
+    return eqx.tree_at(lambda q: q.arrays.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
 
 
 def make_solver(rtol: float, atol: float):

@@ -71,12 +71,18 @@ def test_writes_the_map(recovered, tmp_path):
     from fitting._io import write_mtl, write_result
 
     result, _, _ = recovered
-    write_result(str(tmp_path / "RESULT.json"), result)
+    write_result(str(tmp_path / "RESULT.json"), result, mesh_dirs=[jp.example_path(".")] * len(result.scenes))
     record = json.loads((tmp_path / "RESULT.json").read_text())
     entry = record["maps"][MAP]
     assert entry["undetermined"] == result.maps[MAP]["undetermined"]
     back = jp.read_texels(str(tmp_path / entry["file"]))
     assert np.max(np.abs(back - np.asarray(result.maps[MAP]["values"]))) < 1e-4  # 16-bit
+    # The recorded scene names that file, beside RESULT.json, and reads it back.
+    from fitting._result_scene import load_scene_or_result
+    assert record["scenes"][0]["materials"]["spot"]["diffuse_map"]["path"] == entry["file"]
+    scene = load_scene_or_result(str(tmp_path / "RESULT.json"))
+    assert np.array_equal(np.asarray(scene.material.diffuse_map[0].texels), back.astype(np.float32))
+    assert "vertex_colors" not in record["maps"] and not list(tmp_path.glob("*.obj"))
     write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0])
     text = (tmp_path / "fitted.mtl").read_text()
     assert "map_Kd fitted-spot-diffuse-map.png" in text
@@ -157,3 +163,185 @@ def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered):
     assert smooth.rmse < 0.1 * smooth.initial_rmse
     with pytest.raises(fitting.FitError, match="map_smoothness"):
         fitting.fit(starts, targets, MAP, map_smoothness=-1.0)
+
+
+# -- vertex colours in gouraud shading: lit per vertex, clamped, then interpolated --------
+
+def _ball(tmp_path, n_lat=6, n_lon=10):
+    """A small UV sphere (radius 1) written as an OBJ with `v x y z r g b` colours."""
+    rows = [(0.0, 1.0, 0.0)]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        rows += [(np.sin(th) * np.cos(2 * np.pi * k / n_lon), np.cos(th), np.sin(th) * np.sin(2 * np.pi * k / n_lon))
+                 for k in range(n_lon)]
+    rows.append((0.0, -1.0, 0.0))
+    ring = lambda i, k: 1 + (i - 1) * n_lon + k % n_lon
+    faces = [(0, ring(1, k + 1), ring(1, k)) for k in range(n_lon)]
+    for i in range(1, n_lat - 1):
+        for k in range(n_lon):
+            faces += [(ring(i, k), ring(i, k + 1), ring(i + 1, k)), (ring(i, k + 1), ring(i + 1, k + 1), ring(i + 1, k))]
+    last = len(rows) - 1
+    faces += [(last, ring(n_lat - 1, k), ring(n_lat - 1, k + 1)) for k in range(n_lon)]
+    path = tmp_path / "ball.obj"
+    path.write_text("".join(f"v {x:.9g} {y:.9g} {z:.9g} 0.5 0.5 0.5\n" for x, y, z in rows)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    return path
+
+
+def _ball_dicts(path, light=(0.3, 0.5, 1.0, 0.0), diffuse=0.8):
+    """Scene files of four 32x32 gouraud views of the ball at `path`."""
+    return [{"image": {"width": 32, "height": 32}, "shading": "gouraud",
+             "camera": {"eye": eye, "target": [0, 0, 0], "fovy_deg": 40, "near": 1, "far": 10},
+             "mesh": {"path": str(path)},
+             "light_model": {"ambient": [0.2, 0.2, 0.2, 1]},
+             "lights": [{"position": list(light), "diffuse": [diffuse] * 3 + [1], "specular": [0, 0, 0, 1]}],
+             "material": {"ambient": [0.5, 0.5, 0.5, 1], "diffuse": [0.5, 0.5, 0.5, 1], "specular": [0, 0, 0, 1]}}
+            for eye in ([0, 1.5, 4], [3.5, 1.0, -2], [-3.5, -1.0, -2], [0, -3, 2.5])]
+
+
+def _ball_views(tmp_path, **light):
+    path = _ball(tmp_path)
+    return [jp.scene_from_dict(d, base_dir=str(tmp_path), source="test ball") for d in _ball_dicts(path, **light)]
+
+
+def _coloured(scene, colors):
+    return eqx.tree_at(lambda x: x.mesh.vertex_colors, scene, jax.device_put(np.asarray(colors, np.float32)))
+
+
+def _ball_truth(scene):
+    vertices = np.asarray(scene.mesh.vertices, np.float64)
+    truth = np.ones((vertices.shape[0], 4), np.float32)
+    truth[:, :3] = 0.2 + 0.6 * (vertices + 1) / 2  # lit at most (0.2 + 0.8) * 0.8: never clamps
+    return truth
+
+
+@pytest.fixture(scope="module")
+def ball_fit(tmp_path_factory):
+    views = _ball_views(tmp_path_factory.mktemp("ball"))
+    truth = _ball_truth(views[0])
+    targets = [np.asarray(jp.render(_coloured(s, truth)), np.float64) for s in views]
+    return truth, fitting.fit(views, targets, "vertex_colors")
+
+
+def test_recovers_vertex_colours_in_gouraud_shading(ball_fit):
+    """Gouraud (glColorMaterial(GL_AMBIENT_AND_DIFFUSE)): each vertex's colour is lit at
+    the vertex, clamped, then interpolated; from grey, four views of a small ball give
+    back its vertex colours."""
+    truth, result = ball_fit
+    assert result.converged, result.message
+    m = result.maps["vertex_colors"]
+    count, values = np.asarray(m["coverage"]), np.asarray(m["values"])
+    err = np.abs(values[:, :3] - truth[:, :3])
+    seen = count > 0
+    assert seen.sum() >= 0.9 * seen.size, count
+    assert np.max(err[seen]) <= 1e-4, np.max(err[seen])  # reached: ~2e-6
+    assert not any("no effect" in u for u in result.unidentified), result.unidentified
+    assert result.rmse < 1e-4 * result.initial_rmse + 1e-6, (result.rmse, result.initial_rmse)
+    assert np.all(values[~seen, :3] == np.float32(0.5))  # kept at the start: never invented
+    assert np.all(np.isfinite(np.asarray(m["stderr"])[seen]))
+
+
+def test_gouraud_vertex_colour_derivatives(tmp_path):
+    """The gouraud vertex-colour fit's derivatives: the residual's forward derivative in
+    one vertex's colour against central differences, and the matrix-free diagonal of
+    J^T J (one forward product per vertex group) against the dense Jacobian's, also
+    where some vertices' lit colours clamp (their entries 0)."""
+    from fitting._mapfit import build
+    from fitting._maps import _sensitivity
+    from fitting._params import resolve
+
+    for diffuse in (0.8, 3.0):  # 3.0: the start's lit colours clamp on the lit side
+        views = _ball_views(tmp_path, diffuse=diffuse)  # the views of the fit above: its programs
+        truth = _ball_truth(views[0])
+        if diffuse > 1:  # targets that never saturate (a censored pixel reads the unclamped colour)
+            truth[:, :3] *= 0.25
+        targets = [np.asarray(jp.render(_coloured(s, truth)), np.float64) for s in views]
+        start = truth.copy()
+        start[:, :3] = 0.35 + 0.1 * np.cos(np.arange(truth.shape[0]))[:, None]
+        scenes = [_coloured(s, start) for s in views]
+        problem, _ = build(scenes, targets, tuple(resolve("vertex_colors", scenes[0])))
+        y = problem.initial()
+        values = problem.natural(y)
+        residual = jax.jit(lambda v, problem=problem: problem.residuals_natural([v]))
+        jac = np.asarray(jax.jit(jax.jacfwd(residual))(values[0]), np.float64)
+        dense = np.sum(jac[:, :, :3] ** 2, axis=0)  # (V, 3)
+        diag, counts = _sensitivity(problem, y)
+        diag, seen = np.asarray(diag[0], np.float64), np.asarray(counts[0]) > 0
+        assert np.max(np.abs(diag - dense)) <= 1e-5 * np.max(dense), np.max(np.abs(diag - dense))
+        assert np.all(dense[~seen] == 0) and seen.sum() > 20
+        # Seen vertex channels with no derivative: those whose lit colour clamps.
+        assert np.any(dense[seen] == 0) == (diffuse > 1), np.sum(dense[seen] == 0)
+        if diffuse > 1:  # reported so by the fit, with a standard error inf
+            # (a clamped vertex has no gradient: the solver leaves it where it was)
+            result = fitting.fit(scenes, targets, "vertex_colors", max_steps=2)
+            stuck = seen & np.any(dense == 0, axis=1)
+            assert any(f"{int(stuck.sum())} of {seen.size} vertices are seen only where" in u
+                       for u in result.unidentified), result.unidentified
+            assert np.all(np.isinf(np.asarray(result.maps["vertex_colors"]["stderr"])[dense == 0]))
+            assert np.isinf(result.maps["vertex_colors"]["stderr_p95"])  # not NaN
+        if diffuse > 1:
+            continue
+        # Central differences of the residual in the red of the vertex it depends on most
+        # (linear in it: nothing clamps).
+        k = int(np.argmax(dense[:, 0]))
+        f = lambda x, r=residual, v=values[0], k=k: np.asarray(r(v.at[k, 0].set(x)), np.float64)
+        x0, h = float(values[0][k, 0]), 1e-2
+        numeric = (f(x0 + h) - f(x0 - h)) / (2 * h)
+        assert np.max(np.abs(jac[:, k, 0])) > 0.1
+        assert np.max(np.abs(numeric - jac[:, k, 0])) <= 1e-3 * np.max(np.abs(jac[:, k, 0])), \
+            np.max(np.abs(numeric - jac[:, k, 0]))
+
+
+def test_fitted_vertex_colours_are_written_as_an_obj_named_in_the_result(ball_fit, tmp_path):
+    """RESULT.json names an OBJ beside it with the fitted vertex colours (`v x y z r g b`),
+    written atomically and never over an input; its scene, read back, draws the fit."""
+    from fitting._io import write_result, write_vertex_colors
+    from fitting._result_scene import load_scene_or_result
+
+    _, result = ball_fit
+    out = tmp_path / "RESULT.json"
+    write_result(str(out), result)
+    record = json.loads(out.read_text())
+    name = record["maps"]["vertex_colors"]["file"]
+    assert name == "RESULT-vertex-colors.obj" and record["scenes"][0]["mesh"]["path"] == name
+    fitted = np.asarray(result.maps["vertex_colors"]["values"])
+    rows = [line.split()[1:] for line in (tmp_path / name).read_text().splitlines() if line.startswith("v ")]
+    assert np.max(np.abs(np.asarray(rows, np.float64)[:, 3:] - fitted[:, :3])) < 1e-7
+    back = load_scene_or_result(str(out))
+    assert np.array_equal(np.asarray(back.mesh.vertex_colors)[:, :3], fitted[:, :3].astype(np.float32))
+    drawn, fit = (np.asarray(jp.render(s)) for s in (back, result.scenes[0]))
+    assert np.max(np.abs(drawn - fit)) < 1e-6
+    with pytest.raises(fitting.FitError, match="overwrite an input"):
+        write_vertex_colors(str(out), result.scenes[0], inputs=[str(tmp_path / name)])
+
+
+def test_fit_command_writes_fitted_vertex_colours(ball_fit, tmp_path):
+    """`jaxphong fit --free vertex_colors`: RESULT.json and the OBJ it names beside it;
+    an OBJ that would replace an input is refused in one line, the input untouched."""
+    from test_cli import run
+
+    from fitting._result_scene import load_scene_or_result
+
+    truth, _ = ball_fit
+    mesh = _ball(tmp_path)
+    args = []
+    for i, d in enumerate(_ball_dicts(mesh)):
+        (tmp_path / f"view{i}.json").write_text(json.dumps(d))
+        scene = jp.load_scene(str(tmp_path / f"view{i}.json"))
+        np.save(tmp_path / f"target{i}.npy", np.asarray(jp.render(_coloured(scene, truth)), np.float64))
+        args += ["--scene", str(tmp_path / f"view{i}.json"), "--target", str(tmp_path / f"target{i}.npy")]
+    r = run("fit", *args, "--free", "vertex_colors", "--out", str(tmp_path / "fit.json"))
+    assert r.returncode == 0, r.stderr
+    record = json.loads((tmp_path / "fit.json").read_text())
+    assert record["maps"]["vertex_colors"]["file"] == "fit-vertex-colors.obj"
+    assert (tmp_path / "fit-vertex-colors.obj").exists()
+    colours = np.asarray(load_scene_or_result(str(tmp_path / "fit.json")).mesh.vertex_colors)
+    assert np.max(np.abs(colours[:, :3] - truth[:, :3])) < 1e-4
+    before = mesh.read_text()
+    mesh.rename(tmp_path / "R-vertex-colors.obj")
+    for i, d in enumerate(_ball_dicts(tmp_path / "R-vertex-colors.obj")):
+        (tmp_path / f"view{i}.json").write_text(json.dumps(d))
+    r = run("fit", *args, "--free", "vertex_colors", "--out", str(tmp_path / "R.json"))
+    assert r.returncode != 0 and "would overwrite an input" in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
+        r.stderr
+    assert (tmp_path / "R-vertex-colors.obj").read_text() == before and not (tmp_path / "R.json").exists()
