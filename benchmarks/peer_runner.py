@@ -18,26 +18,27 @@ from .common import REPO, run_command
 SETUP_HINT = "not installed: run benchmarks/peers/setup.sh"
 
 
-def paths(peer: str) -> tuple[str, str]:
+def paths(peer: str, script: str | None = None) -> tuple[str, str]:
+    """The peer's interpreter and its script (`benchmarks/peers/<script>.py`, default `<peer>_peer`)."""
     return (os.path.join(REPO, ".peers", peer, "bin", "python"),
-            os.path.join(REPO, "benchmarks", "peers", f"{peer}_peer.py"))
+            os.path.join(REPO, "benchmarks", "peers", f"{script or peer + '_peer'}.py"))
 
 
-def installed(peer: str) -> str | None:
+def installed(peer: str, script: str | None = None) -> str | None:
     """None when the peer can run, else why not."""
-    python, script = paths(peer)
+    python, script = paths(peer, script)
     missing = [p for p, ok in ((os.path.relpath(python, REPO), os.access(python, os.X_OK)),
                                (os.path.relpath(script, REPO), os.path.exists(script))) if not ok]
     return f"{SETUP_HINT} (missing {', '.join(missing)})" if missing else None
 
 
 def run_peer(peer: str, args: list[str], out_json: str, timeout_s: float, copy_dir: str | None,
-             label: str) -> dict:
+             label: str, script: str | None = None) -> dict:
     """Run one peer command; returns its JSON (plus wall_s), or {"peer", "skipped": reason}."""
-    why = installed(peer)
+    why = installed(peer, script)
     if why:
         return {"peer": peer, "skipped": why}
-    python, script = paths(peer)
+    python, script = paths(peer, script)
     cmd = [python, script, *args, "--out", out_json]
     t = time.perf_counter()
     done = run_command(cmd, timeout_s, cwd=REPO)
