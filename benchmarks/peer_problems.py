@@ -9,6 +9,8 @@ see each export's docstring for what still differs.
 
 from __future__ import annotations
 
+import os
+
 import equinox as eqx
 import jax
 import numpy as np
@@ -111,9 +113,9 @@ def _cameras(scenes) -> dict:
 
 
 def _save(path: str, arrays: dict) -> None:
+    """Written atomically: a peer started on a half-written file would fail obscurely."""
     tmp = path + ".tmp.npz"
     np.savez(tmp, threshold=THRESHOLD, **arrays)
-    import os
     os.replace(tmp, path)
 
 

@@ -5,13 +5,14 @@ texture, Adam) and DEODR (per-vertex colours, Adam), on the same problems, in on
     python -m benchmarks.texture_peers [--maps 64:160 256:512] [--colours 160] [--repeats 3]
         [--cap-s 120] [--mitsuba-lr 0.002] [--deodr-lr 0.05] [--out results/texture_peers]
 
-Problems (`benchmarks/peer_problems.py`): spot seen from four cameras around it, diffuse only,
-one directional light; a MAP x MAP texture recovered from SIZE x SIZE views (flat grey start),
-and spot's 2,930 vertex colours from SIZE x SIZE views (grey start, ambient 0.2). Each
-system fits its own renderer's images of the same truth, so the truth is an exact minimiser
-for each (the peers' scripts say what their image formation changes). The error, the same
-for all: the median absolute error, RGB, over the texels (vertices) that at least three of
-jaxphong's pixels sample; the threshold 1e-3.
+Problems (`benchmarks/peer_problems.py`): spot seen from four cameras spread over 120
+degrees, diffuse only, one directional light; a MAP x MAP texture recovered from SIZE x SIZE
+views (flat grey start), and spot's 2,930 vertex colours from SIZE x SIZE views (grey start,
+ambient 0.2). Each system fits its own renderer's images of the same truth, so the truth is
+an exact minimiser for each (the peers' scripts say what their image formation changes).
+The error, the same for all: the median absolute error, RGB, over the texels (vertices)
+that at least three of jaxphong's pixels sample and that are lit there (`judged`); the
+threshold 1e-3.
 
 Timed for each system:
   to 1e-3   the solve alone, warm: jaxphong's `FitResult.seconds` (its Gauss-Newton loop,
