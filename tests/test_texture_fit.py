@@ -157,3 +157,27 @@ def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered):
     assert smooth.rmse < 0.1 * smooth.initial_rmse
     with pytest.raises(fitting.FitError, match="map_smoothness"):
         fitting.fit(starts, targets, MAP, map_smoothness=-1.0)
+
+
+def test_peer_export_splits_the_mesh_at_seams(spot, tmp_path):
+    """The texture problem as the Mitsuba peer reads it: one vertex per distinct (position,
+    texture coordinate) corner, so that every face corner keeps its position, normal and
+    (s, t) (no rendering, no peer needed)."""
+    from benchmarks import peer_problems
+
+    truth = np.full((8, 8, 4), 0.25, np.float32)
+    seen = np.zeros((8, 8), bool)
+    seen[2:5, 3] = True
+    path = str(tmp_path / "problem.npz")
+    peer_problems.export_texture(path, [spot, spot], truth, seen)
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files}
+    m = spot.mesh
+    faces, ft = np.asarray(m.faces), np.asarray(m.face_texcoords)
+    assert np.array_equal(d["positions"][d["faces"]], np.asarray(m.vertices, np.float64)[faces])
+    assert np.array_equal(d["normals"][d["faces"]], np.asarray(m.normals, np.float64)[faces])
+    assert np.array_equal(d["uvs"][d["faces"]], np.asarray(m.texcoords, np.float64)[ft])
+    assert len(m.vertices) < len(d["positions"]) <= len(m.vertices) + len(m.texcoords)  # seams only
+    assert d["eyes"].shape == (2, 3) and d["truth"].shape == (8, 8, 3) and np.array_equal(d["seen"], seen)
+    assert float(d["threshold"]) == peer_problems.THRESHOLD
+    assert not (tmp_path / "problem.npz.tmp.npz").exists()
