@@ -346,6 +346,7 @@ def test_fit_command_writes_fitted_vertex_colours(ball_fit, tmp_path):
         r.stderr
     assert (tmp_path / "R-vertex-colors.obj").read_text() == before and not (tmp_path / "R.json").exists()
 
+
 def test_peer_export_splits_the_mesh_at_seams(spot, tmp_path):
     """The texture problem as the Mitsuba peer reads it: one vertex per distinct (position,
     texture coordinate) corner, so that every face corner keeps its position, normal and
