@@ -360,8 +360,55 @@ def make_solver(rtol: float, atol: float):
     Gauss-Newton took 14 (and ended in a failed linear solve); with the image linear in
     the texels, Gauss-Newton's full step is what the problem needs, and the loop keeps the
     best point seen."""
-    return optx.GaussNewton(rtol=rtol, atol=atol,
-                            linear_solver=lx.Normal(lx.CG(rtol=CG_RTOL, atol=CG_ATOL, max_steps=CG_MAX_STEPS)))
+    cg = lx.CG(rtol=CG_RTOL, atol=CG_ATOL, max_steps=CG_MAX_STEPS)
+    return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=NormalCG(cg))
+
+
+class NormalCG(lx.AbstractLinearSolver):
+    """Least squares min |A x - b| by conjugate gradients on A^T A x = A^T b, in the
+    unknowns' space whatever A's shape, preconditioned by c * I.
+
+    Not `lineax.Normal(lineax.CG)`, for two reasons measured on a 256x256 map (196,608
+    unknowns) from four views:
+    - where there are fewer residuals than unknowns (many texels unseen) `Normal` solves
+      A A^T z = b in the residuals' space: singular, as most of A's columns are zero, and
+      CG did not converge in 2,000 iterations;
+    - truncated at its step limit, its step is taken rather than failing the fit;
+    - lineax's CG takes a step as breaking down where p^T A p <= 100 * eps * n * r^T z: with
+      the normal matrix scaled to a unit diagonal (`with_scale`) that is a Rayleigh quotient
+      below 2.3 at n = 196,608, which a first step met (the solve returned NaN). With c the
+      power of two at or above n the iterates are the same, bit for bit (a power of two
+      scales exactly), and the test is 100 * eps * n / c <= 100 * eps, float rounding's own.
+    """
+
+    cg: lx.CG
+
+    def init(self, operator, options):
+        normal = lx.TaggedLinearOperator(operator.T @ operator, lx.positive_semidefinite_tag)
+        return operator, self.cg.init(normal, {})
+
+    def compute(self, state, vector, options):
+        operator, cg_state = state
+        rhs = operator.T.mv(vector)
+        n = sum(x.size for x in jax.tree.leaves(rhs))
+        c = float(2.0 ** int(np.ceil(np.log2(max(n, 1)))))
+        diagonal = jax.tree.map(lambda x: jnp.full_like(x, c), rhs)
+        preconditioner = lx.TaggedLinearOperator(lx.DiagonalLinearOperator(diagonal), lx.positive_semidefinite_tag)
+        solution, result, stats = self.cg.compute(cg_state, rhs, {"preconditioner": preconditioner})
+        # Truncated at its step limit, CG's iterate is still a descent step (an inexact
+        # Newton step, as its tolerances already make it): the fit's loop judges the
+        # point it reaches, and keeps the best.
+        result = lx.RESULTS.where(result == lx.RESULTS.max_steps_reached, lx.RESULTS.successful, result)
+        return solution, result, stats
+
+    def transpose(self, state, options):
+        raise NotImplementedError("NormalCG: a fit's linear solves are not differentiated")
+
+    def conj(self, state, options):
+        raise NotImplementedError("NormalCG: a fit's linear solves are not differentiated")
+
+    def assume_full_rank(self):
+        return False
 
 
 def noise_level(noise: float | None) -> float:
