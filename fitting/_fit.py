@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import optax
 import optimistix as optx
 
 import jaxphong as jp
@@ -49,6 +48,8 @@ def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "adam":
+        import optax  # (here: the other solvers need none of its ~0.1 s of imports)
+
         return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
     raise FitError(f"solver: expected one of {list(SOLVERS)}, got {name!r}")
 

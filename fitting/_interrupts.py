@@ -219,3 +219,24 @@ def exit_at_once(label: str = "jaxphong") -> None:
 
     for s in SIGNALS:
         signal.signal(s, handler)
+
+
+def end_without_teardown(code: int) -> None:
+    """End a command that loaded JAX with `os._exit(code)`: the interpreter's teardown of
+    JAX's and XLA's objects (the CPU client, its thread pools, every compiled program)
+    takes 0.3-0.6 s, a tenth of a warm fit's process, and writes nothing. Everything the
+    command writes is written and closed before `main` returns (atomically), and stdout
+    and stderr are flushed; what JAX's own exit handlers do that matters is done here
+    first: wait for programs with side effects, leave a multi-process run."""
+    import jax
+
+    try:
+        jax.effects_barrier()
+        jax.distributed.shutdown()
+        logging = sys.modules.get("logging")
+        if logging is not None:
+            logging.shutdown()  # (its handlers flushed, as at a normal exit)
+    finally:
+        flush()
+        os._exit(code)
+

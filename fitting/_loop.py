@@ -400,7 +400,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Cal
     on_step = None
     if callback is not None:
         def on_step(steps, loss, new_u):
-            callback(steps, loss, float(jnp.linalg.norm(new_u - one.previous)),
+            callback(steps, loss, float(np.linalg.norm(np.asarray(new_u) - np.asarray(one.previous))),
                      _named(problem, _natural(problem, new_u)))
     track = Track(loss0, u0, problem.n_residuals, u0.dtype, max_steps,
                   stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step)

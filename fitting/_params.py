@@ -68,6 +68,11 @@ class Param:
         if self.owner == "exposure":
             return jnp.ones(1, scene.material.diffuse.dtype)  # a scene is its own exposure
         value = self._where(scene)
+        if not jp.is_traced(value):
+            # Concrete (a fitted scene, a guess): indexed on the host, as `set` does; JAX's
+            # indexing would run (and load or compile) a program per index.
+            value = np.asarray(value)
+            return jnp.asarray(np.atleast_1d((value if self.row is None else value[self.row])[self.index]))
         if self.row is not None:
             value = value[self.row]
         return jnp.atleast_1d(value[self.index])

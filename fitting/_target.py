@@ -198,7 +198,7 @@ def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     """What a target's visibility and surface depend on, by value: the mesh's and the
     camera's arrays (a digest of their bytes, shapes and types), the image size, and
     whether the mesh is padded."""
-    digest = hashlib.sha256()
+    digest = hashlib.sha256(str(jax.tree.structure((scene.mesh, scene.camera))).encode())  # (static fields)
     for x in jax.tree.leaves((scene.mesh, scene.camera)):
         a = np.asarray(x)
         digest.update(f"{a.shape}{a.dtype}".encode())
@@ -206,13 +206,26 @@ def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     return digest.hexdigest(), scene.width, scene.height, buckets
 
 
+_last_visibility: list = []  # [(its `_geometry_key`, `_visibility`'s answer)]: the last one asked for
+
+
 def _visibility(scene: jp.Scene, buckets: bool = True):
     """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
-    its `Visibility`, the (H, W) bool coverage with row 0 at the top)."""
+    its `Visibility`, the (H, W) bool coverage with row 0 at the top, read-only).
+
+    The last answer is kept, by the values of the mesh and camera (`_geometry_key`):
+    reading a target from a file measures its noise over the covered pixels
+    (`fitting._photo.fitted_noise`) just before the fit rasterises the same scene."""
+    key = _geometry_key(scene, buckets)
+    if _last_visibility and _last_visibility[0][0] == key:
+        return _last_visibility[0][1]
     geometry = jp.pad_scene(scene) if buckets else scene
     vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
     # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
-    return geometry, vis, np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+    coverage = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+    coverage.flags.writeable = False
+    _last_visibility[:] = [(key, (geometry, vis, coverage))]
+    return geometry, vis, coverage
 
 
 def _residual(clamped, colour_unclamped, target, weight):

@@ -305,13 +305,14 @@ def cmd_fit(args) -> int:
     tty = sys.stderr.isatty()
 
     def progress(step, loss, step_size, values):
-        if tty:
-            print(f"  step {step:4d}  loss {loss:.6e}  step size {step_size:.3e}", file=sys.stderr)
+        print(f"  step {step:4d}  loss {loss:.6e}  step size {step_size:.3e}", file=sys.stderr)
 
     try:
-        # Several starts run without a per-step callback (they are not one sequence of steps).
+        # Several starts run without a per-step callback (they are not one sequence of steps);
+        # nor does a run whose stderr is not a terminal (the callback's values cost a
+        # program of their own, and a transfer each step, to print nothing).
         result = fit(scenes, targets, args.free, solver=args.solver, max_steps=args.max_steps,
-                     masks=mask_images or None, noise=args.noise, callback=progress if args.starts == 1 else None,
+                     masks=mask_images or None, noise=args.noise, callback=progress if args.starts == 1 and tty else None,
                      starts=args.starts, map_size=args.map_size)
     except FitError as e:
         raise CliError(str(e)) from None
@@ -572,9 +573,9 @@ def _command_name(argv) -> str:
 def console():
     """The `jaxphong` command as a process (`python -m fitting.cli` too): `main`, then its
     exit status. Until `main` handles them, and after, SIGINT and SIGTERM end the process
-    at once (one line, 128 + the signal's number): nothing is written then. An
-    interrupted run ends with `os._exit`, skipping the interpreter's teardown
-    (`fitting._interrupts`)."""
+    at once (one line, 128 + the signal's number): nothing is written then. A run that
+    loaded JAX ends with `os._exit`, skipping the interpreter's teardown (an interrupted
+    one: `fitting._interrupts`; a finished one: `end_without_teardown`)."""
     import signal
 
     def at_once(signum, frame):  # (until `exit_at_once` below: `_interrupts` takes a moment to load)
@@ -583,13 +584,15 @@ def console():
 
     signal.signal(signal.SIGINT, at_once)
     signal.signal(signal.SIGTERM, at_once)
-    from ._interrupts import exit_at_once, flush
+    from ._interrupts import end_without_teardown, exit_at_once, flush
 
     exit_at_once(f"jaxphong{_command_name(None)}")
     code = main()
     flush()
     if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         os._exit(code)
+    if "jax" in sys.modules:
+        end_without_teardown(code)
     sys.exit(code)
 
 
