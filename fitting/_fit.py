@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -134,11 +135,17 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
     if prepared is not None:  # targets read from files or decoded: fitted as linear arrays
         if isinstance(scenes, jp.Scene) and weights is not None:
             weights = [weights]
-        result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
-                     masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
-                     noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets, callback=callback,
-                     starts=starts, seed=seed, map_size=map_size, map_smoothness=map_smoothness)
-        return _photo.finish(result, prepared, weights)
+        # One solve and one report (not several starts, levels or models): its power-law
+        # check waits for the encoding check, which replaces it where it can be made.
+        one = starts == 1 and not coarse_to_fine and not (isinstance(free, str) and free.strip() == "auto")
+        from . import _tone
+        with _tone.power_law_deferred() if one else contextlib.nullcontext() as pending:
+            result = fit(prepared.scenes, prepared.targets, free, solver=solver, max_steps=max_steps,
+                         masks=prepared.masks, weights=weights, rtol=rtol, atol=atol, learning_rate=learning_rate,
+                         noise=prepared.noise, coarse_to_fine=coarse_to_fine, simplify=simplify, buckets=buckets,
+                         callback=callback, starts=starts, seed=seed, map_size=map_size,
+                         map_smoothness=map_smoothness)
+        return _photo.finish(result, prepared, weights, pending)
     starts = check_starts(starts)
     max_steps = check_max_steps(max_steps)
     if starts > 1 and (coarse_to_fine or callback):

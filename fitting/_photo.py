@@ -382,17 +382,22 @@ def fitted_noise(scenes, sources, masks) -> float | None:
     return math.sqrt(total / count) if count else None
 
 
-def finish(result, prepared: Prepared, weights=None):
+def finish(result, prepared: Prepared, weights=None, pending: list | None = None):
     """The result of a fit of `prepared` targets, with how each was read and the encoding
-    check (`encoding_check`) in place of the power-law one."""
+    check (`encoding_check`) in place of the power-law one; `pending`: the power-law
+    checks the fit left undone (`fitting._tone.power_law_deferred`), made where the
+    encoding check is not."""
     result.sources = [dict(s.record(), why=s.why + note) if s is not None else {"path": None, "format": "array", "bits": None,
                                                         "encoding": str(e), "why": "an array" if e == LINEAR
                                                         else "given"}
                       for s, e, note in zip(prepared.sources, prepared.encodings,
                                             prepared.notes or [""] * len(prepared.sources))]
+    from ._tone import settle
+
     if not result.scenes or result.setup_error is not None or not result.free or result.maps:
         # (A fit of texture maps or vertex colours: the encoding check refits scalar
         # values by their dense Jacobian, which such a fit never forms.)
+        settle(result, pending)
         return result
     targets, masks = prepared.targets, prepared.masks
     weights = weights if isinstance(weights, (list, tuple)) or weights is None else [weights]
@@ -406,11 +411,14 @@ def finish(result, prepared: Prepared, weights=None):
         check = encoding_check(result.scenes, targets, free, masks, weights, prepared, result.noise)
     except KeyboardInterrupt as e:  # (it refits, and may compile for a second or more)
         keep(e)
+        settle(result, pending)
         result.status = "interrupted"
         result.message = (f"interrupted in the encoding check after {result.steps} steps: the values are the "
                           "solve's, the check not made")
         return result
-    if check is not None:  # in place of the power law's finding
+    if check is None:
+        settle(result, pending)
+    else:  # in place of the power law's finding
         result.warnings = [w for w in result.warnings if not w.startswith(TONE_PREFIX)]
         result.tone_curve = check
         if check["flagged"]:

@@ -196,7 +196,13 @@ def _assemble(problem: Problem, scenes: list, values: list, report: dict, parts:
         from . import (
             _tone,  # checks a photograph needs: a tone curve, values no material has
         )
-        tone, tone_warnings = _tone.tone_warning(problem, values, max(fields["noise"] or 0.0, NOISE_FLOOR))
+        level = max(fields["noise"] or 0.0, NOISE_FLOOR)
+        pending = _tone.deferred_checks()
+        if pending is None:
+            tone, tone_warnings = _tone.tone_warning(problem, values, level)
+        else:  # (made by `_tone.settle` where the encoding check, which replaces it, is not)
+            tone, tone_warnings = None, []
+            pending.append((len(warnings), lambda: _tone.tone_warning(problem, values, level)))
         warnings += tone_warnings + _tone.implausible(problem, values, fitted[0])
     report_seconds = parts.lap()
     return FitResult(

@@ -4,6 +4,8 @@ encodings compared by a linearised refit), and values no real material has."""
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 
 import numpy as np
@@ -212,6 +214,47 @@ def _tone_text(tone: dict) -> str:
     return (f"{TONE_PREFIX} the residual is explained by a tone curve, target ~ fit^{tone['exponent']:.3g} "
             f"(sum of squares {tone['ssr']:.3g} -> {tone['ssr_curve']:.3g}, {tone['chi2']:.3g} noise variances): "
             f"{what}; a wrong encoding is absorbed into the material")
+
+
+_deferred: contextvars.ContextVar = contextvars.ContextVar("fitting_power_law_deferred", default=None)
+
+
+@contextlib.contextmanager
+def power_law_deferred():
+    """Inside, the report of a fit (`fitting._report._assemble`) leaves its power-law
+    check (`tone_warning`) undone and listed, for `settle` to make: `fit` of targets read
+    from files runs the encoding check after it (`fitting._photo.finish`), whose finding
+    replaces the power law's, which is then never needed. Yields the list."""
+    token = _deferred.set([])
+    try:
+        yield _deferred.get()
+    finally:
+        _deferred.reset(token)
+
+
+def deferred_checks() -> list | None:
+    """The list `power_law_deferred` holds (None outside it): a report appends (where
+    its tone warnings go in its warnings, the check)."""
+    return _deferred.get()
+
+
+def settle(result, pending: list | None) -> None:
+    """Make the power-law checks `power_law_deferred` left undone for `result`, putting
+    its finding and warnings where the report would have."""
+    from ._interrupts import keep
+
+    for at, check in pending or ():
+        try:
+            result.tone_curve, found = check()
+        except KeyboardInterrupt as e:  # (as in the report it was part of: the values stay the solve's)
+            keep(e)
+            result.status = "interrupted"
+            result.message = (f"interrupted in the tone-curve check after {result.steps} steps: the values are "
+                              "the solve's, the check not made")
+            break
+        result.warnings[at:at] = found
+    if pending:
+        pending.clear()
 
 
 def tone_warning(problem, values, noise: float) -> tuple[dict | None, list[str]]:

@@ -35,7 +35,8 @@ _added: contextvars.ContextVar[tuple] = contextvars.ContextVar("jaxphong_compile
 @functools.cache
 def _accepted() -> tuple:
     try:
-        jax.jit(lambda x: x + 1, compiler_options=_WANTED).lower(jnp.zeros(2)).compile()
+        # (An abstract argument: a concrete one would run programs of its own to be made.)
+        jax.jit(lambda x: x + 1, compiler_options=_WANTED).lower(jax.ShapeDtypeStruct((2,), jnp.float32)).compile()
     except Exception:  # an unknown option (older jaxlib) or no compiler_options argument
         return ()
     return tuple(_WANTED.items())
