@@ -117,15 +117,48 @@ def _read_png(path: str) -> tuple[np.ndarray, bool, int]:
     """(samples scaled to [0, 1] as float64 (H, W, C), whether greyscale, bits a sample).
 
     16-bit files are decoded by pypng: Pillow cuts them to 8 bits (by truncation, so
-    biased low). Palette files come out as RGB(A), their palette's depth 8 bits."""
+    biased low). Palette files come out as RGB(A), their palette's depth 8 bits. An
+    8-bit file without a palette or tRNS chunk, whole (`_png_problem`), is decoded by
+    Pillow: the same samples, some 50x faster than pypng's pure Python."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    planes = _plain_8_bit_png(data)
+    if planes:
+        import io
+
+        from PIL import Image
+
+        from ._image_kind import _png_problem
+
+        if _png_problem(data) is None:
+            with Image.open(io.BytesIO(data)) as im:
+                samples = np.asarray(im)
+            height, width = samples.shape[:2]
+            return samples.reshape(height, width, planes).astype(np.float64) / 255, planes in (1, 2), 8
     import png
 
-    reader = png.Reader(filename=path)
+    reader = png.Reader(bytes=data)
     width, height, rows, info = reader.asDirect()  # palettes expanded; tRNS made alpha
     planes, depth = info["planes"], info["bitdepth"]
     data = np.vstack([np.asarray(row, np.uint32) for row in rows]) if height else np.zeros((0, 0))
     image = data.reshape(height, width, planes).astype(np.float64) / (2 ** depth - 1)
     return image, bool(info["greyscale"]), int(depth)
+
+
+def _plain_8_bit_png(data: bytes) -> int:
+    """The samples a pixel (1, 2, 3, 4) of an 8-bit greyscale or RGB PNG, with or without
+    alpha, and without a tRNS chunk (no palette, no transparent colour); else 0."""
+    if len(data) < 33 or data[12:16] != b"IHDR" or data[24] != 8 or data[25] not in (0, 2, 4, 6):
+        return 0
+    at = 8
+    while at + 8 <= len(data):  # (a tRNS chunk comes before the image data)
+        length, kind = struct.unpack(">I4s", data[at:at + 8])
+        if kind == b"tRNS":
+            return 0
+        if kind == b"IDAT":
+            return {0: 1, 4: 2, 2: 3, 6: 4}[data[25]]
+        at += 12 + length
+    return 0
 
 
 def _read_jpeg(path: str) -> tuple[np.ndarray, str, float]:

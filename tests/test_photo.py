@@ -112,6 +112,29 @@ def test_png_chunks_decide_the_encoding(tmp_path, picture):
     assert fitting.read_target(srgb, "linear").why == "given"
 
 
+@pytest.mark.parametrize("greyscale, alpha, interlace", [(False, False, False), (False, True, True),
+                                                     (True, False, True), (True, True, False)])
+def test_8_bit_png_samples_are_pypngs_whoever_decodes_them(tmp_path, greyscale, alpha, interlace):
+    # Pillow decodes plain 8-bit files, pypng the rest: the samples must be pypng's exactly.
+    import png
+
+    from fitting._photo import _plain_8_bit_png, _read_png
+
+    planes = (1 if greyscale else 3) + alpha
+    data = np.random.default_rng(planes).integers(0, 256, size=(5, 7 * planes))
+    path = tmp_path / "p.png"
+    with open(path, "wb") as fh:
+        png.Writer(7, 5, greyscale=greyscale, alpha=alpha, bitdepth=8, interlace=interlace).write(fh, data.tolist())
+    assert _plain_8_bit_png(path.read_bytes()) == planes  # (Pillow's path)
+    image, grey, bits = _read_png(str(path))
+    assert (grey, bits, image.dtype) == (greyscale, 8, np.float64)
+    assert np.array_equal(image, data.reshape(5, 7, planes) / 255.0)
+    rgb = np.random.default_rng(0).integers(0, 256, size=(5, 7, 3)).astype(np.uint8)
+    Image.fromarray(rgb).save(path, transparency=(1, 2, 3))  # a tRNS chunk: pypng's path, alpha made
+    assert _plain_8_bit_png(path.read_bytes()) == 0
+    assert _read_png(str(path))[0].shape == (5, 7, 4)
+
+
 def test_16_bit_png_and_npy(tmp_path):
     import png
 
