@@ -70,9 +70,9 @@ class Param:
         value = self._where(scene)
         if not jp.is_traced(value):
             # Concrete (a fitted scene, a guess): indexed on the host, as `set` does; JAX's
-            # indexing would run (and load or compile) a program per index.
+            # indexing (and `jnp.asarray` of the result) would run a program per index.
             value = np.asarray(value)
-            return jnp.asarray(np.atleast_1d((value if self.row is None else value[self.row])[self.index]))
+            return jax.device_put(np.atleast_1d((value if self.row is None else value[self.row])[self.index]))
         if self.row is not None:
             value = value[self.row]
         return jnp.atleast_1d(value[self.index])

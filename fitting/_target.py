@@ -123,8 +123,8 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     if image.shape[:2] != (scene.height, scene.width):
         raise FitError(f"target is {image.shape[1]}x{image.shape[0]} but the scene renders "
                        f"{scene.width}x{scene.height}")
-    view_key = None if shared is None else _geometry_key(scene, buckets)
-    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, buckets))
+    view_key = _geometry_key(scene, buckets)
+    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, buckets, view_key))
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -144,8 +144,9 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     pixels = _slots.slots(real, scene.width, scene.height, buckets)
     n = pixels.size
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
-    surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
-                      lambda: _surface(scene, geometry, vis, pixels, n, buckets))
+    surface_key = (view_key, scene.shading, pixels.tobytes())
+    surface = _shared(shared, lambda: surface_key,
+                      lambda: _last("surface", surface_key, lambda: _surface(scene, geometry, vis, pixels, n, buckets)))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
@@ -206,26 +207,37 @@ def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     return digest.hexdigest(), scene.width, scene.height, buckets
 
 
-_last_visibility: list = []  # [(its `_geometry_key`, `_visibility`'s answer)]: the last one asked for
+_kept: dict = {}  # what -> (key, value): the last visibility and surface made (`_last`)
 
 
-def _visibility(scene: jp.Scene, buckets: bool = True):
+def _last(what: str, key, compute):
+    """`compute()`, or the value it gave for an equal `key` the last time (one kept per
+    `what`). Reading a target from a file measures its noise over the covered pixels
+    (`fitting._photo.fitted_noise`) just before the fit rasterises the same scene, and the
+    encoding check after a fit prepares its targets again at the fitted values: the same
+    mesh, camera and pixels."""
+    held = _kept.get(what)
+    if held is not None and held[0] == key:
+        return held[1]
+    value = compute()
+    _kept[what] = (key, value)
+    return value
+
+
+def _visibility(scene: jp.Scene, buckets: bool = True, key=None):
     """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
-    its `Visibility`, the (H, W) bool coverage with row 0 at the top, read-only).
+    its `Visibility`, the (H, W) bool coverage with row 0 at the top, read-only); the
+    last one kept (`_last`), by the values of the mesh and camera (`key`: their
+    `_geometry_key`, computed if not given)."""
+    def compute():
+        geometry = jp.pad_scene(scene) if buckets else scene
+        vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+        # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
+        coverage = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+        coverage.flags.writeable = False
+        return geometry, vis, coverage
 
-    The last answer is kept, by the values of the mesh and camera (`_geometry_key`):
-    reading a target from a file measures its noise over the covered pixels
-    (`fitting._photo.fitted_noise`) just before the fit rasterises the same scene."""
-    key = _geometry_key(scene, buckets)
-    if _last_visibility and _last_visibility[0][0] == key:
-        return _last_visibility[0][1]
-    geometry = jp.pad_scene(scene) if buckets else scene
-    vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
-    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
-    coverage = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
-    coverage.flags.writeable = False
-    _last_visibility[:] = [(key, (geometry, vis, coverage))]
-    return geometry, vis, coverage
+    return _last("visibility", _geometry_key(scene, buckets) if key is None else key, compute)
 
 
 def _residual(clamped, colour_unclamped, target, weight):

@@ -88,7 +88,8 @@ def scene_to_dict(scene: Scene, mesh_path: str | None = None, *, relative_to: st
             gives the saved file's); default full paths. Each transform is written as its
             4x4 matrix, each object's materials with their current values.
     """
-    lights = [{k: _tolist(getattr(scene.lights, k)[i]) for k in LIGHT_DEFAULTS}
+    # (Indexed on the host: indexing a JAX array runs a program of its own per index.)
+    lights = [{k: _tolist(np.asarray(getattr(scene.lights, k))[i]) for k in LIGHT_DEFAULTS}
               for i in range(scene.lights.count)]
     cam = scene.camera
     out = {
