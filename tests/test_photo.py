@@ -248,6 +248,21 @@ def test_linear_read_of_an_srgb_array_is_flagged(mesa_files):
     assert np.abs(np.array(right.params["material.diffuse"]) - KD).max() <= 3e-3 and right.ok
 
 
+def test_the_power_law_check_is_made_where_the_encoding_check_is_not(mesa_files, monkeypatch):
+    # A fit of a file's target leaves its power-law check to the encoding check that
+    # replaces it; where that one cannot be made, the power law's finding is the one an
+    # array's fit reports, at the same place among the warnings.
+    d, guess = mesa_files
+    path = d / "gamma22.png"  # (no colour chunk: read as linear, which it is not)
+    by_array = fitting.fit(guess, fitting.read_target(path).image, "kd", noise=0.002)
+    monkeypatch.setattr(fitting._tone, "encoding_check", lambda *args, **kwargs: None)
+    by_file = fitting.fit(guess, str(path), "kd", noise=0.002)
+    assert by_array.tone_curve is not None and "exponent" in by_array.tone_curve
+    assert by_file.tone_curve == by_array.tone_curve
+    assert by_file.warnings == by_array.warnings
+    assert by_file.params == by_array.params
+
+
 @pytest.mark.parametrize("flag, value, message", [
     ("--encoding", "foo", "--encoding: expected auto, linear, srgb or a gamma"),
     ("--encoding", "0", "--encoding: a gamma must be a positive finite number"),
