@@ -92,8 +92,8 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     # `exact_pixels` (a fit of texture maps, whose Jacobian products cost a gather and a
     # scatter per slot): the fitted pixels alone, on the padded geometry all fits share.
     padded = buckets or exact_pixels
-    view_key = None if shared is None else _geometry_key(scene, padded)
-    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, padded))
+    view_key = _geometry_key(scene, padded)
+    geometry, vis, coverage = _shared(shared, lambda: view_key, lambda: _visibility(scene, padded, view_key))
     w = coverage.astype(dtype)
     if image.shape[2] == 4:
         w = w * (image[..., 3] > 0)
@@ -114,8 +114,10 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     n = pixels.size
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
     pad_to = scene.width * scene.height if exact_pixels else None
-    surface = _shared(shared, lambda: (view_key, scene.shading, pixels.tobytes()),
-                      lambda: _surface(scene, geometry, vis, pixels, n, buckets and not exact_pixels, pad_to))
+    surface_key = (view_key, scene.shading, exact_pixels, pixels.tobytes())
+    surface = _shared(shared, lambda: surface_key,
+                      lambda: _last("surface", surface_key, lambda: _surface(scene, geometry, vis, pixels, n,
+                                                                             buckets and not exact_pixels, pad_to)))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
@@ -179,7 +181,7 @@ def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     """What a target's visibility and surface depend on, by value: the mesh's and the
     camera's arrays (a digest of their bytes, shapes and types), the image size, and
     whether the mesh is padded."""
-    digest = hashlib.sha256()
+    digest = hashlib.sha256(str(jax.tree.structure((scene.mesh, scene.camera))).encode())  # (static fields)
     for x in jax.tree.leaves((scene.mesh, scene.camera)):
         a = np.asarray(x)
         digest.update(f"{a.shape}{a.dtype}".encode())
@@ -187,13 +189,37 @@ def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     return digest.hexdigest(), scene.width, scene.height, buckets
 
 
-def _visibility(scene: jp.Scene, buckets: bool = True):
+_kept: dict = {}  # what -> (key, value): the last visibility and surface made (`_last`)
+
+
+def _last(what: str, key, compute):
+    """`compute()`, or the value it gave for an equal `key` the last time (one kept per
+    `what`). Reading a target from a file measures its noise over the covered pixels
+    (`fitting._photo.fitted_noise`) just before the fit rasterises the same scene, and the
+    encoding check after a fit prepares its targets again at the fitted values: the same
+    mesh, camera and pixels."""
+    held = _kept.get(what)
+    if held is not None and held[0] == key:
+        return held[1]
+    value = compute()
+    _kept[what] = (key, value)
+    return value
+
+
+def _visibility(scene: jp.Scene, buckets: bool = True, key=None):
     """(the scene whose geometry was rasterised: its mesh padded unless `buckets` is off,
-    its `Visibility`, the (H, W) bool coverage with row 0 at the top)."""
-    geometry = jp.pad_scene(scene) if buckets else scene
-    vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
-    # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
-    return geometry, vis, np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+    its `Visibility`, the (H, W) bool coverage with row 0 at the top, read-only); the
+    last one kept (`_last`), by the values of the mesh and camera (`key`: their
+    `_geometry_key`, computed if not given)."""
+    def compute():
+        geometry = jp.pad_scene(scene) if buckets else scene
+        vis, _, _ = jp.visibility_stage(geometry.mesh, geometry.camera, scene.width, scene.height)
+        # Visibility is in OpenGL's row order (bottom row first); targets are top row first.
+        coverage = np.flipud(np.asarray(vis.coverage).reshape(scene.height, scene.width))
+        coverage.flags.writeable = False
+        return geometry, vis, coverage
+
+    return _last("visibility", _geometry_key(scene, buckets) if key is None else key, compute)
 
 
 def _residual(clamped, colour_unclamped, target, weight):

@@ -112,6 +112,29 @@ def test_png_chunks_decide_the_encoding(tmp_path, picture):
     assert fitting.read_target(srgb, "linear").why == "given"
 
 
+@pytest.mark.parametrize("greyscale, alpha, interlace", [(False, False, False), (False, True, True),
+                                                     (True, False, True), (True, True, False)])
+def test_8_bit_png_samples_are_pypngs_whoever_decodes_them(tmp_path, greyscale, alpha, interlace):
+    # Pillow decodes plain 8-bit files, pypng the rest: the samples must be pypng's exactly.
+    import png
+
+    from fitting._photo import _plain_8_bit_png, _read_png
+
+    planes = (1 if greyscale else 3) + alpha
+    data = np.random.default_rng(planes).integers(0, 256, size=(5, 7 * planes))
+    path = tmp_path / "p.png"
+    with open(path, "wb") as fh:
+        png.Writer(7, 5, greyscale=greyscale, alpha=alpha, bitdepth=8, interlace=interlace).write(fh, data.tolist())
+    assert _plain_8_bit_png(path.read_bytes()) == planes  # (Pillow's path)
+    image, grey, bits = _read_png(str(path))
+    assert (grey, bits, image.dtype) == (greyscale, 8, np.float64)
+    assert np.array_equal(image, data.reshape(5, 7, planes) / 255.0)
+    rgb = np.random.default_rng(0).integers(0, 256, size=(5, 7, 3)).astype(np.uint8)
+    Image.fromarray(rgb).save(path, transparency=(1, 2, 3))  # a tRNS chunk: pypng's path, alpha made
+    assert _plain_8_bit_png(path.read_bytes()) == 0
+    assert _read_png(str(path))[0].shape == (5, 7, 4)
+
+
 def test_16_bit_png_and_npy(tmp_path):
     import png
 
@@ -223,6 +246,21 @@ def test_linear_read_of_an_srgb_array_is_flagged(mesa_files):
     assert not r.ok and any(w.startswith("tone curve:") for w in r.warnings), r.warnings
     right = fitting.fit(guess, values, "kd", encoding="srgb")
     assert np.abs(np.array(right.params["material.diffuse"]) - KD).max() <= 3e-3 and right.ok
+
+
+def test_the_power_law_check_is_made_where_the_encoding_check_is_not(mesa_files, monkeypatch):
+    # A fit of a file's target leaves its power-law check to the encoding check that
+    # replaces it; where that one cannot be made, the power law's finding is the one an
+    # array's fit reports, at the same place among the warnings.
+    d, guess = mesa_files
+    path = d / "gamma22.png"  # (no colour chunk: read as linear, which it is not)
+    by_array = fitting.fit(guess, fitting.read_target(path).image, "kd", noise=0.002)
+    monkeypatch.setattr(fitting._tone, "encoding_check", lambda *args, **kwargs: None)
+    by_file = fitting.fit(guess, str(path), "kd", noise=0.002)
+    assert by_array.tone_curve is not None and "exponent" in by_array.tone_curve
+    assert by_file.tone_curve == by_array.tone_curve
+    assert by_file.warnings == by_array.warnings
+    assert by_file.params == by_array.params
 
 
 @pytest.mark.parametrize("flag, value, message", [
