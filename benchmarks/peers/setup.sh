@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Build every peer's own environment under .peers/ (issue 5's benchmark, `python -m benchmarks`).
+# Build every peer's own environment under .peers/ (the benchmarks' peers: `python -m benchmarks`, `python -m benchmarks.texture_peers`).
 #
 #   bash benchmarks/peers/setup.sh
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create the DEODR peer's own virtual environment: /work/main/.peers/deodr (gitignored).
+# Create the DEODR peer's own virtual environment: .peers/deodr (gitignored).
 #
 #     bash benchmarks/peers/setup_deodr.sh
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create the jaxrenderer peer's own virtual environment: /work/main/.peers/jaxrenderer
+# Create the jaxrenderer peer's own virtual environment: .peers/jaxrenderer
 #
 #   bash benchmarks/peers/setup_jaxrenderer.sh
 #   .peers/jaxrenderer/bin/python benchmarks/peers/jaxrenderer_peer.py render SCENE.npz --out OUT.json

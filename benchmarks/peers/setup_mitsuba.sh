@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Build the Mitsuba 3 peer's own environment (issue 5): /work/main/.peers/mitsuba.
+# Build the Mitsuba 3 peer's own environment: .peers/mitsuba.
 #
 #   bash benchmarks/peers/setup_mitsuba.sh
 #
