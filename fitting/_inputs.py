@@ -8,26 +8,28 @@ import os
 
 
 def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label: str = "--free",
-                encoding="auto", srgb: bool = False, allow_outside: bool = False, targets=None):
+                encoding="auto", srgb: bool = False, allow_outside: bool = False, targets=None,
+                mask_images=None):
     """(scenes, targets, masks) of one fit, every file read and checked before any work:
     bad input writes nothing. `mask_paths`: none, one for all targets, or one per target;
     `free_label` names where `free` came from in a message. Targets are
     `fitting.TargetImage`s, read with `encoding` ("srgb" where `srgb` is set);
     `allow_outside`: see `jaxphong.load_scene`; `targets`: the `TargetImage`s of
     `target_paths` where they were read already (the command line's check), else read
-    here."""
+    here; `mask_images` likewise, of `mask_paths`."""
     import jaxphong as jp
 
     from . import FitError, ParameterError, resolve
-    from ._io import load_mask
     from ._photo import read_target
+    from ._pixels import load_mask
 
     scenes = [jp.load_scene(p, allow_outside=allow_outside) for p in scene_paths]
     masks = list(mask_paths or [])
     try:
         if targets is None:
             targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
-        mask_images = [load_mask(m) for m in masks]
+        if mask_images is None:
+            mask_images = [load_mask(m) for m in masks]
         check_sizes(target_paths, targets, [(s.width, s.height) for s in scenes])
         if len(mask_images) == 1:
             mask_images = mask_images * len(targets)
@@ -116,6 +118,20 @@ def read_targets(paths, encoding, sizes=None) -> list:
     except FitError as e:
         raise CliError(str(e)) from None
     return targets
+
+
+def read_masks(paths) -> list:
+    """The mask images read and checked (`fitting._pixels.load_mask`, NumPy only: CliError
+    before JAX loads), kept for the fit."""
+    from jaxphong.cli import CliError
+
+    from ._checks import FitError
+    from ._pixels import load_mask
+
+    try:
+        return [load_mask(p) for p in paths]
+    except FitError as e:
+        raise CliError(str(e)) from None
 
 
 def result_json(result, *, command, scene_paths, target_paths, mask_paths=(), srgb: bool = False,

@@ -13,23 +13,13 @@ from jaxphong import package_versions
 from jaxphong.files import atomic_write_text
 
 from ._checks import FitError
+from ._pixels import load_mask as load_mask  # (NumPy only: the command line reads masks before JAX)
 from ._report import FitResult
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     from ._photo import SRGB
     return SRGB.decode(c)
-
-
-def _read(path: str, what: str):
-    """(array, greyscale: bool or None for .npy) of a PNG or .npy file (a mask's), any
-    error one FitError line."""
-    from ._photo import _read_raw
-
-    kind, array, grey, _, _ = _read_raw(path, what)
-    if kind == "jpeg":
-        raise FitError(f"{path}: a JPEG {what}; a mask is read from a PNG or .npy file (JPEG blurs its edges)")
-    return array, grey
 
 
 def load_image(path: str, *, srgb: bool = False) -> np.ndarray:
@@ -42,31 +32,6 @@ def load_image(path: str, *, srgb: bool = False) -> np.ndarray:
     from ._photo import read_target
 
     return read_target(path, "srgb" if srgb else "auto").image
-
-
-def load_mask(path: str) -> np.ndarray:
-    """A mask image as (H, W) bool: a pixel counts where any channel (or alpha, if
-    present) is nonzero. PNG of any kind (greyscale too), or a .npy array (H, W) or
-    (H, W, C) of bool, integer or float values.
-
-    Raises:
-        FitError: naming the file, if it cannot be read, has the wrong shape or type, or
-            covers no pixel.
-    """
-    array, grey = _read(path, "mask")
-    if array.dtype.kind not in "biuf":
-        raise FitError(f"{path}: a mask of {array.dtype} values; expected bool, integer or float")
-    if array.ndim == 2:
-        array = array[..., None]
-    if array.ndim != 3 or array.shape[2] not in (1, 2, 3, 4) or 0 in array.shape:
-        raise FitError(f"{path}: a mask must have shape (H, W) or (H, W, 1..4), got {array.shape}")
-    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
-        raise FitError(f"{path}: the mask contains values that are not finite")
-    alpha = array.shape[2] in (2, 4)  # grey + alpha, or RGBA
-    mask = array[..., -1] > 0 if alpha else array.max(axis=2) > 0
-    if not mask.any():
-        raise FitError(f"{path}: the mask covers no pixel")
-    return mask
 
 
 def _json_safe(value):

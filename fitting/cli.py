@@ -20,7 +20,7 @@ from jaxphong.exit_codes import (  # (the command's exit statuses, one table; im
 )
 
 from ._exit import exit_code
-from ._inputs import check_free_in_scenes, check_images, read_inputs, read_targets, result_json
+from ._inputs import check_free_in_scenes, check_images, read_inputs, read_masks, read_targets, result_json
 
 
 def add_commands(sub, formatter=None) -> None:
@@ -256,6 +256,7 @@ def _check_fit(args) -> None:
     check_images(args.target, "image")
     check_images(masks, "mask")
     args.targets_read = read_targets(args.target, args.encoding, [(v["width"], v["height"]) for _, v in read])
+    args.masks_read = read_masks(masks)
 
 
 def _check_demo(args) -> None:
@@ -284,7 +285,8 @@ def cmd_fit(args) -> int:
     try:
         scenes, targets, mask_images = read_inputs(args.scene, args.target, masks, encoding=args.encoding,
                                                    free=args.free, allow_outside=args.allow_outside_files,
-                                                   targets=getattr(args, "targets_read", None))
+                                                   targets=getattr(args, "targets_read", None),
+                                                   mask_images=getattr(args, "masks_read", None))
         for flag, path in outputs:  # the scenes' meshes and their .mtl files are inputs too
             check_not_an_input(path, flag, [f for s, p in zip(scenes, args.scene) for f in scene_inputs(s, p)])
     except FitError as e:

@@ -150,10 +150,17 @@ def _bad_contents(tmp_path, target) -> list:
     nan[1, 2, 0], bright[0, 1, 2] = np.nan, 1.5
     np.save(tmp_path / "nan.npy", nan)
     np.save(tmp_path / "bright.npy", bright)
+    np.save(tmp_path / "grey.npy", np.full((256, 256, 3), 0.5))  # spot's size
+    nan_mask = np.ones((256, 256))
+    nan_mask[3, 4] = np.nan
+    np.save(tmp_path / "nan-mask.npy", nan_mask)
+    np.save(tmp_path / "empty-mask.npy", np.zeros((256, 256), bool))
     cornell, spot = jp.example_path("cornell-box.json"), jp.example_path("spot.json")
     render = lambda path: ["render", path, "--out", "x.png"]
     fit = lambda scene, *more: ["fit", "--scene", scene, "--target", str(target), "--out", "r.json", *more]
     mtl = lambda name: str(tmp_path / f"{name}.mtl")
+    masked = lambda mask: ["fit", "--scene", spot, "--target", str(tmp_path / "grey.npy"), "--out", "r.json",
+                           "--free", "kd", "--mask", str(tmp_path / mask)]
     return [
         # (a) by-name materials that the mesh's .mtl lacks, and bad values in them
         (render(scene("absent.json", {"mesh": {"path": "uv.obj"}, "materials": {"blue": {"shininess": 1}}})),
@@ -181,6 +188,9 @@ def _bad_contents(tmp_path, target) -> list:
         (fit(spot, "--target", str(tmp_path / "bright.npy"), "--scene", spot, "--free", "kd"),
          "bright.npy: values from 0.5 to 1.5; a target's values lie in [0, 1]"),
         (fit(spot, "--free", "kd"), "target.png: target is 3x2 but its scene renders 256x256 (targets are not resized)"),
+        # ... and a mask's
+        (masked("nan-mask.npy"), "nan-mask.npy: the mask contains values that are not finite"),
+        (masked("empty-mask.npy"), "empty-mask.npy: the mask covers no pixel"),
         # (e) --free against the scene: a light it lacks, a material it lacks
         (fit(spot, "--free", "lights[3].diffuse"), "--free: lights[3].diffuse: the scene has 1 light(s)"),
         (fit(cornell, "--free", "materials.steel.diffuse"),
