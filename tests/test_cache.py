@@ -169,16 +169,18 @@ def test_cli_cache_command_shows_and_clears_and_can_be_switched_off(tmp_path):
     cleared = cli("cache", "--clear", env=env)
     assert cleared.returncode == 0 and "cleared" in cleared.stdout
     assert list((tmp_path / "c").iterdir()) == []
-    # Switched off, a command does not even create the directory (it would, before its
-    # work starts, when on: the bad input below, a by-name material the mesh does not
-    # have, is found as the scene is read, after that; most bad input is refused before).
+    # Bad input is refused before the cache is touched: no directory, even switched on.
     (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     scene = tmp_path / "s.json"
     scene.write_text('{"mesh": {"path": "tri.obj"}, "materials": {"nowhere": {"shininess": 10}}}')
+    shutil.rmtree(tmp_path / "c", ignore_errors=True)
+    r = cli("render", str(scene), "--out", str(tmp_path / "x.npy"), env=env)
+    assert r.returncode == 2 and "no usemtl groups" in r.stderr and not (tmp_path / "c").exists(), r.stderr
+    # Switched off, a command that runs does not even create the directory; on, it does.
     for extra_env, flag in (({"JAXPHONG_CACHE": "off"}, ()), ({}, ("--no-cache",)), ({}, ())):
         shutil.rmtree(tmp_path / "c", ignore_errors=True)
-        r = cli(*flag, "render", str(scene), "--out", str(tmp_path / "x.npy"), env={**env, **extra_env})
-        assert r.returncode == 2 and "no usemtl groups" in r.stderr, r.stderr
+        r = cli(*flag, "render", "--size", "8x6", "--out", str(tmp_path / "x.npy"), env={**env, **extra_env})
+        assert r.returncode == 0, r.stderr
         assert (tmp_path / "c").exists() == (not extra_env and not flag)
 
 
