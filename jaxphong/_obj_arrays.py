@@ -10,7 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._obj_read import _checked, _identity, _read_obj, _split_vertices, check_obj, library_paths
+from ._file_identity import file_identity as _identity
+from ._obj_read import _checked, _read_obj, _split_vertices, check_obj, library_paths
 
 
 class ObjArrays(NamedTuple):

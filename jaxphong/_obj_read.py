@@ -12,6 +12,7 @@ from typing import Iterator, NamedTuple, NoReturn
 import numpy as np
 
 from ._errors import MeshError
+from ._file_identity import file_identity as _identity
 
 # --- Reading OBJ files -------------------------------------------------------------------
 #
@@ -488,14 +489,6 @@ def _read_obj(path: str | os.PathLike) -> _ObjData:
 # OBJ files read by `check_obj` (the command line's check, before JAX loads), each kept
 # until `_read_obj` reads it once more: by (path, and the file's identity and mtime).
 _checked: dict = {}
-
-
-def _identity(path: str):
-    try:
-        info = os.stat(path)
-    except (OSError, ValueError):
-        return None
-    return os.path.abspath(path), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
 
 
 def check_obj(path: str | os.PathLike) -> _ObjData:

@@ -9,19 +9,12 @@ import numpy as np
 
 from ._errors import TextureError
 from ._limits import MAX_TEXTURE_SIDE
+from ._file_identity import file_identity as _identity
 
 
 # Texels read by `read_texels(..., keep=True)` (the command line's check, before JAX
 # loads), each kept until the next read of the same unchanged file takes it.
 _kept: dict = {}
-
-
-def _identity(path: str):
-    try:
-        info = os.stat(path)
-    except (OSError, ValueError):
-        return None
-    return os.path.abspath(path), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns
 
 
 def read_texels(path: str, where: str = "", keep: bool = False) -> np.ndarray:

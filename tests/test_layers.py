@@ -99,7 +99,7 @@ def test_what_the_command_line_checks_before_jax_imports_no_jax():
     # A scene file's values, OBJ, .mtl and texture files, its meshes' arrays and their
     # checks are read in NumPy and Python (`check_scene_file`), no JAX.
     numpy_only = ("_scene_values", "_model_matrix", "_obj_read", "_obj_arrays", "_scene_libraries", "_mtl",
-                  "_scene_meshes", "_scene_origin", "_texture_file", "_io")
+                  "_scene_meshes", "_scene_origin", "_texture_file", "_file_identity", "_io")
     for name in numpy_only:
         imports = _imports(PACKAGE / f"{name}.py", "jaxphong")
         assert not {m.split(".")[0] for m in imports} & (heavy - {"numpy"}), name
