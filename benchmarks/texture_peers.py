@@ -51,20 +51,32 @@ def judged(m: dict):
     return (np.asarray(m["coverage"]) >= 3) & np.all(np.isfinite(np.asarray(m["stderr"])), axis=-1)
 
 
-def _fit_stats(kind: str, size: int, map_side: int, repeats: int) -> tuple[dict, dict]:
-    """jaxphong in this process: the problem, one first fit, `repeats` warm fits."""
+def _problem(kind: str, size: int, map_side: int):
+    """(start scenes, targets, truth, the free name) of the `kind` problem."""
+    from . import peer_problems as P
+
+    if kind == TEXTURE:
+        return (*P.texture_problem(size, map_side), P.MAP)
+    return (*P.colour_problem(size), "vertex_colors")
+
+
+def _judge(m: dict, truth):
+    """(the error, the judged mask, the fitted RGB values) of a fit's map or colours `m`:
+    the median absolute RGB error over the judged texels (vertices)."""
     import numpy as np
 
+    seen = judged(m)
+    values = np.asarray(m["values"])[..., :3]
+    return float(np.median(np.abs(values[seen] - truth[..., :3][seen]))), seen, values
+
+
+def _fit_stats(kind: str, size: int, map_side: int, repeats: int) -> tuple[dict, dict]:
+    """jaxphong in this process: the problem, one first fit, `repeats` warm fits."""
     import fitting
 
     from . import peer_problems as P
 
-    if kind == TEXTURE:
-        starts, targets, truth = P.texture_problem(size, map_side)
-        name = P.MAP
-    else:
-        starts, targets, truth = P.colour_problem(size)
-        name = "vertex_colors"
+    starts, targets, truth, name = _problem(kind, size, map_side)
     t = time.perf_counter()
     fitting.fit(starts, targets, name)  # compiles (or loads from the cache), fills the cache
     first_s = time.perf_counter() - t
@@ -74,10 +86,7 @@ def _fit_stats(kind: str, size: int, map_side: int, repeats: int) -> tuple[dict,
         r = fitting.fit(starts, targets, name)
         calls.append(time.perf_counter() - t)
         solves.append(r.seconds)
-    m = r.maps[name]
-    seen = judged(m)
-    values = np.asarray(m["values"])[..., :3]
-    error = float(np.median(np.abs(values[seen] - truth[..., :3][seen])))
+    error, seen, _ = _judge(r.maps[name], truth)
     row = {"system": "jaxphong", "solver": "Gauss-Newton", "steps": r.steps, "error": error,
            "to_threshold_s": statistics.median(solves) if error <= P.THRESHOLD else None,
            "solve_s": statistics.median(solves), "fit_call_s": statistics.median(calls),
@@ -96,21 +105,12 @@ def _child(kind: str, size: int, map_side: int, cache: str, out: str) -> int:
 
     import fitting
 
-    from . import peer_problems as P
-
-    if kind == TEXTURE:
-        starts, targets, truth = P.texture_problem(size, map_side)
-        name = P.MAP
-    else:
-        starts, targets, truth = P.colour_problem(size)
-        name = "vertex_colors"
+    starts, targets, truth, name = _problem(kind, size, map_side)
     r = fitting.fit(starts, targets, name)
-    m = r.maps[name]
-    seen = judged(m)
-    values = np.asarray(m["values"])[..., :3]
+    error, _, values = _judge(r.maps[name], truth)
     np.save(out + ".npy", values)
     with open(out + ".tmp", "w") as fh:
-        json.dump({"error": float(np.median(np.abs(values[seen] - truth[..., :3][seen]))),
+        json.dump({"error": error,
                    "compile_seconds": r.compile_seconds, "trace_seconds": r.trace_seconds,
                    "seconds": r.seconds}, fh)
     os.replace(out + ".tmp", out)
