@@ -41,6 +41,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import deodr
 from deodr import Scene3D
 from deodr_peer import Adam, _GivenNormalsMesh, make_camera
+from timed_loop import median_error, run_to_threshold
 
 
 class ColourViews:
@@ -76,25 +77,15 @@ class ColourViews:
 
 
 def fit_once(views: ColourViews, targets, d: dict, lr: float, cap_s: float) -> dict:
-    truth, seen, threshold = d["truth"], d["seen"], float(d["threshold"])
-    error = lambda x: float(np.median(np.abs(x[seen] - truth[seen])))
     t0 = time.perf_counter()
-    uncounted, it, reached = 0.0, 0, None
     opt = Adam(d["start"], lr)
-    while reached is None:
+
+    def iterate():
         x = opt.step(views.grad(opt.x, targets))
         np.clip(x, 0.0, 1.0, out=x)
-        it += 1
-        tc = time.perf_counter()
-        err = error(x)
-        uncounted += time.perf_counter() - tc
-        elapsed = time.perf_counter() - t0 - uncounted
-        if err <= threshold:
-            reached = elapsed
-        elif elapsed > cap_s:
-            break
-    return {"iterations": it, "seconds": time.perf_counter() - t0 - uncounted, "seconds_to_threshold": reached,
-            "final_error": err, "fitted": opt.x.copy()}
+        return x
+
+    return run_to_threshold(iterate, lambda x: median_error(x, d["truth"], d["seen"]), float(d["threshold"]), cap_s, t0)
 
 
 def main(argv=None) -> int:

@@ -55,6 +55,10 @@ os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.s
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from timed_loop import (  # (this folder: see timed_loop.py)
+    median_error,
+    run_to_threshold,
+)
 
 VARIANT = "llvm_ad_rgb"
 mi.set_variant(VARIANT)
@@ -94,11 +98,6 @@ def build_scene(d: dict, texels: np.ndarray, spp: int) -> mi.Scene:
     return mi.load_dict(scene)
 
 
-def texel_error(x: np.ndarray, truth: np.ndarray, seen: np.ndarray) -> float:
-    """Median absolute error over the seen texels' RGB channels."""
-    return float(np.median(np.abs(x[seen] - truth[seen])))
-
-
 def fit_once(scene, targets, d, lr: float, spp: int, cap_s: float, threshold: float) -> dict:
     truth, seen = d["truth"], d["seen"]
     params = mi.traverse(scene)
@@ -106,12 +105,11 @@ def fit_once(scene, targets, d, lr: float, spp: int, cap_s: float, threshold: fl
     params[KEY] = mi.TensorXf(np.ascontiguousarray(d["start"], np.float32))
     params.update()
     t0 = time.perf_counter()
-    uncounted = 0.0
     opt = mi.ad.Adam(lr=lr)
     opt[KEY] = params[KEY]
     params.update(opt)
-    it, err, reached, first_iteration_s = 0, texel_error(d["start"], truth, seen), None, None
-    while reached is None:
+
+    def iterate():
         for k, target in enumerate(targets):
             # One Adam step per view, as Mitsuba's multi-view tutorial does. (Summing the views'
             # losses, or their backward passes, before one step did not work here: with Mitsuba
@@ -122,20 +120,9 @@ def fit_once(scene, targets, d, lr: float, spp: int, cap_s: float, threshold: fl
             opt.step()
             opt[KEY] = dr.clip(opt[KEY], 0.0, 1.0)
             params.update(opt)
-        x = np.asarray(opt[KEY])  # waits for this iteration's kernels
-        it += 1
-        if first_iteration_s is None:
-            first_iteration_s = time.perf_counter() - t0
-        tc = time.perf_counter()
-        err = texel_error(x, truth, seen)
-        uncounted += time.perf_counter() - tc
-        elapsed = time.perf_counter() - t0 - uncounted
-        if err <= threshold:
-            reached = elapsed
-        elif elapsed > cap_s:
-            break
-    return {"iterations": it, "seconds": time.perf_counter() - t0 - uncounted, "seconds_to_threshold": reached,
-            "final_error": err, "first_iteration_s": first_iteration_s, "fitted": x}
+        return np.asarray(opt[KEY])  # waits for this iteration's kernels
+
+    return run_to_threshold(iterate, lambda x: median_error(x, truth, seen), threshold, cap_s, t0)
 
 
 def main(argv=None) -> None:
