@@ -110,14 +110,15 @@ def _make_target(scene: jp.Scene, image, mask, weight, buckets: bool, shared: di
     real = np.flatnonzero(w.reshape(-1) > 0).astype(np.int32)
     if real.size == 0:
         raise FitError("no pixel to fit: the mesh, the target's alpha and the mask do not overlap")
-    pixels = _slots.slots(real, scene.width, scene.height, buckets and not exact_pixels)
+    slotted = buckets and not exact_pixels  # a slot per image pixel (else the fitted pixels alone)
+    pixels = _slots.slots(real, scene.width, scene.height, slotted)
     n = pixels.size
     pixel_weight = np.where(np.arange(n) < real.size, w.reshape(-1)[pixels], 0).astype(dtype)
     pad_to = scene.width * scene.height if exact_pixels else None
     surface_key = (view_key, scene.shading, exact_pixels, pixels.tobytes())
     surface = _shared(shared, lambda: surface_key,
                       lambda: _last("surface", surface_key, lambda: _surface(scene, geometry, vis, pixels, n,
-                                                                             buckets and not exact_pixels, pad_to)))
+                                                                             slotted, pad_to)))
     shading_state = scene.replace(mesh=None, width=1, height=1, mesh_path=None)
     colour = image[..., :3].reshape(-1, 3)[pixels][:, None]
     return Target(shading_state, surface, *jax.device_put([colour, pixel_weight[:, None], pixels,
