@@ -77,9 +77,9 @@ def stop_signals():
         return
 
     def handler(signum, frame):
-        if stop._in_hook:  # (raised in the hook, it would be lost again: the hook asks for it
-            stop._again = True  # once more as it ends; asking here, from inside a handler
-            return  # the request interrupts, nests handlers without end: a RecursionError)
+        if stop._in_hook:  # (raised in the hook, it would be lost again: the hook has asked
+            stop._again = True  # for it once more, and the watcher delivers it once the hook has
+            return  # returned; asking from inside a handler nested handlers without end)
         if stop.signum is None or (stop._again and not stop.delivered):
             if stop.signum is None:
                 # No collection (and no XLA callback of it) from here to the end: nothing
