@@ -4,6 +4,7 @@ RESULT.json record of its result (`result_json`): what `jaxphong fit` and each p
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 
@@ -90,46 +91,45 @@ def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> N
 def check_images(paths, what: str) -> None:
     """Each image file there and of a structure its reader decodes (CliError); no JAX.
     What its pixels hold is checked as it is read (`fitting.read_target`)."""
-    from jaxphong.cli import CliError
-
-    from ._checks import FitError
     from ._image_kind import check_image_file
 
-    for path in paths:
-        try:
+    with _refused():
+        for path in paths:
             check_image_file(path, what)
-        except FitError as e:
-            raise CliError(str(e)) from None
 
 
 def read_targets(paths, encoding, sizes=None) -> list:
     """The target images read and their pixels checked (`fitting.read_target`, NumPy
     only: CliError before JAX loads), and each the size (width, height) of `sizes` (its
     scene's), kept for the fit: each file is decoded once."""
-    from jaxphong.cli import CliError
-
-    from ._checks import FitError
     from ._photo import read_target
 
-    try:
+    with _refused():
         targets = [read_target(p, encoding) for p in paths]
         if sizes is not None:
             check_sizes(paths, targets, sizes)
-    except FitError as e:
-        raise CliError(str(e)) from None
     return targets
 
 
 def read_masks(paths) -> list:
     """The mask images read and checked (`fitting._pixels.load_mask`, NumPy only: CliError
     before JAX loads), kept for the fit."""
+    from ._pixels import load_mask
+
+    with _refused():
+        return [load_mask(p) for p in paths]
+
+
+@contextlib.contextmanager
+def _refused():
+    """A FitError (bad input, naming what was wrong) raised as the command line's CliError:
+    one line on stderr, exit 2."""
     from jaxphong.cli import CliError
 
     from ._checks import FitError
-    from ._pixels import load_mask
 
     try:
-        return [load_mask(p) for p in paths]
+        yield
     except FitError as e:
         raise CliError(str(e)) from None
 
