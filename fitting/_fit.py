@@ -115,10 +115,10 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
             When on it is named in `warnings` and `FitResult.maps[NAME]["smoothness"]`.
 
     Texture maps ("kd_map", "materials.NAME.diffuse_map") and "vertex_colors" are fitted
-    matrix-free (`fitting._maps`: Levenberg-Marquardt with conjugate-gradient steps), by
+    matrix-free (`fitting._maps`: Gauss-Newton with conjugate-gradient steps), by
     themselves or with scalar parameters; their per-value results are in
-    `FitResult.maps`. Not with starts > 1 or coarse_to_fine, with solver "lm" only, and
-    the callback is not called.
+    `FitResult.maps`. Not with starts > 1 or coarse_to_fine; `solver` must be left at its
+    default "lm" (which then means that Gauss-Newton), and the callback is not called.
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
