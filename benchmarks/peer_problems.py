@@ -93,10 +93,12 @@ def colour_truth(vertices: np.ndarray) -> np.ndarray:
     return truth
 
 
-def colour_problem(size: int):
-    """(start scenes (grey vertex colours), targets, truth (V, 4)) of the vertex-colour fit."""
+def colour_problem(size: int, shading: str = "phong"):
+    """(start scenes (grey vertex colours), targets, truth (V, 4)) of the vertex-colour fit,
+    rendered (and fitted) in `shading`: "phong" lights each pixel, "gouraud" each vertex, as
+    DEODR does (the truth's lit colours stay under 1, so neither clamps)."""
     scenes, light = views(size, "spot.json")
-    scenes = [_diffuse_only(s, [(light, 1.0)], COLOUR_AMBIENT) for s in scenes]
+    scenes = [_diffuse_only(s, [(light, 1.0)], COLOUR_AMBIENT).replace(shading=shading) for s in scenes]
     truth = colour_truth(np.asarray(scenes[0].mesh.vertices, np.float64))
     targets = [np.asarray(jp.render(_set(s, lambda x: x.mesh.vertex_colors, truth)), np.float64) for s in scenes]
     grey = np.full_like(truth, 0.5)

@@ -3,7 +3,8 @@ texture, Adam) and DEODR (per-vertex colours, Adam), on the same problems, in on
 
     bash benchmarks/peers/setup.sh                   # once: the peers' venvs under .peers/
     python -m benchmarks.texture_peers [--maps 64:160 256:512] [--colours 160] [--repeats 3]
-        [--cap-s 120] [--mitsuba-lr 0.002] [--deodr-lr 0.05] [--out results/texture_peers]
+        [--process-repeats 3] [--cap-s 120] [--mitsuba-lr 0.002] [--deodr-lr 0.05]
+        [--out results/texture_peers]
 
 Problems (`benchmarks/peer_problems.py`): spot seen from four cameras spread over 120
 degrees, diffuse only, one directional light; a MAP x MAP texture recovered from SIZE x SIZE
@@ -22,8 +23,15 @@ Timed for each system:
   fit call  jaxphong only: the whole warm `fitting.fit` call (visibility, solve, report).
   process   one fresh process, from its start to the fitted map saved: imports, the scene,
             rendering the targets, compiling or loading compiled code (jaxphong from its
-            persistent compilation cache, warmed by this run; Mitsuba from Dr.Jit's kernel
-            cache ~/.drjit, warmed by its timed fits; DEODR compiles nothing) and the fit.
+            persistent compilation cache and kept traces, warmed by this run; Mitsuba from
+            Dr.Jit's kernel cache ~/.drjit, warmed by its timed fits; DEODR compiles
+            nothing) and the fit; timed from outside, median of --process-repeats, the
+            systems' processes alternated (jaxphong, the peer, jaxphong, ...) so that both
+            see the same load. jaxphong's processes also report where their time went
+            (`parts`: imports, the problem with its targets, the fit's tracing, loading
+            compiled programs and solve, writing), from marks taken in the process.
+The vertex colours are fitted by jaxphong twice: phong (lit per pixel) and gouraud (lit
+per vertex and interpolated, DEODR's model), each against its own renders of the truth.
 A peer whose venv is missing is reported as "not installed"; one that does not reach 1e-3
 within the cap as "not reached in N s". Writes OUT/report.json and prints the table.
 """
@@ -51,32 +59,35 @@ def judged(m: dict):
     return (np.asarray(m["coverage"]) >= 3) & np.all(np.isfinite(np.asarray(m["stderr"])), axis=-1)
 
 
-def _problem(kind: str, size: int, map_side: int):
-    """(start scenes, targets, truth, the free name) of the `kind` problem."""
+def _problem(kind: str, size: int, map_side: int, shading: str = "phong"):
+    """(start scenes, targets, truth, the free name) of the `kind` problem (vertex colours
+    in `shading`)."""
     from . import peer_problems as P
 
     if kind == TEXTURE:
         return (*P.texture_problem(size, map_side), P.MAP)
-    return (*P.colour_problem(size), "vertex_colors")
+    return (*P.colour_problem(size, shading), "vertex_colors")
 
 
-def _judge(m: dict, truth):
+def _judge(m: dict, truth, seen=None):
     """(the error, the judged mask, the fitted RGB values) of a fit's map or colours `m`:
-    the median absolute RGB error over the judged texels (vertices)."""
+    the median absolute RGB error over the judged texels (vertices), `seen` if given."""
     import numpy as np
 
-    seen = judged(m)
+    seen = judged(m) if seen is None else seen
     values = np.asarray(m["values"])[..., :3]
     return float(np.median(np.abs(values[seen] - truth[..., :3][seen]))), seen, values
 
 
-def _fit_stats(kind: str, size: int, map_side: int, repeats: int) -> tuple[dict, dict]:
-    """jaxphong in this process: the problem, one first fit, `repeats` warm fits."""
+def _fit_stats(kind: str, size: int, map_side: int, repeats: int, shading: str = "phong",
+               seen=None) -> tuple[dict, dict]:
+    """jaxphong in this process: the problem, one first fit, `repeats` warm fits; the
+    error over `seen` if given (else the fit's own judged entries)."""
     import fitting
 
     from . import peer_problems as P
 
-    starts, targets, truth, name = _problem(kind, size, map_side)
+    starts, targets, truth, name = _problem(kind, size, map_side, shading)
     t = time.perf_counter()
     fitting.fit(starts, targets, name)  # compiles (or loads from the cache), fills the cache
     first_s = time.perf_counter() - t
@@ -86,18 +97,22 @@ def _fit_stats(kind: str, size: int, map_side: int, repeats: int) -> tuple[dict,
         r = fitting.fit(starts, targets, name)
         calls.append(time.perf_counter() - t)
         solves.append(r.seconds)
-    error, seen, _ = _judge(r.maps[name], truth)
-    row = {"system": "jaxphong", "solver": "Gauss-Newton", "steps": r.steps, "error": error,
+    error, seen, _ = _judge(r.maps[name], truth, seen)
+    row = {"system": "jaxphong" if shading == "phong" else f"jaxphong {shading}", "shading": shading,
+           "solver": "Gauss-Newton", "steps": r.steps, "error": error,
            "to_threshold_s": statistics.median(solves) if error <= P.THRESHOLD else None,
            "solve_s": statistics.median(solves), "fit_call_s": statistics.median(calls),
            "first_call_s": first_s, "seen": int(seen.sum()), "of": int(seen.size), "status": r.status,
            "message": r.message.splitlines()[0] if r.message else ""}
     export = P.export_texture if kind == TEXTURE else P.export_colours
-    return row, {"export": lambda path: export(path, starts, truth, seen)}
+    return row, {"export": lambda path: export(path, starts, truth, seen), "seen": seen}
 
 
-def _child(kind: str, size: int, map_side: int, cache: str, out: str) -> int:
-    """The whole-process run of jaxphong: problem, fit, fitted values saved; JSON to `out`."""
+def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: str, spawned: float) -> int:
+    """The whole-process run of jaxphong: problem, fit, fitted values saved; JSON to `out`
+    with `parts`, the seconds of each part of the process (`spawned`: the parent's
+    time.time() just before it started this process)."""
+    marks = {"imports": time.time()}
     import jaxphong as jp
 
     jp.enable_cache(cache)
@@ -105,20 +120,35 @@ def _child(kind: str, size: int, map_side: int, cache: str, out: str) -> int:
 
     import fitting
 
-    starts, targets, truth, name = _problem(kind, size, map_side)
+    from . import peer_problems  # noqa: F401  (imported here: its import is the benchmark's, not the problem's)
+
+    marks["imports"] = time.time()
+    starts, targets, truth, name = _problem(kind, size, map_side, shading)
+    marks["problem"] = time.time()
     r = fitting.fit(starts, targets, name)
+    marks["fit"] = time.time()
     error, _, values = _judge(r.maps[name], truth)
-    np.save(out + ".npy", values)
+    tmp = out + ".tmp.npy"
+    np.save(tmp, values)
+    os.replace(tmp, out + ".npy")
+    marks["write"] = time.time()
+    at, parts = spawned, {}
+    for k, t in marks.items():
+        parts[k], at = t - at, t
+    parts["total"], parts["fit_s"] = at - spawned, parts.pop("fit")
+    parts["fit"] = {"trace": r.trace_seconds, "load_compiled": r.compile_seconds, "solve": r.seconds,
+                    "rest": parts["fit_s"] - r.trace_seconds - r.compile_seconds - r.seconds,
+                    "setup": r.setup_seconds, "report": r.report_seconds}
     with open(out + ".tmp", "w") as fh:
-        json.dump({"error": error,
-                   "compile_seconds": r.compile_seconds, "trace_seconds": r.trace_seconds,
-                   "seconds": r.seconds}, fh)
+        json.dump({"error": error, "compile_seconds": r.compile_seconds, "trace_seconds": r.trace_seconds,
+                   "seconds": r.seconds, "parts": parts}, fh)
     os.replace(out + ".tmp", out)
     return 0
 
 
-def _process(kind, size, map_side, cache, out, timeout_s) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.texture_peers", "--child", kind, str(size), str(map_side), cache, out]
+def _process(kind, size, map_side, shading, cache, out, timeout_s) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.texture_peers", "--child", kind, str(size), str(map_side), shading,
+           cache, out, repr(time.time())]
     t = time.perf_counter()
     done = run_command(cmd, timeout_s, cwd=REPO)
     wall = time.perf_counter() - t
@@ -128,28 +158,71 @@ def _process(kind, size, map_side, cache, out, timeout_s) -> dict:
         return dict(json.load(fh), wall_s=wall)
 
 
-def _peer(peer, script, problem, out_dir, label, lr, repeats, cap_s) -> dict:
-    """The peer's timed fits, then its whole-process run (one fit, fresh process)."""
+def _median_parts(runs: list[dict]) -> dict:
+    """Per part of jaxphong's process (`_child`'s `parts`), the median over `runs`."""
+    med = lambda xs: statistics.median(xs)
+    out = {k: med([r["parts"][k] for r in runs]) for k in runs[0]["parts"] if k != "fit"}
+    out["fit"] = {k: med([r["parts"]["fit"][k] for r in runs]) for k in runs[0]["parts"]["fit"]}
+    return out
+
+
+def _peer(peer, script, problem, out_dir, label, lr, repeats, cap_s) -> tuple[dict, list | None]:
+    """The peer's timed fits: (its row, the arguments of its whole-process run, None where
+    the solve did not reach 1e-3: that process would only run into the same cap)."""
     timeout = 2 * (repeats + 1) * cap_s + 300
     args = [problem, "--lr", str(lr), "--repeats", str(repeats), "--cap-s", str(cap_s)]
     timed = peer_runner.run_peer(peer, args, os.path.join(out_dir, f"{label}.json"), timeout, None, label, script)
     if timed.get("skipped"):
-        return {"system": peer, "skipped": timed["skipped"]}
+        return {"system": peer, "skipped": timed["skipped"]}, None
     first = timed["first"]
     reached = first["seconds_to_threshold"] is not None
-    once = {"skipped": "not run: the solve did not reach 1e-3"}
-    if reached:  # else the fresh process would only run into the same cap
-        once = peer_runner.run_peer(peer, args + ["--no-warmup", "--save", os.path.join(out_dir, f"{label}-fitted.npy")],
-                                    os.path.join(out_dir, f"{label}-process.json"), cap_s + 300, None, label, script)
-    return {"system": peer, "solver": f"Adam lr {lr}", "lr": lr,
-            "steps": timed["iterations"] if reached else first["iterations"],
-            "error": timed["final_error"] if reached else first["final_error"],
-            "to_threshold_s": timed["seconds_to_threshold"], "solve_s": timed["seconds_to_threshold"],
-            "first_fit_s": first["seconds"], "iteration_ms": timed.get("iteration_ms"),
-            "not_reached": None if reached else f"not reached in {cap_s:.0f} s ({first['iterations']} iterations, "
-                                                f"error {first['final_error']:.2g})",
-            "process_s": None if once.get("skipped") or once["first"]["seconds_to_threshold"] is None
-            else once["wall_s"], "process_note": once.get("skipped"), "version": timed.get("version")}
+    row = {"system": peer, "solver": f"Adam lr {lr}", "lr": lr,
+           "steps": timed["iterations"] if reached else first["iterations"],
+           "error": timed["final_error"] if reached else first["final_error"],
+           "to_threshold_s": timed["seconds_to_threshold"], "solve_s": timed["seconds_to_threshold"],
+           "first_fit_s": first["seconds"], "iteration_ms": timed.get("iteration_ms"),
+           "not_reached": None if reached else f"not reached in {cap_s:.0f} s ({first['iterations']} iterations, "
+                                               f"error {first['final_error']:.2g})",
+           "process_note": None if reached else "not run: the solve did not reach 1e-3",
+           "version": timed.get("version")}
+    once = args + ["--no-warmup", "--save", os.path.join(out_dir, f"{label}-fitted.npy")]
+    return row, (once if reached else None)
+
+
+def _peer_process(peer, script, args, out_dir, label, cap_s, k) -> dict:
+    """One whole-process run of the peer (one fit, fresh process): {"wall_s"} or {"skipped"}."""
+    once = peer_runner.run_peer(peer, args, os.path.join(out_dir, f"{label}-process{k}.json"), cap_s + 300, None,
+                                label, script)
+    if once.get("skipped"):
+        return {"skipped": once["skipped"]}
+    if once["first"]["seconds_to_threshold"] is None:
+        return {"skipped": "its one fit did not reach 1e-3"}
+    return {"wall_s": once["wall_s"]}
+
+
+def _processes(systems: list, repeats: int) -> list[list[dict]]:
+    """`repeats` rounds of one whole process of each system in turn: per system its runs.
+    `systems`: functions of the round's number that run one process."""
+    runs = [[] for _ in systems]
+    for k in range(repeats):
+        for run, into in zip(systems, runs):
+            into.append(run(k))
+    return runs
+
+
+def _process_figures(runs: list[dict]) -> dict:
+    """The row's process fields from its whole-process runs: the median wall time, each
+    run's, and (jaxphong) the median of each part; or why there is none."""
+    bad = [r["skipped"] for r in runs if r.get("skipped")]
+    if bad:
+        return {"process_s": None, "process_note": bad[0]}
+    walls = [r["wall_s"] for r in runs]
+    out = {"process_s": statistics.median(walls), "process_runs_s": walls, "process_note": None}
+    if "parts" in runs[0]:
+        out.update(process_parts=_median_parts(runs),
+                   process_compile_s=statistics.median(r["compile_seconds"] for r in runs),
+                   process_trace_s=statistics.median(r["trace_seconds"] for r in runs))
+    return out
 
 
 def _fmt(x, unit="s"):
@@ -174,20 +247,47 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def ratios(rows: list[dict]) -> list[str]:
+    """Per problem, each jaxphong row against the peer's: the peer's solve over jaxphong's
+    (the target: 5x or more) and jaxphong's whole process over the peer's (at most 1)."""
+    out = []
+    for peer in (r for r in rows if not r.get("skipped") and not r["system"].startswith("jaxphong")):
+        for r in (b for b in rows if b["problem"] == peer["problem"] and b["system"].startswith("jaxphong")):
+            solve = (f"{peer['to_threshold_s'] / r['to_threshold_s']:.1f}x" if peer["to_threshold_s"]
+                     and r["to_threshold_s"] else "n/a")
+            proc = (f"{r['process_s'] / peer['process_s']:.2f}" if peer.get("process_s") and r.get("process_s")
+                    else "n/a")
+            out.append(f"{peer['problem']}: {peer['system']}'s solve / {r['system']}'s {solve}; "
+                       f"{r['system']}'s process / {peer['system']}'s {proc}")
+    return out
+
+
+def parts_line(r: dict) -> str:
+    """Where a jaxphong process's time went (medians), one line."""
+    p = r["process_parts"]
+    f = p["fit"]
+    return (f"{r['problem']}, {r['system']} process {r['process_s']:.2f} s: start and imports {p['imports']:.2f}, "
+            f"problem and targets {p['problem']:.2f}, fit {p['fit_s']:.2f} (tracing {f['trace']:.2f}, loading "
+            f"compiled programs {f['load_compiled']:.2f}, solve {f['solve']:.2f}, rest {f['rest']:.2f}), "
+            f"writing {p['write']:.2f}, exit {r['process_s'] - p['total']:.2f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--maps", nargs="*", default=["64:160", "256:512"], help="MAP:SIZE, texture side and view side")
     ap.add_argument("--colours", type=int, nargs="*", default=[160], help="view sides of the vertex-colour fit")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--process-repeats", type=int, default=3, help="whole-process runs of each system")
     ap.add_argument("--cap-s", type=float, default=120.0, help="a peer's fit stops after this many seconds")
     ap.add_argument("--mitsuba-lr", type=float, default=0.002)
     ap.add_argument("--deodr-lr", type=float, default=0.05)
     ap.add_argument("--out", default=os.path.join(REPO, "results", "texture_peers"))
-    ap.add_argument("--child", nargs=5, metavar=("KIND", "SIZE", "MAP", "CACHE", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--child", nargs=7, metavar=("KIND", "SIZE", "MAP", "SHADING", "CACHE", "OUT", "SPAWNED"),
+                    help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        kind, size, map_side, cache, out = a.child
-        return _child(kind, int(size), int(map_side), cache, out)
+        kind, size, map_side, shading, cache, out, spawned = a.child
+        return _child(kind, int(size), int(map_side), shading, cache, out, float(spawned))
 
     import jax
 
@@ -208,28 +308,40 @@ def main(argv=None) -> int:
         row, extra = _fit_stats(kind, size, map_side, a.repeats)
         problem = os.path.join(a.out, f"{label}.npz")
         extra["export"](problem)
-        proc = _process(kind, size, map_side, cache, os.path.join(a.out, f"{label}-jaxphong-process.json"), 1800)
-        row.update(problem=problem_name, process_s=proc.get("wall_s"), process_note=proc.get("skipped"),
-                   process_compile_s=proc.get("compile_seconds"), process_trace_s=proc.get("trace_seconds"))
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        mine = [row]
+        if kind == COLOURS:  # DEODR's model: lit per vertex; judged over the same vertices
+            mine.append(_fit_stats(kind, size, map_side, a.repeats, "gouraud", extra["seen"])[0])
         jax.clear_caches()
         if kind == TEXTURE:
-            peer = _peer("mitsuba", "mitsuba_texture_peer", problem, a.out, f"{label}-mitsuba", a.mitsuba_lr,
-                         a.repeats, a.cap_s)
+            peer, once = _peer("mitsuba", "mitsuba_texture_peer", problem, a.out, f"{label}-mitsuba", a.mitsuba_lr,
+                               a.repeats, a.cap_s)
         else:
-            peer = _peer("deodr", "deodr_colors_peer", problem, a.out, f"{label}-deodr", a.deodr_lr,
-                         a.repeats, a.cap_s)
-        peer["problem"] = problem_name
-        rows.append(peer)
-        print(json.dumps(peer), flush=True)
+            peer, once = _peer("deodr", "deodr_colors_peer", problem, a.out, f"{label}-deodr", a.deodr_lr,
+                               a.repeats, a.cap_s)
+        # The whole processes, alternated: jaxphong's (each shading), then the peer's, N times.
+        runs = [lambda k, r=r: _process(kind, size, map_side, r["shading"], cache,
+                                        os.path.join(a.out, f"{label}-{r['system'].replace(' ', '-')}-process{k}.json"),
+                                        1800) for r in mine]
+        if once is not None:
+            runs.append(lambda k: _peer_process(peer["system"], "mitsuba_texture_peer" if kind == TEXTURE
+                                                else "deodr_colors_peer", once, a.out, f"{label}-{peer['system']}",
+                                                a.cap_s, k))
+        done = _processes(runs, a.process_repeats)
+        for r, got in zip(mine + ([peer] if once is not None else []), done):
+            r.update(_process_figures(got))
+        for r in mine + [peer]:
+            r["problem"] = problem_name
+            rows.append(r)
+            print(json.dumps(r), flush=True)
         load.append(os.getloadavg()[0])
     report = {"rows": rows, "load_average_1min": load, "run_s": time.perf_counter() - t_run,
-              "repeats": a.repeats, "cap_s": a.cap_s, "jax": jax.__version__}
+              "repeats": a.repeats, "process_repeats": a.process_repeats, "cap_s": a.cap_s, "jax": jax.__version__}
     with open(os.path.join(a.out, "report.json.tmp"), "w") as fh:
         json.dump(report, fh, indent=2)
     os.replace(os.path.join(a.out, "report.json.tmp"), os.path.join(a.out, "report.json"))
     print(table(rows))
+    for line in ratios(rows) + [parts_line(r) for r in rows if r.get("process_parts")]:
+        print(line)
     print(f"1-minute load average during the run: {', '.join(f'{x:.1f}' for x in load)} "
           f"on {os.cpu_count()} cores; {time.perf_counter() - t_run:.0f} s")
     return 0

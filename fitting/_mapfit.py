@@ -4,18 +4,19 @@ coverage, undetermined values, per-value standard errors."""
 
 from __future__ import annotations
 
-import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxphong as jp
 
 from ._checks import FitError
+from ._kept import kept_call
 from ._loop import _Parts, _run, step_limit
 from ._maps import (Arrays, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver, noise_level,
                     start_values, vertex_taps, with_scale)
 from ._params import exposures, resolve, terms_for
-from ._problem import Problem
+from ._problem import Problem, _initial, _natural
 from ._report import FitResult
 from ._target import _make_target
 
@@ -98,7 +99,7 @@ def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, no
     shared, smoothness = setup
     problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
     opt = make_solver(rtol, atol)
-    y0 = problem.initial()
+    y0 = _initial(problem)
     n_free = sum(int(np.size(s)) for s, p in zip(problem.arrays.start, params) if not is_array(p))
     max_steps = step_limit(max_steps, n_free)
     setup_seconds = parts.lap()
@@ -111,13 +112,13 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
     pixel reads set back to their start (the images say nothing of them), per-entry
     standard errors sigma / sqrt(diag(J^T J)), and the scalar parameters' from their own
     columns (the arrays held at their values)."""
-    values = [np.asarray(v) for v in problem.natural(run.best_u)]
-    diag, counts = (list(x) for x in _sensitivity(problem, run.best_u))
+    values = [np.asarray(v) for v in _natural(problem, run.best_u)]
+    diag, counts = sensitivity(problem, run.best_u)
     n_res = problem.n_residuals
     if problem.arrays.smoothness:  # the images' part of the loss (the prior's is reported apart)
         image_loss = float(_image_loss(problem, run.best_u))
         prior_loss, run.best_loss = run.best_loss - image_loss, image_loss
-        run.loss0 = float(_image_loss(problem, problem.initial()))
+        run.loss0 = float(_image_loss(problem, _initial(problem)))
     rmse = float(np.sqrt(run.best_loss / n_res))
     n_seen = sum(int(np.sum(np.asarray(c) > 0)) * 3 for c in counts if c is not None)
     n_scalar = sum(int(np.size(v)) for p, v in zip(problem.params, values) if not is_array(p))
@@ -158,7 +159,8 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
                                 "of their colour has no effect on the image (it clamps, or the light does not "
                                 "reach it): standard error inf there")
     if n_scalar:
-        jac = np.asarray(_scalar_jacobian(problem, run.best_u), np.float64)
+        jac = np.asarray(kept_call("fit-map-scalar-jacobian", lambda q, y: (_scalar_jacobian(q, y),), problem,
+                                   run.best_u)[0], np.float64)
         jtj = jac.T @ jac
         cov = sigma ** 2 * np.linalg.pinv(jtj)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -194,9 +196,19 @@ def _p95(x: np.ndarray) -> float:
     return float(np.percentile(x, 95) if np.all(np.isfinite(x)) else np.percentile(x, 95, method="higher"))
 
 
-@eqx.filter_jit
 def _image_loss(problem: Problem, y):
-    return jnp.sum(problem.residuals_natural(problem.natural(y)) ** 2)
+    """The images' sum of squares at the solver's `y` (without the smoothness prior's)."""
+    return kept_call("fit-image-loss", lambda q, y: (jnp.sum(q.residuals_natural(q.natural(y)) ** 2),), problem, y)[0]
+
+
+def sensitivity(problem: Problem, y) -> tuple[list, list]:
+    """`fitting._maps._sensitivity(problem, y)` as a program kept between processes
+    (`fitting._kept`): (per parameter the diagonal of J^T J, per parameter the counts of
+    pixels reading each entry, None for a scalar parameter)."""
+    out = kept_call("fit-map-sensitivity", lambda q, y: tuple(jax.tree.leaves(_sensitivity(q, y))), problem, y)
+    n = len(problem.params)
+    counts = iter(out[n:])  # (the scalars' None counts have no leaves)
+    return list(out[:n]), [next(counts) if is_array(p) else None for p in problem.params]
 
 
 def upsample(texels: np.ndarray, wrap: str, size: tuple) -> np.ndarray:
@@ -234,7 +246,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
                 s = add_map(s, p.row, upsample(np.asarray(texture.texels), texture.wrap, (size, size)), texture.wrap)
             finer.append(s)
         problem, _ = build(finer, targets, params, masks, weights, simplify, *setup)
-        _, counts = _sensitivity(problem, problem.initial())
+        _, counts = sensitivity(problem, _initial(problem))
         supported = True
         for p, c in zip(params, counts):
             if p in missing:

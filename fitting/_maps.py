@@ -25,6 +25,7 @@ import optimistix as optx
 import jaxphong as jp
 
 from ._checks import NOISE_FLOOR, FitError
+from ._kept import kept_call
 from ._params import ARRAY_FIELDS, Param, from_unconstrained, to_unconstrained
 
 # The conjugate-gradient solve of each Gauss-Newton step, inexact on purpose (an inexact
@@ -179,13 +180,9 @@ def vertex_taps(scene: jp.Scene, pixels: np.ndarray, surface: jp.Surface, groups
     `VertexTaps`), from the scene's rasterisation (its gouraud surface has each pixel's
     corners and barycentrics); `surface` is the target's (in gouraud, which vertices it
     lights); `groups` keeps `vertex_groups` by mesh for targets of one mesh."""
-    from ._target import _visibility
+    from ._target import pixel_corners
 
-    geometry, vis, _ = _visibility(scene, False)
-    row, col = np.divmod(pixels, scene.width)
-    gl = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
-    at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl), scene.width, scene.height, "gouraud")
-    index, weight = (np.asarray(x).reshape(-1, 3) for x in jax.device_get((at.pixel_vertices, at.pixel_weights)))
+    index, weight = pixel_corners(scene, pixels)
     if scene.shading == "flat":  # the provoking (last) vertex's colour
         index = np.repeat(index[:, 2:], 3, axis=1)
         weight = np.tile(np.array([1.0, 0.0, 0.0], weight.dtype), (index.shape[0], 1))
@@ -338,18 +335,18 @@ def _slopes(problem, y):
     return jnp.concatenate(out)
 
 
-def flat_rgb(problem, per_param) -> np.ndarray:
-    """Per-parameter arrays in the unknowns' order, flattened (arrays' RGB only)."""
-    return np.concatenate([np.asarray(d).reshape(-1) for d in per_param])
-
-
 def with_scale(problem):
-    """`problem` with its `arrays.scale` set from J^T J's diagonal at the start."""
+    """`problem` with its `arrays.scale` set from J^T J's diagonal at the start (one
+    program, kept between processes: `fitting._kept`)."""
+    scale, = kept_call("fit-map-scale", _scale, problem)
+    return eqx.tree_at(lambda q: q.arrays.scale, problem, scale)
+
+
+def _scale(problem):
     y0 = problem.initial()
     diag, _ = _sensitivity(problem, y0)
-    d = flat_rgb(problem, diag) * np.asarray(_slopes(problem, y0)) ** 2
-    scale = np.where(d > 0, np.sqrt(np.where(d > 0, d, 1.0)), 1.0)
-    return eqx.tree_at(lambda q: q.arrays.scale, problem, jax.device_put(scale.astype(np.asarray(y0).dtype)))
+    d = jnp.concatenate([x.reshape(-1) for x in diag]) * _slopes(problem, y0) ** 2
+    return (jnp.where(d > 0, jnp.sqrt(jnp.where(d > 0, d, 1.0)), 1.0).astype(y0.dtype),)
 
 
 def make_solver(rtol: float, atol: float):

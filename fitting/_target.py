@@ -178,6 +178,28 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
                       scene.shading, put(index), put(texcoords), put(colors))
 
 
+def pixel_corners(scene: jp.Scene, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index (N, 3) int32, weight (N, 3)): the mesh vertices of the triangle each of
+    `pixels` (N flat indices, top row first) shows, and their perspective-correct
+    barycentrics (the gouraud surface's corners there, whatever the scene's shading).
+
+    On the padded geometry a target's visibility has (padding adds vertices after the
+    mesh's and no pixel shows a padded triangle), at one slot per pixel of the image: one
+    program for every target of an image size, and in gouraud shading the very program
+    its surface is made with."""
+    geometry, vis, _ = _visibility(scene, True)
+    n = pixels.size
+    row, col = np.divmod(pixels, scene.width)
+    gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
+    pad_to = scene.width * scene.height
+    if pad_to > n:
+        gl_pixels = np.concatenate([gl_pixels, np.full(pad_to - n, gl_pixels[0], np.int32)])
+    at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels), scene.width, scene.height,
+                       "gouraud")
+    index, weight = jax.device_get((at.pixel_vertices, at.pixel_weights))
+    return np.asarray(index).reshape(-1, 3)[:n], np.asarray(weight).reshape(-1, 3)[:n]
+
+
 def _geometry_key(scene: jp.Scene, buckets: bool) -> tuple:
     """What a target's visibility and surface depend on, by value: the mesh's and the
     camera's arrays (a digest of their bytes, shapes and types), the image size, and

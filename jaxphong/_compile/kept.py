@@ -145,7 +145,7 @@ def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
             start()  # nothing is kept: a first call compiles
             return _plain_call(name, fun, args)
     signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key(), repr(key))
-    arrays = [x for x in leaves if _is_array(x)]
+    arrays = _committed([x for x in leaves if _is_array(x)])
     program = _memory.get(signature)
     if program is None:
         with notice.compiling(what or name, signature) as start:
@@ -159,6 +159,30 @@ def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
         _memory[signature] = program
         return out
     return program(*arrays)
+
+
+def _committed(arrays: list) -> list:
+    """`arrays` all committed to one device: the device of those already committed (if
+    they agree), else JAX's default device.
+
+    Why: JAX lowers a program for uncommitted inputs apart from the same program for
+    committed ones, and their compiled code has different keys in the compilation cache. A
+    fit's first step takes its start (uncommitted) where every later step takes the last
+    step's output (committed, as a kept program's outputs are), so a new process would load
+    each step program twice (0.5 to 1.5 s each for a texture or vertex-colour fit)."""
+    if all(isinstance(x, jax.Array) and x.committed for x in arrays):
+        return arrays
+    devices = {d for x in arrays if isinstance(x, jax.Array) and x.committed for d in x.devices()}
+    device = devices.pop() if len(devices) == 1 else _default_device()
+    return [x if isinstance(x, jax.Array) and x.committed else jax.device_put(x, device) for x in arrays]
+
+
+def _default_device():
+    """Where JAX puts an uncommitted array: `jax_default_device` if set, else the first device."""
+    chosen = jax.config.jax_default_device
+    if isinstance(chosen, str):
+        return jax.devices(chosen)[0]
+    return chosen if chosen is not None else jax.devices()[0]
 
 
 def _remove(path: str) -> None:
