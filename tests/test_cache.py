@@ -336,6 +336,32 @@ def test_swapped_kept_traces_are_misses_and_the_values_right(kept_folder):
     assert head(data_a) != head(data_b)
 
 
+def test_a_kept_program_is_one_program_whether_its_inputs_are_committed_or_not(kept_folder):
+    # A fit's first step takes its start (uncommitted), later steps the last step's output
+    # (committed): JAX would lower and compile (or load) a second program for them.
+    import jax
+    import numpy as np
+
+    from jaxphong._compile import kept as _kept
+    lowered = []
+    on = lambda event, seconds, fun_name="?", **_: lowered.append(fun_name) if event.endswith(
+        "jaxpr_to_mlir_module_duration") else None
+    jax.monitoring.register_event_duration_secs_listener(on)
+    try:
+        k = _unique()
+        loose = jax.device_put(np.arange(4.0, dtype=np.float32))
+        placed = jax.device_put(np.arange(4.0, dtype=np.float32), jax.devices()[0])
+        assert not loose.committed and placed.committed
+        first = _kept.kept_call("c", _plus, loose, k)[0]
+        second = _kept.kept_call("c", _plus, placed, k)[0]
+        third = _kept.kept_call("c", _plus, np.arange(4.0, dtype=np.float32), k)[0]
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on)
+    assert lowered.count("jit(kept_c)") == 1, lowered
+    for out in (first, second, third):
+        np.testing.assert_array_equal(np.asarray(out), np.arange(4.0) + k)
+
+
 def test_a_kept_trace_others_could_write_is_not_loaded(kept_folder):
     import jax.numpy as jnp
 

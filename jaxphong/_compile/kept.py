@@ -144,14 +144,15 @@ def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
                                              options_key())) as start:
             start()  # nothing is kept: a first call compiles
             return _plain_call(name, fun, args)
-    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key(), repr(key))
-    arrays = _committed([x for x in leaves if _is_array(x)])
+    arrays = [x for x in leaves if _is_array(x)]
+    device = _device(arrays)
+    signature = (name, treedef, tuple(_memory_key(x) for x in leaves), options_key(), repr(key), device)
     program = _memory.get(signature)
     if program is None:
         with notice.compiling(what or name, signature) as start:
             try:
                 keys = tuple(_leaf_key(x) for x in leaves)
-                program = _load_or_export(folder, name, fun, leaves, treedef, keys, key, on_miss=start)
+                program = _load_or_export(folder, name, fun, leaves, treedef, keys, key, on_miss=start, device=device)
                 out = program(*arrays)
             except Exception:  # noqa: BLE001  (export or its first call refused something: trace as usual)
                 _failed.add(name)
@@ -161,24 +162,21 @@ def run(name: str, fun, args: tuple, *, key=(), what: str | None = None):
     return program(*arrays)
 
 
-def _committed(arrays: list) -> list:
-    """`arrays` all committed to one device: the device of those already committed (if
-    they agree), else JAX's default device.
+def _device(arrays: list):
+    """The one device a kept program runs on: that of the first input committed to a
+    device, else JAX's default device; None where an input spans several devices (the
+    program is then left to JAX's own placement).
 
-    Why: JAX lowers a program for uncommitted inputs apart from the same program for
-    committed ones, and their compiled code has different keys in the compilation cache. A
-    fit's first step takes its start (uncommitted) where every later step takes the last
-    step's output (committed, as a kept program's outputs are), so a new process would load
-    each step program twice (0.5 to 1.5 s each for a texture or vertex-colour fit)."""
-    if all(isinstance(x, jax.Array) and x.committed for x in arrays):
-        return arrays
-    devices = {d for x in arrays if isinstance(x, jax.Array) and x.committed for d in x.devices()}
-    device = devices.pop() if len(devices) == 1 else _default_device()
-    return [x if isinstance(x, jax.Array) and x.committed else jax.device_put(x, device) for x in arrays]
-
-
-def _default_device():
-    """Where JAX puts an uncommitted array: `jax_default_device` if set, else the first device."""
+    Why a device at all: JAX lowers a program for uncommitted inputs apart from the same
+    program for committed ones, and their compiled code has different keys in the
+    compilation cache. A fit's first step takes its start (uncommitted) where every later
+    step takes the last step's output (committed, as a kept program's outputs are), so a
+    new process would load each step program twice (0.3 to 1.5 s each for a vertex-colour
+    fit). A program whose inputs are placed on one named device is one program."""
+    for x in arrays:
+        if isinstance(x, jax.Array) and x.committed:
+            devices = x.devices()
+            return next(iter(devices)) if len(devices) == 1 else None
     chosen = jax.config.jax_default_device
     if isinstance(chosen, str):
         return jax.devices(chosen)[0]
@@ -233,9 +231,10 @@ def _read_trace(path: str, key: str):
         return None
 
 
-def _load_or_export(folder, name, fun, leaves, treedef, keys, extra=(), on_miss=lambda: None):
+def _load_or_export(folder, name, fun, leaves, treedef, keys, extra=(), on_miss=lambda: None, device=None):
     """The kept program for this key: loaded from `folder`, else traced, exported and
-    written there (`on_miss()` called first: it will be compiled, too)."""
+    written there (`on_miss()` called first: it will be compiled, too); its inputs placed
+    on `device` where one is given (see `_device`)."""
     key = hashlib.sha256(_trace_text(name, fun, treedef, keys, extra).encode()).hexdigest()
     path = os.path.join(folder, f"trace-{name}-{key[:40]}.jaxexport")
     exported = _read_trace(path, key)
@@ -265,7 +264,8 @@ def _load_or_export(folder, name, fun, leaves, treedef, keys, extra=(), on_miss=
             _cache.write_failed(folder, e.strerror or str(e))
     # (Named apart from the traced function: JAX's events then tell a process that traced
     # `name` from one that only loaded it.)
-    return jit(_named(f"kept-{name}", lambda *arrays: exported.call(*arrays)))
+    placed = {} if device is None else {"in_shardings": jax.sharding.SingleDeviceSharding(device)}
+    return jit(_named(f"kept-{name}", lambda *arrays: exported.call(*arrays)), **placed)
 
 
 MAX_KEPT = 2000  # kept programs per cache folder (each some 10 to 60 KB)
