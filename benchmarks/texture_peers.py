@@ -29,7 +29,9 @@ Timed for each system:
             systems' processes alternated (jaxphong, the peer, jaxphong, ...) so that both
             see the same load. jaxphong's processes also report where their time went
             (`parts`: imports, the problem with its targets, the fit's tracing, loading
-            compiled programs and solve, writing), from marks taken in the process.
+            compiled programs and solve, writing), from marks taken in the process; they
+            end as the `jaxphong` command does, without the interpreter's teardown of JAX
+            (`os._exit` once the results are written).
 The vertex colours are fitted by jaxphong twice: phong (lit per pixel) and gouraud (lit
 per vertex and interpolated, DEODR's model), each against its own renders of the truth.
 A peer whose venv is missing is reported as "not installed"; one that does not reach 1e-3
@@ -287,7 +289,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.child:
         kind, size, map_side, shading, cache, out, spawned = a.child
-        return _child(kind, int(size), int(map_side), shading, cache, out, float(spawned))
+        _child(kind, int(size), int(map_side), shading, cache, out, float(spawned))
+        # Ended as the `jaxphong` command ends a run that loaded JAX: its results are
+        # written, and the interpreter's teardown of JAX (0.3 to 1 s of freeing compiled
+        # programs and arrays) would keep the user waiting for nothing.
+        sys.stdout.flush()
+        os._exit(0)
 
     import jax
 

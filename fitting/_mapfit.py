@@ -82,11 +82,13 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
     # Jacobian costs a gather and a scatter per slot, and the map's shape makes each fit's
     # programs its own anyway. (Visibility and the surface are the image size's programs,
     # shared with rendering and every other fit.)
-    made = [_make_target(s, t, m, w, False, shared, exact_pixels=True)
-            for s, t, m, w in zip(fitted, targets, masks, weights)]
     vertex = any(p.field == "vertex_colors" for p in params)
     groups: dict = {}  # one vertex colouring per mesh
-    taps = [vertex_taps(s, np.asarray(t.pixels), t.surface, groups) if vertex else None for s, t in zip(scenes, made)]
+    made, taps = [], []
+    for scene, s, t, m, w in zip(scenes, fitted, targets, masks, weights):
+        made.append(_make_target(s, t, m, w, False, shared, exact_pixels=True))
+        # Right after its target: the visibility it reads is the one just made (kept: the last one).
+        taps.append(vertex_taps(scene, np.asarray(made[-1].pixels), made[-1].surface, groups) if vertex else None)
     start = [start_values(p, scenes[0]) for p in params]
     y_size = sum(int(np.prod(s.shape[:-1])) * 3 if is_array(p) else int(np.size(s)) for p, s in zip(params, start))
     problem = Problem(made, params, Arrays(taps, start, np.ones(y_size, np.asarray(start[0]).dtype), smoothness))
