@@ -124,10 +124,12 @@ def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: s
 
     from . import peer_problems  # noqa: F401  (imported here: its import is the benchmark's, not the problem's)
 
+    fit = fitting.fit  # (fitting imports its solver's modules when `fit` is first asked for)
+
     marks["imports"] = time.time()
     starts, targets, truth, name = _problem(kind, size, map_side, shading)
     marks["problem"] = time.time()
-    r = fitting.fit(starts, targets, name)
+    r = fit(starts, targets, name)
     marks["fit"] = time.time()
     error, _, values = _judge(r.maps[name], truth)
     tmp = out + ".tmp.npy"

@@ -10,10 +10,10 @@ jaxphong's python: this file imports only numpy, deodr, the standard library and
 PROBLEM.npz is written by `benchmarks/peer_problems.py:export_colours` (its docstring lists the
 keys). DEODR's model: colour = vertex colour * (max(0, n . l) + ambient), lit at the vertices
 and interpolated (Gouraud), hard edges (sigma 0: the colours do not need silhouette
-gradients), background black, jaxphong's camera (`deodr_peer.make_camera`) and normals. jaxphong
-lights the same colours per pixel (phong: it refuses vertex colours with Gouraud shading),
-so each system fits its own renders of the true colours: the truth is an exact minimiser of
-both problems. Loss: the sum of squared pixel differences over the views (DEODR's
+gradients), background black, jaxphong's camera (`deodr_peer.make_camera`) and normals. The
+benchmark fits the same colours with jaxphong twice, lit per pixel (phong) and per vertex
+(gouraud, this model); each system fits its own renders of the true colours, so the truth
+is an exact minimiser of every problem. Loss: the sum of squared pixel differences over the views (DEODR's
 convention); plain Adam (`deodr_peer.Adam`), colours clamped to [0, 1] after each step.
 
 Timed (time.perf_counter): the solve, from the optimiser's creation until the median
