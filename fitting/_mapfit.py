@@ -15,7 +15,7 @@ from ._loop import _Parts, _run, step_limit
 from ._maps import (Arrays, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver, noise_level,
                     start_values, vertex_taps, with_scale)
 from ._params import exposures, resolve, terms_for
-from ._problem import Problem
+from ._problem import Problem, _initial
 from ._report import FitResult
 from ._target import _make_target
 
@@ -98,7 +98,10 @@ def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, no
     shared, smoothness = setup
     problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
     opt = make_solver(rtol, atol)
-    y0 = problem.initial()
+    # From a kept program, as every later step's point is: JAX compiles a program again for
+    # an argument placed otherwise (committed to a device or not), and the step is the
+    # fit's largest program.
+    y0 = _initial(problem)
     n_free = sum(int(np.size(s)) for s, p in zip(problem.arrays.start, params) if not is_array(p))
     max_steps = step_limit(max_steps, n_free)
     setup_seconds = parts.lap()
@@ -111,13 +114,16 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
     pixel reads set back to their start (the images say nothing of them), per-entry
     standard errors sigma / sqrt(diag(J^T J)), and the scalar parameters' from their own
     columns (the arrays held at their values)."""
-    values = [np.asarray(v) for v in problem.natural(run.best_u)]
-    diag, counts = (list(x) for x in _sensitivity(problem, run.best_u))
+    # On the host: `_sensitivity` and `_image_loss` then run the programs compiled for the
+    # start's point (`with_scale`), not programs of their own for the solver's output.
+    best_u = np.asarray(run.best_u)
+    values = [np.asarray(v) for v in problem.natural(best_u)]
+    diag, counts = (list(x) for x in _sensitivity(problem, best_u))
     n_res = problem.n_residuals
     if problem.arrays.smoothness:  # the images' part of the loss (the prior's is reported apart)
-        image_loss = float(_image_loss(problem, run.best_u))
+        image_loss = float(_image_loss(problem, best_u))
         prior_loss, run.best_loss = run.best_loss - image_loss, image_loss
-        run.loss0 = float(_image_loss(problem, problem.initial()))
+        run.loss0 = float(_image_loss(problem, np.asarray(problem.initial())))
     rmse = float(np.sqrt(run.best_loss / n_res))
     n_seen = sum(int(np.sum(np.asarray(c) > 0)) * 3 for c in counts if c is not None)
     n_scalar = sum(int(np.size(v)) for p, v in zip(problem.params, values) if not is_array(p))
@@ -158,7 +164,7 @@ def report(problem: Problem, scenes, run, parts, setup_seconds, *, noise, max_st
                                 "of their colour has no effect on the image (it clamps, or the light does not "
                                 "reach it): standard error inf there")
     if n_scalar:
-        jac = np.asarray(_scalar_jacobian(problem, run.best_u), np.float64)
+        jac = np.asarray(_scalar_jacobian(problem, best_u), np.float64)
         jtj = jac.T @ jac
         cov = sigma ** 2 * np.linalg.pinv(jtj)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
