@@ -2,8 +2,9 @@
 (which registers `RECOVER_TEXTURE` and writes the notebook).
 
 The notebook recovers the shipped textured spot's map from four views, through the public
-API only (`fitting.fit` with a free map), at the sizes `benchmarks/texture_fit.py`
-measures: four 160x160 views, a 64x64 map.
+API only (`fitting.fit` with a free map): four 96x96 views, a 32x32 map, small enough for
+the test suite to execute it in seconds (`benchmarks/texture_fit.py` measures the same
+problem at four 160x160 views and a 64x64 map).
 """
 
 RECOVER_TEXTURE = [
@@ -11,9 +12,11 @@ RECOVER_TEXTURE = [
 
 A texture map is a material too: `fitting.fit(..., free="materials.NAME.diffuse_map")`
 (or `kd_map` for every material that has one) fits the RGB of every texel. This notebook
-renders four noise-free 160x160 Phong views of the shipped textured *spot*
+renders four noise-free 96x96 Phong views of the shipped textured *spot*
 (`spot-textured.json`: a point light with attenuation and a directional fill light),
-starts from a flat grey 64x64 map, and recovers the map from the images. The images
+starts from a flat grey 32x32 map, and recovers the map from the images (kept small so
+that it runs in seconds; `python benchmarks/texture_fit.py` fits four 160x160 views and a
+64x64 map). The images
 determine only the texels some pixel samples: the fit reports how many pixels sample each
 texel (`coverage`), keeps the texels no pixel samples at their start (never invented) and
 counts them (`undetermined`)."""),
@@ -29,16 +32,17 @@ import jaxphong as jp
 jp.enable_cache()  # keep compiled programs on disk: running the notebook again skips compiling"""),
     ("md", """## The truth and four views of it
 
-The shipped map is 128x128; its 2x2 block means make the 64x64 map the images are rendered
+The shipped map is 128x128; its 4x4 block means make the 32x32 map the images are rendered
 with, so that the truth is a map of the size fitted. The four cameras are the scene's own,
 turned about the vertical axis through its target by 0, 90, 180 and 270 degrees (the
 lights stay put). Only the camera differs between the views, and it is data, not a
 compile key: the four renders run one compiled program."""),
     ("code", """MAP = "materials.spot.diffuse_map"
-scene = jp.load_scene(jp.example_path("spot-textured.json")).replace(width=160, height=160)
+SIZE, SIDE = 96, 32  # image width and height, map side (pixels, texels)
+scene = jp.load_scene(jp.example_path("spot-textured.json")).replace(width=SIZE, height=SIZE)
 shipped = np.asarray(scene.material.diffuse_map[0].texels, np.float64)  # (128, 128, 4), row 0 the bottom (t = 0)
-f = shipped.shape[0] // 64
-truth = shipped.reshape(64, f, 64, f, 4).mean(axis=(1, 3)).astype(np.float32)
+f = shipped.shape[0] // SIDE
+truth = shipped.reshape(SIDE, f, SIDE, f, 4).mean(axis=(1, 3)).astype(np.float32)
 grey = np.full_like(truth, 0.5)
 grey[..., 3] = 1.0  # alpha is not fitted (the images' colour says nothing of it)
 
@@ -64,7 +68,7 @@ plt.tight_layout()"""),
     ("md", """## Fit from flat grey
 
 The image is linear in the texels once the lighting is fixed, so the fit is
-Levenberg-Marquardt whose steps are matrix-free conjugate gradients: the Jacobian (a row
+Gauss-Newton whose steps are matrix-free conjugate gradients: the Jacobian (a row
 per colour channel of every pixel the object covers in the four views, a column per texel
 channel) is never formed. `result.seconds` is the solve alone; compiling is reported apart
 (`compile_seconds`), and a second fit of the same sizes reuses the compiled programs."""),
@@ -82,7 +86,7 @@ least three pixels sample (a texel fewer pixels see is partly an interpolation b
 pixels, not a measurement): the median and 95th percentile over their R, G and B, as
 `benchmarks/texture_fit.py` reports them."""),
     ("code", """values, coverage = np.asarray(m["values"]), np.asarray(m["coverage"])
-error = np.abs(values - truth)[..., :3]  # (64, 64, 3)
+error = np.abs(values - truth)[..., :3]  # (32, 32, 3)
 well_seen, unseen = coverage >= 3, coverage == 0
 median, p95 = np.median(error[well_seen]), np.percentile(error[well_seen], 95)
 print(f"{m['size'][0]}x{m['size'][1]} map: {well_seen.sum()} texels sampled by >= 3 pixels, "
@@ -91,7 +95,7 @@ print(f"texel error where >= 3 pixels sample: median {median:.2g}, 95th percenti
 print(f"texel standard errors (seen texels): median {m['stderr_median']:.2g}, 95th percentile {m['stderr_p95']:.2g}")"""),
     ("code", """shown = {"origin": "lower", "interpolation": "nearest"}  # row 0 is the map's bottom (t = 0), as in the file
 fig, axes = plt.subplots(1, 5, figsize=(17, 3.6))
-for ax, (title, texels) in zip(axes, {"truth (64x64)": truth, "start: flat grey": grey, "recovered": values}.items()):
+for ax, (title, texels) in zip(axes, {f"truth ({SIDE}x{SIDE})": truth, "start: flat grey": grey, "recovered": values}.items()):
     ax.imshow(np.clip(texels[..., :3], 0, 1), **shown); ax.set_title(title)
 unsampled = plt.get_cmap("magma").copy(); unsampled.set_bad("0.75")  # grey: no pixel samples the texel
 largest = np.maximum(error.max(axis=-1), 1e-9)  # the largest channel's; 0 drawn as 1e-9
@@ -110,12 +114,13 @@ those of surface no camera sees) keep the flat grey they started from; the texel
 two pixels sample, at silhouettes and on surface seen edge-on, carry the largest errors and
 standard errors. The recovery is held to the
 figures below, so that this notebook fails if it regresses: median texel error at most
-2e-3 and 95th percentile at most 2e-2 on the texels at least three pixels sample, every
-texel no pixel samples reported and kept at its start. (The solve's time is not asserted
+2e-3 and 95th percentile at most 2e-2 on the texels at least three pixels sample, which
+are more than a quarter of the map, every texel no pixel samples reported and kept at
+its start. (The solve's time is not asserted
 here, where it depends on the machine and its load: `python benchmarks/texture_fit.py`
 measures it, the median of warm repeats.)"""),
     ("code", """assert result.converged and not result.warnings and not result.ok, (result.message, result.warnings)
-assert well_seen.sum() > 1000, well_seen.sum()
+assert well_seen.sum() > well_seen.size / 4, well_seen.sum()
 assert median <= 2e-3 and p95 <= 2e-2, (median, p95)
 assert m["undetermined"] == int(unseen.sum()) > 0
 assert any(MAP in u and "no pixel samples" in u for u in result.unidentified), result.unidentified

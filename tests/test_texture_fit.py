@@ -40,9 +40,21 @@ def test_names(spot):
 
 
 @pytest.fixture(scope="module")
-def recovered():
-    # Small: two 64x64 views, a 16x16 map (the benchmark's figures are 160x160 and 64x64).
-    _, targets, starts, truth = texture_fit.problem(64, 16, n_views=2)
+def views64():
+    """Two 64x64 views, a 16x16 map (the benchmark's figures are 160x160 and 64x64)."""
+    return texture_fit.problem(64, 16, n_views=2)
+
+
+@pytest.fixture(scope="module")
+def views48():
+    """Two 48x48 views and an 8x8 map: the problem of the fits with scalars, a prior or no
+    map at the start (one problem, rendered once)."""
+    return texture_fit.problem(48, 8, n_views=2)
+
+
+@pytest.fixture(scope="module")
+def recovered(views64):
+    _, targets, starts, truth = views64
     return fitting.fit(starts, targets, MAP), truth, starts
 
 
@@ -115,30 +127,31 @@ def test_recovers_vertex_colours():
     assert np.array_equal(np.asarray(result.scenes[0].mesh.vertex_colors), np.asarray(m["values"]))
 
 
-def test_coarse_to_fine_from_a_material_without_a_map():
+def test_coarse_to_fine_from_a_material_without_a_map(views48):
     """A material without a map starts from 1x1 (its diffuse colour) and doubles while the
-    images support it, up to map_size."""
-    true_scenes, targets, starts, truth = texture_fit.problem(48, 8, n_views=2)
+    images support it, up to map_size (2 here: one doubling; each level is a fit with
+    programs of its own)."""
+    true_scenes, targets, starts, truth = views48
     plain = []
     for s in starts:
         s = eqx.tree_at(lambda x: x.material.diffuse_map, s, (None,), is_leaf=lambda x: x is None)
         diffuse = np.array(s.material.diffuse)
         diffuse[0, :3] = 0.5
         plain.append(eqx.tree_at(lambda x: x.material.diffuse, s, jax.device_put(diffuse)))
-    result = fitting.fit(plain, targets, "kd_map", map_size=4)
+    result = fitting.fit(plain, targets, "kd_map", map_size=2)
     m = result.maps[MAP]
     sizes = [level["size"] for level in m["levels"]]
     assert sizes[0] == [1, 1] and all(b[0] == 2 * a[0] for a, b in zip(sizes, sizes[1:]))
-    assert m["size"] == [4, 4], m["levels"]
+    assert m["size"] == [2, 2] and len(sizes) == 2, m["levels"]
     rmses = [level["rmse"] for level in m["levels"]]
     assert all(b < a for a, b in zip(rmses, rmses[1:])) and result.rmse < 0.6 * result.initial_rmse, rmses
     assert "coarse to fine" in result.message
     assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
 
 
-def test_map_with_scalar_parameters():
+def test_map_with_scalar_parameters(views48):
     """kd_map with ks: both fitted in one solve, the scalar reported as today's are."""
-    true_scenes, targets, starts, truth = texture_fit.problem(48, 8, n_views=2)
+    true_scenes, targets, starts, truth = views48
     ks = float(np.asarray(true_scenes[0].material.specular)[0, 0])
     low = []
     for s in starts:
@@ -153,10 +166,10 @@ def test_map_with_scalar_parameters():
     assert median <= 2e-3 and p95 <= 2e-2, (median, p95)
 
 
-def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered):
+def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered, views48):
     result, _, _ = recovered
     assert "smoothness" not in result.maps[MAP] and not any("smoothness" in w for w in result.warnings)
-    _, targets, starts, truth = texture_fit.problem(48, 8, n_views=1)
+    _, targets, starts, truth = views48
     smooth = fitting.fit(starts, targets, MAP, map_smoothness=1e-4)
     assert smooth.maps[MAP]["smoothness"]["weight"] == 1e-4
     assert any("smoothness prior" in w for w in smooth.warnings)
