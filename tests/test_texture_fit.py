@@ -47,19 +47,29 @@ def views64():
 
 @pytest.fixture(scope="module")
 def views48():
-    """Two 48x48 views and an 8x8 map: the problem of the fits with scalars, a prior or no
-    map at the start (one problem, rendered once)."""
+    """Two 48x48 views and an 8x8 map: the problem of the fits with a prior or no map at
+    the start (one problem, rendered once)."""
     return texture_fit.problem(48, 8, n_views=2)
 
 
 @pytest.fixture(scope="module")
 def recovered(views64):
-    _, targets, starts, truth = views64
-    return fitting.fit(starts, targets, MAP), truth, starts
+    """(the fit, the true map, its starts, the true ks): kd_map and ks in one solve, the map
+    from flat grey and ks from half its value. One fit for the map's tests and the
+    scalar's (a fit's compiling is most of its time); a map alone is held to the same
+    figures by notebooks/04_recover_texture.ipynb, which the suite runs."""
+    true_scenes, targets, starts, truth = views64
+    ks = float(np.asarray(true_scenes[0].material.specular)[0, 0])
+    low = []
+    for s in starts:
+        specular = np.array(s.material.specular)
+        specular[0, :3] = 0.5 * ks
+        low.append(eqx.tree_at(lambda x: x.material.specular, s, jax.device_put(specular)))
+    return fitting.fit(low, targets, "kd_map,ks"), truth, low, ks
 
 
 def test_recovers_the_map(recovered):
-    result, truth, starts = recovered
+    result, truth, starts, _ = recovered
     assert result.converged, result.message
     m = result.maps[MAP]
     median, p95, undetermined, seen = texture_fit.errors(result, truth)
@@ -68,7 +78,7 @@ def test_recovers_the_map(recovered):
     # Texels no pixel samples are reported and keep their start: never invented.
     unseen = np.asarray(m["coverage"]) == 0
     assert undetermined == int(unseen.sum()) > 0
-    assert any(MAP in u and "no pixel samples" for u in result.unidentified)
+    assert any(MAP in u and "no pixel samples" in u for u in result.unidentified), result.unidentified
     start = np.asarray(starts[0].material.diffuse_map[0].texels)
     assert np.array_equal(np.asarray(m["values"])[unseen], start[unseen])
     assert np.array_equal(np.asarray(result.scenes[0].material.diffuse_map[0].texels), np.asarray(m["values"]))
@@ -82,7 +92,7 @@ def test_recovers_the_map(recovered):
 def test_writes_the_map(recovered, tmp_path):
     from fitting._io import write_mtl, write_result
 
-    result, _, _ = recovered
+    result, _, _, _ = recovered
     write_result(str(tmp_path / "RESULT.json"), result, mesh_dirs=[jp.example_path(".")] * len(result.scenes))
     record = json.loads((tmp_path / "RESULT.json").read_text())
     entry = record["maps"][MAP]
@@ -149,16 +159,9 @@ def test_coarse_to_fine_from_a_material_without_a_map(views48):
     assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
 
 
-def test_map_with_scalar_parameters(views48):
+def test_map_with_scalar_parameters(recovered):
     """kd_map with ks: both fitted in one solve, the scalar reported as today's are."""
-    true_scenes, targets, starts, truth = views48
-    ks = float(np.asarray(true_scenes[0].material.specular)[0, 0])
-    low = []
-    for s in starts:
-        specular = np.array(s.material.specular)
-        specular[0, :3] = 0.5 * ks
-        low.append(eqx.tree_at(lambda x: x.material.specular, s, jax.device_put(specular)))
-    result = fitting.fit(low, targets, "kd_map,ks")
+    result, truth, _, ks = recovered
     assert result.converged, result.message
     assert np.allclose(result.params["materials.spot.specular"], ks, atol=1e-3), result.params
     assert all(np.isfinite(result.stderr["materials.spot.specular"]))
@@ -167,7 +170,7 @@ def test_map_with_scalar_parameters(views48):
 
 
 def test_smoothness_prior_is_off_by_default_and_reported_when_on(recovered, views48):
-    result, _, _ = recovered
+    result, _, _, _ = recovered
     assert "smoothness" not in result.maps[MAP] and not any("smoothness" in w for w in result.warnings)
     _, targets, starts, truth = views48
     smooth = fitting.fit(starts, targets, MAP, map_smoothness=1e-4)
