@@ -334,12 +334,59 @@ def test_a_good_target_file_passes_the_structure_check(tmp_path):
         assert kind == {".png": "png", ".jpg": "jpeg", ".npy": "npy"}[path.suffix], path
 
 
+# Many command lines in one new process, one after another, each as if alone: its exit
+# status, everything written to stderr (file descriptor 2, not only `sys.stderr`) and
+# whether JAX was imported once it returned, as JSON lines in the file argv[2]. (A process
+# of its own for each costs ~0.4 s of start-up; JAX imported by one of them shows from
+# that one on, so the first refusal that imports it is the one reported.)
+_BATCH_PROBE = r"""
+import json, os, sys, tempfile, warnings
+from fitting.cli import main
+with open(sys.argv[1]) as f:
+    commands = json.load(f)
+for args in commands:
+    # Warnings already shown once are shown again, as in a process of its own.
+    for module in list(sys.modules.values()):
+        registry = getattr(module, "__warningregistry__", None)
+        if isinstance(registry, dict):
+            registry.clear()
+    warnings.onceregistry.clear()
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as err:
+        os.dup2(err.fileno(), 2)
+        try:
+            try:
+                code = main(args)
+            except SystemExit as e:
+                code = e.code
+            sys.stderr.flush()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        err.seek(0)
+        text = err.read().decode()
+    with open(sys.argv[2], "a") as f:
+        f.write(json.dumps({"code": code, "stderr": text, "jax": "jax" in sys.modules}) + "\n")
+"""
+
+
 def test_bad_input_is_refused_before_jax_is_loaded(tmp_path):
-    for args, message in _bad_inputs(tmp_path):
-        r, lines, jax_loaded, _ = _probe(*args, cwd=tmp_path)
-        assert r.returncode == 2, (args, r.stderr)
+    import json
+
+    cases = _bad_inputs(tmp_path)
+    (tmp_path / "commands.json").write_text(json.dumps([args for args, _ in cases]))
+    answers = tmp_path / "answers.jsonl"
+    r = subprocess.run([sys.executable, "-c", _BATCH_PROBE, str(tmp_path / "commands.json"), str(answers)],
+                       check=False, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    got = [json.loads(line) for line in answers.read_text().splitlines()]
+    assert len(got) == len(cases), r.stderr
+    for (args, message), answer in zip(cases, got):
+        lines = answer["stderr"].strip().splitlines()
+        assert answer["code"] == 2, (args, answer)
         assert len(lines) == 1 and message in lines[0] and "error:" in lines[0], (args, lines)
-        assert not jax_loaded, args
+        assert not answer["jax"], args
     assert not (tmp_path / "result.json").exists()
 
 
