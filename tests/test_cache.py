@@ -85,32 +85,45 @@ def test_a_shared_sticky_folder_keeps_its_mode_and_holds_a_private_one(tmp_path)
     assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
 
 
-# A file that runs code when unpickled (as a compiled program once was): it must never be.
-_PLANTED = """
-    import os, pickle, sys
-    class Plant:
-        def __reduce__(self):
-            return (os.system, ("touch " + sys.argv[1],))
-    sys.stdout.buffer.write(pickle.dumps(Plant()))
-"""
+class _Plant:
+    """A file that runs code when unpickled (as a compiled program once was): it must never be."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):  # unpickled, it is `os.system("touch MARKER")`: nothing of this module
+        return (os.system, ("touch " + self.marker,))
+
+
+@pytest.fixture(scope="module")
+def rendered_cache(tmp_path_factory):
+    """(a cache root that one render filled, that render's image): copied by each test
+    that spoils it, so that the render runs in one process, not one per test."""
+    root = tmp_path_factory.mktemp("rendered") / "cache"
+    clean = root.parent / "clean.npy"
+    r = cli("render", "--size", "24x20", "--out", str(clean), env={"JAXPHONG_CACHE_DIR": str(root)})
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    return root, clean
 
 
 @pytest.mark.parametrize("how", ["world-writable folder", "group-writable file", "another user's file", "a link"])
-def test_a_planted_file_makes_the_cache_unused_runs_nothing_and_the_image_is_clean(tmp_path, how):
+def test_a_planted_file_makes_the_cache_unused_runs_nothing_and_the_image_is_clean(tmp_path, how, rendered_cache):
+    import pickle
+
     import numpy as np
 
     root = tmp_path / "cache"
+    shutil.copytree(rendered_cache[0], root, symlinks=True)  # (modes kept: the folder's is 0o700)
     env = {"JAXPHONG_CACHE_DIR": str(root)}
-    clean = tmp_path / "clean.npy"
-    r = cli("render", "--size", "24x20", "--out", str(clean), env=env)
-    assert r.returncode == 0 and r.stderr == "", r.stderr
+    clean = rendered_cache[1]
     (folder,) = root.iterdir()
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
     marker = tmp_path / "it-ran"
-    planted = subprocess.run([sys.executable, "-c", textwrap.dedent(_PLANTED), str(marker)], capture_output=True)
+    planted = pickle.dumps(_Plant(marker))
     for entry in folder.iterdir():  # every kept program replaced by the plant
-        entry.write_bytes(planted.stdout)
+        entry.write_bytes(planted)
     target = folder / ("program-visibility-0.xla" if how != "a link" else "trace-visibility-0.jaxexport")
-    target.write_bytes(planted.stdout)
+    target.write_bytes(planted)
     if how == "world-writable folder":
         os.chmod(folder, 0o777)
     elif how == "group-writable file":
