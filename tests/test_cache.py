@@ -171,9 +171,9 @@ def test_importing_changes_no_jax_setting(tmp_path):
     assert not (tmp_path / "jaxphong").exists()
 
 
-def test_cli_cache_command_shows_and_clears_and_can_be_switched_off(tmp_path):
+def test_cli_cache_command_shows_and_clears_and_can_be_switched_off(tmp_path, rendered_cache):
     env = {"JAXPHONG_CACHE_DIR": str(tmp_path / "c")}
-    assert python(_COMPILE_ONE, env).returncode == 0
+    shutil.copytree(rendered_cache[0], tmp_path / "c", symlinks=True)  # a cache that holds programs
     shown = cli("cache", env=env)
     assert shown.returncode == 0, shown.stderr
     assert str(tmp_path / "c") in shown.stdout and " 0 programs" not in shown.stdout
