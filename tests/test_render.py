@@ -17,6 +17,9 @@ def scene(request):
                        light_model={"two_side": True})
 
 
+_rasterize = jax.jit(jp.rasterize, static_argnums=(2, 3))
+
+
 def test_jit_and_eager_agree(scene):
     assert jp.pad_scene(scene).mesh.faces.shape[0] > scene.mesh.faces.shape[0]  # eager pads it
     # Eagerly, `render` runs as two programs compiled with `jp.jit`'s options: the same
@@ -27,8 +30,10 @@ def test_jit_and_eager_agree(scene):
         eager = np.asarray(jp.render(scene))
         jitted = np.asarray(jp.jit(jp.render)(scene))
         compiled.assert_same_pixels(eager, jitted)
+    # (`rasterize_scene` is `rasterize` of the scene's mesh, camera and size; jitted with
+    # those as arguments, one program serves the three shadings, which it does not read.)
     np.testing.assert_array_equal(np.asarray(jp.rasterize_scene(scene).triangle),
-                                  np.asarray(jax.jit(jp.rasterize_scene)(scene).triangle))
+                                  np.asarray(_rasterize(scene.mesh, scene.camera, scene.width, scene.height).triangle))
     assert np.isfinite(eager).all() and eager.shape == (48, 64, 4)
 
 
@@ -139,7 +144,9 @@ def test_render_shades_packed_covered_pixels_exactly_as_the_whole_image(shading,
 
 def test_render_gradient_through_the_packed_pixels_equals_the_whole_image():
     scene = _framed("phong", 45.0)
-    target = jax.jit(_whole)(scene.replace(material=eqx.tree_at(lambda m: m.shininess, scene.material,
+    # (jp.jit: the program test_render_shades_packed_covered_pixels_exactly_as_the_whole_image
+    # compiled for this shading and size, reused.)
+    target = jp.jit(_whole)(scene.replace(material=eqx.tree_at(lambda m: m.shininess, scene.material,
                                                                jnp.asarray(7.0))))
 
     def loss(render):  # of the material, the lights and the vertices
