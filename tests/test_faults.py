@@ -50,17 +50,38 @@ def _signalled(argv, delay: float, sig, cache: str, cwd):
     return p.returncode, out, err
 
 
-# Start-up (importing JAX), reading, tracing and compiling: a first run, every moment
-# of which is spent before the solver starts (from 1 s on: Python's own start-up, before any
-# of jaxphong's code runs, took up to 0.3 s on the loaded CI machine).
-@pytest.mark.parametrize("delay", [1.0, 2.0, 3.5, 6.0])
-def test_ctrl_c_in_a_first_fit_exits_130_with_one_line(problem, tmp_path, delay):
+# A first run, every moment of which is spent before the solver starts: Python's start-up
+# and importing JAX (from 1 s on: Python's own start-up, before any of jaxphong's code runs,
+# took up to 0.3 s on the loaded CI machine), then tracing and compiling. The later moments
+# are taken from the fit's own start (a timer started as `fitting.fit` is called, in the real
+# process), since the time before it (importing, reading) differs from machine to machine
+# more than a first fit's tracing and compiling take (about 1.8 s on the quiet CI machine).
+_SIGINT_AFTER_FIT_STARTS = """
+    import os, signal, sys, threading, fitting, fitting.cli
+    fit = fitting.fit
+    def interrupted_while_compiling(*args, **kwargs):
+        threading.Timer(float(os.environ["AFTER_S"]), os.kill, (os.getpid(), signal.SIGINT)).start()
+        return fit(*args, **kwargs)
+    fitting.fit = interrupted_while_compiling
+    sys.argv[0] = "jaxphong"
+    fitting.cli.console()
+"""
+
+
+@pytest.mark.parametrize("moment", ["1.0 s", "2.0 s", "fit + 0.2 s", "fit + 0.8 s"])
+def test_ctrl_c_in_a_first_fit_exits_130_with_one_line(problem, tmp_path, moment):
     out = tmp_path / "r.json"
-    code, stdout, stderr = _signalled(["fit", "--scene", "guess.json", "--target", "target.npy", "--free",
-                                       "kd,ks,shininess", "--out", str(out)], delay, signal.SIGINT,
-                                      str(tmp_path / "cache"), problem)
+    argv = ["fit", "--scene", "guess.json", "--target", "target.npy", "--free", "kd,ks,shininess", "--out", str(out)]
+    if moment.startswith("fit"):
+        env = {**_env(str(tmp_path / "cache")), "AFTER_S": moment.split()[-2]}
+        p = subprocess.run([sys.executable, "-c", textwrap.dedent(_SIGINT_AFTER_FIT_STARTS), *argv],
+                           capture_output=True, text=True, cwd=problem, timeout=300, env=env)
+        code, stdout, stderr = p.returncode, p.stdout, p.stderr
+    else:
+        code, stdout, stderr = _signalled(argv, float(moment.split()[0]), signal.SIGINT, str(tmp_path / "cache"),
+                                          problem)
     if code == 0:  # (a machine fast enough to finish first: nothing to check)
-        pytest.fail(f"the fit finished within {delay} s; choose a later moment ({stdout})")
+        pytest.fail(f"the fit finished before {moment}; choose an earlier moment ({stdout})")
     assert code == 130, (code, stderr)
     assert "Traceback" not in stderr and stderr.count("\n") == 1 and "interrupted" in stderr, stderr
     if out.exists():  # the solver had started: its best values so far

@@ -177,10 +177,12 @@ def _device(arrays: list):
         if isinstance(x, jax.Array) and x.committed:
             devices = x.devices()
             return next(iter(devices)) if len(devices) == 1 else None
+    # This process's own devices: in a multi-process run jax.devices() begins with process
+    # 0's, which no other process can run on.
     chosen = jax.config.jax_default_device
     if isinstance(chosen, str):
-        return jax.devices(chosen)[0]
-    return chosen if chosen is not None else jax.devices()[0]
+        return jax.local_devices(backend=chosen)[0]
+    return chosen if chosen is not None else jax.local_devices()[0]
 
 
 def _remove(path: str) -> None:
