@@ -40,7 +40,7 @@ class Param:
     row: the light's index for owner "lights"; the material's index in a scene of several
         materials (stacked `Material`, see `Scene.material_names`); else None.
     index: which entries are free (RGB of a colour, xyz of a position); () for a scalar.
-    transform: "softplus", "logit128" or "identity".
+    transform: "softplus", "logit128", "identity" or "logit1" (a map's texels, in (0, 1)).
     target: for a per-target parameter (owner "exposure": target `target`'s gain, its
         field "gain"), the target it belongs to; None for one shared by every target.
     """
