@@ -236,6 +236,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
         texel = np.clip(np.asarray(kd, np.float64), 0.0, 1.0).reshape(1, 1, 4).astype(kd.dtype)
         scenes = [add_map(s, p.row, texel) for s in scenes]
     result = _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, setup)
+    initial_rmse = result.initial_rmse  # the whole fit's start: the 1x1 level's
     levels = [{"size": [1, 1], "rmse": result.rmse, "steps": result.steps, "kept": True}]
     size = 1
     sigma2 = noise_level(noise) ** 2
@@ -265,13 +266,16 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
         gain = (result.rmse ** 2 - trial.rmse ** 2) * result.n_residuals
         kept = gain > 2 * sigma2 * max(added, 1)
         levels.append({"size": [size, size], "rmse": trial.rmse, "steps": trial.steps, "kept": bool(kept)})
-        for k in ("seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds"):
+        # The steps and times of every level so far, whichever level's values are kept.
+        spent = ("steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds")
+        for k in spent:
             setattr(trial, k, getattr(trial, k) + getattr(result, k))
-        trial.steps += result.steps
         if not kept:
-            result.steps, result.seconds = trial.steps, trial.seconds
+            for k in spent:
+                setattr(result, k, getattr(trial, k))
             break
         result = trial
+    result.initial_rmse = initial_rmse
     for p in missing:
         result.maps[p.name]["levels"] = levels
     final = result.maps[missing[0].name]["size"]

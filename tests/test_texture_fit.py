@@ -155,6 +155,11 @@ def test_coarse_to_fine_from_a_material_without_a_map(views48):
     assert m["size"] == [2, 2] and len(sizes) == 2, m["levels"]
     rmses = [level["rmse"] for level in m["levels"]]
     assert all(b < a for a, b in zip(rmses, rmses[1:])) and result.rmse < 0.6 * result.initial_rmse, rmses
+    # The fit's start is the 1x1 level's (a fit held at 1x1 starts from the same images),
+    # its steps every level's.
+    one = fitting.fit(plain, targets, "kd_map", map_size=1)
+    assert result.initial_rmse == one.initial_rmse > rmses[0], (result.initial_rmse, one.initial_rmse, rmses)
+    assert result.steps == sum(level["steps"] for level in m["levels"]) and result.steps > one.steps
     assert "coarse to fine" in result.message
     assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
 
