@@ -1,9 +1,12 @@
 """What one warm `fitting.fit` costs, part by part, against warm forward renders of its scene.
 
-    python -m benchmarks.fit_step_parts [--repeats 15] [--size 256]
+    python -m benchmarks.fit_step_parts [--repeats 15] [--size 256] [--exact]
 
 The problem is `fits.spot_problem`: k_d, k_s and shininess of the spot example in
 gouraud shading, Levenberg-Marquardt, its target jaxphong's render of the true scene.
+By default the fit shades every pixel of its images (`fit`'s default, `buckets=True`: a new
+object or camera of the same image size compiles nothing); `--exact` times the same fit at
+the exact sizes (`buckets=False`: only the covered pixels, a compilation for each new count).
 Everything is compiled before anything is timed; each figure is a median over repeats,
 and the whole fits and the renders are timed in alternation (one fit, then as many
 renders), so that both see the same load on a shared machine.
@@ -52,9 +55,9 @@ def _median_ms(f, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def step_parts(truths, guesses, targets, repeats: int) -> dict:
+def step_parts(truths, guesses, targets, repeats: int, buckets: bool = True) -> dict:
     """Milliseconds of each part of one LM step (module docstring)."""
-    problem, _ = _fit._problem(guesses, targets, FREE_SPOT)
+    problem, _ = _fit._problem(guesses, targets, FREE_SPOT, buckets=buckets)
     solver = _fit.make_solver("lm")
     u0 = _problem._initial(problem)
     state, _ = _loop._init(solver, problem, u0)
@@ -92,16 +95,16 @@ def step_parts(truths, guesses, targets, repeats: int) -> dict:
     }
 
 
-def whole_fits(truths, guesses, targets, repeats: int, renders_per_fit: int = 10) -> dict:
+def whole_fits(truths, guesses, targets, repeats: int, renders_per_fit: int = 10, buckets: bool = True) -> dict:
     """Medians of warm whole fits, their parts, and warm forward renders, alternated."""
     render = jp.jit(jp.render)
     for _ in range(3):
         jax.block_until_ready(render(truths[0]))
-        result = fitting.fit(guesses, targets, FREE_SPOT)
+        result = fitting.fit(guesses, targets, FREE_SPOT, buckets=buckets)
     fits, render_s, parts = [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        result = fitting.fit(guesses, targets, FREE_SPOT)
+        result = fitting.fit(guesses, targets, FREE_SPOT, buckets=buckets)
         fits.append(time.perf_counter() - t)
         parts.append((result.setup_seconds, result.seconds, result.report_seconds,
                       result.seconds / max(result.steps, 1)))
@@ -120,15 +123,16 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.fit_step_parts", description=__doc__.split("\n")[0])
     p.add_argument("--repeats", type=int, default=15)
     p.add_argument("--size", type=int, default=256, help="image width and height")
+    p.add_argument("--exact", action="store_true", help="the fit at the exact sizes (buckets=False)")
     args = p.parse_args(argv)
     truths, guesses = spot_problem()
     truths = [s.replace(width=args.size, height=args.size) for s in truths]
     guesses = [s.replace(width=args.size, height=args.size) for s in guesses]
     targets = [np.asarray(jp.jit(jp.render)(s)) for s in truths]
-    step = step_parts(truths, guesses, targets, 3 * args.repeats)
-    fit = whole_fits(truths, guesses, targets, args.repeats)
+    step = step_parts(truths, guesses, targets, 3 * args.repeats, buckets=not args.exact)
+    fit = whole_fits(truths, guesses, targets, args.repeats, buckets=not args.exact)
     overhead = fit["per_step_ms"] - step["step_ms"] - step["sync_ms"]
-    print(f"spot {args.size}x{args.size} gouraud, {FREE_SPOT}, LM: {step['residuals']} residuals, "
+    print(f"spot {args.size}x{args.size} gouraud, {FREE_SPOT}, LM{' (exact sizes)' if args.exact else ''}: {step['residuals']} residuals, "
           f"{step['free']} free scalars; {fit['status']} in {fit['steps']} steps")
     print(f"per step (ms): residual {step['residual_ms']:.2f}  jacobian {step['jacobian_ms']:.2f}  "
           f"solve {step['solve_ms']:.2f} (lineax.QR {step['solve_lineax_qr_ms']:.2f})  "
