@@ -228,8 +228,8 @@ def _check_fit(args) -> None:
     """What of `jaxphong fit`'s arguments can be checked before JAX is loaded (CliError,
     SceneError): counts, outputs, the options' values, --free's spelling, every scene's
     values, its OBJ, .mtl and texture files, --free against each scene's lights and
-    materials, and every image file's structure and pixels. What needs the scenes built
-    (the images' sizes against theirs) comes after."""
+    materials, and every image file's structure, pixels and size (the target's and the
+    mask's against its scene's width and height)."""
     from jaxphong.cli import CliError
     from jaxphong.cli import check_not_an_input, check_out_dir, check_scene_file, same_file
 
@@ -255,8 +255,14 @@ def _check_fit(args) -> None:
     check_free_in_scenes(args.free, read)
     check_images(args.target, "image")
     check_images(masks, "mask")
-    args.targets_read = read_targets(args.target, args.encoding, [(v["width"], v["height"]) for _, v in read])
+    sizes = [(v["width"], v["height"]) for _, v in read]
+    args.targets_read = read_targets(args.target, args.encoding, sizes)
     args.masks_read = read_masks(masks)
+    each = len(masks) == 1 and len(sizes) > 1  # one mask for every target
+    for mask, path, (width, height) in zip(args.masks_read * len(sizes) if each else args.masks_read,
+                                           masks * len(sizes) if each else masks, sizes):
+        if mask.shape[:2] != (height, width):
+            raise CliError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]}, scene renders {width}x{height}")
 
 
 def _check_demo(args) -> None:

@@ -155,6 +155,7 @@ def _bad_contents(tmp_path, target) -> list:
     nan_mask[3, 4] = np.nan
     np.save(tmp_path / "nan-mask.npy", nan_mask)
     np.save(tmp_path / "empty-mask.npy", np.zeros((256, 256), bool))
+    np.save(tmp_path / "small-mask.npy", np.ones((32, 64), bool))
     cornell, spot = jp.example_path("cornell-box.json"), jp.example_path("spot.json")
     render = lambda path: ["render", path, "--out", "x.png"]
     fit = lambda scene, *more: ["fit", "--scene", scene, "--target", str(target), "--out", "r.json", *more]
@@ -191,6 +192,7 @@ def _bad_contents(tmp_path, target) -> list:
         # ... and a mask's
         (masked("nan-mask.npy"), "nan-mask.npy: the mask contains values that are not finite"),
         (masked("empty-mask.npy"), "empty-mask.npy: the mask covers no pixel"),
+        (masked("small-mask.npy"), "small-mask.npy: mask is 64x32, scene renders 256x256"),
         # (e) --free against the scene: a light it lacks, a material it lacks
         (fit(spot, "--free", "lights[3].diffuse"), "--free: lights[3].diffuse: the scene has 1 light(s)"),
         (fit(cornell, "--free", "materials.steel.diffuse"),
