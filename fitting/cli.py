@@ -471,7 +471,9 @@ def cmd_demo(args) -> int:
                    for n, t in truth.items())
 
     history = []  # (step, sum of squared residuals, largest relative parameter error)
-    result = fit(scenes_guess, targets, free,
+    # Exact sizes: one fixed problem, compiled once for its own pixel counts, whose steps
+    # then shade only its covered pixels (8x cheaper than every pixel of both images).
+    result = fit(scenes_guess, targets, free, buckets=False,
                  callback=lambda step, loss, step_size, values: history.append(
                      (step, loss, parameter_error(values))))
     print(f"\n{'parameter':34s} {'true':>22s} {'initial':>22s} {'recovered':>22s} {'std. error':>12s}")
