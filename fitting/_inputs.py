@@ -20,7 +20,7 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
     here; `mask_images` likewise, of `mask_paths`."""
     import jaxphong as jp
 
-    from . import FitError, ParameterError, resolve
+    from . import ParameterError, resolve
     from ._photo import read_target
     from ._pixels import load_mask
 
@@ -31,12 +31,9 @@ def read_inputs(scene_paths, target_paths, mask_paths, *, free: str, free_label:
             targets = [read_target(p, "srgb" if srgb else encoding) for p in target_paths]
         if mask_images is None:
             mask_images = [load_mask(m) for m in masks]
-        check_sizes(target_paths, targets, [(s.width, s.height) for s in scenes])
-        if len(mask_images) == 1:
-            mask_images = mask_images * len(targets)
-        for m, path, scene in zip(mask_images, masks * len(targets), scenes):
-            if m.shape != (scene.height, scene.width):
-                raise FitError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, scene renders {scene.width}x{scene.height}")
+        sizes = [(s.width, s.height) for s in scenes]
+        check_sizes(target_paths, targets, sizes)
+        mask_images = check_mask_sizes(masks, mask_images, sizes)
         if free.strip() != "auto":
             for s in scenes:
                 resolve(free, s)
@@ -57,6 +54,19 @@ def check_sizes(target_paths, targets, sizes) -> None:
         if target.shape[:2] != (height, width):
             raise FitError(f"{path}: target is {target.shape[1]}x{target.shape[0]} but its scene renders "
                            f"{width}x{height} (targets are not resized)")
+
+
+def check_mask_sizes(mask_paths, masks, sizes) -> list:
+    """Each mask the size (width, height) its scene renders (FitError); no JAX. One mask
+    serves every target: the masks, one per target."""
+    from ._checks import FitError
+
+    if len(masks) == 1:
+        masks, mask_paths = masks * len(sizes), list(mask_paths) * len(sizes)
+    for path, mask, (width, height) in zip(mask_paths, masks, sizes):
+        if mask.shape != (height, width):
+            raise FitError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]}, scene renders {width}x{height}")
+    return masks
 
 
 def check_free_in_scenes(free: str, read: list, free_label: str = "--free") -> None:
@@ -111,13 +121,17 @@ def read_targets(paths, encoding, sizes=None) -> list:
     return targets
 
 
-def read_masks(paths) -> list:
+def read_masks(paths, sizes=None) -> list:
     """The mask images read and checked (`fitting._pixels.load_mask`, NumPy only: CliError
-    before JAX loads), kept for the fit."""
+    before JAX loads), and each the size (width, height) of `sizes` (its scene's), kept for
+    the fit."""
     from ._pixels import load_mask
 
     with _refused():
-        return [load_mask(p) for p in paths]
+        masks = [load_mask(p) for p in paths]
+        if sizes is not None:
+            check_mask_sizes(paths, masks, sizes)
+    return masks
 
 
 @contextlib.contextmanager

@@ -257,12 +257,7 @@ def _check_fit(args) -> None:
     check_images(masks, "mask")
     sizes = [(v["width"], v["height"]) for _, v in read]
     args.targets_read = read_targets(args.target, args.encoding, sizes)
-    args.masks_read = read_masks(masks)
-    each = len(masks) == 1 and len(sizes) > 1  # one mask for every target
-    for mask, path, (width, height) in zip(args.masks_read * len(sizes) if each else args.masks_read,
-                                           masks * len(sizes) if each else masks, sizes):
-        if mask.shape[:2] != (height, width):
-            raise CliError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]}, scene renders {width}x{height}")
+    args.masks_read = read_masks(masks, sizes)
 
 
 def _check_demo(args) -> None:
