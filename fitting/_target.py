@@ -142,10 +142,7 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
     and in gouraud shading the vertices they use only. With `pad_to` the surface is
     computed at that many pixels (the first repeated) and cut back to `pixels`: one
     program for every pixel count at an image size."""
-    row, col = np.divmod(pixels, scene.width)
-    gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
-    if pad_to is not None and pad_to > n:
-        gl_pixels = np.concatenate([gl_pixels, np.full(pad_to - n, gl_pixels[0], np.int32)])
+    gl_pixels = _gl_pixels(pixels, scene.width, scene.height, pad_to)
     at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels),
                     scene.width, scene.height, scene.shading)
     # One transfer for all of the surface's arrays.
@@ -178,6 +175,16 @@ def _surface(scene: jp.Scene, geometry: jp.Scene, vis, pixels: np.ndarray, n: in
                       scene.shading, put(index), put(texcoords), put(colors))
 
 
+def _gl_pixels(pixels: np.ndarray, width: int, height: int, pad_to: int | None = None) -> np.ndarray:
+    """`pixels` (flat indices, top row first) as OpenGL's (bottom row first), int32,
+    padded with the first to `pad_to` where that is more."""
+    row, col = np.divmod(pixels, width)
+    gl_pixels = ((height - 1 - row) * width + col).astype(np.int32)
+    if pad_to is not None and pad_to > gl_pixels.size:
+        gl_pixels = np.concatenate([gl_pixels, np.full(pad_to - gl_pixels.size, gl_pixels[0], np.int32)])
+    return gl_pixels
+
+
 def pixel_corners(scene: jp.Scene, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(index (N, 3) int32, weight (N, 3)): the mesh vertices of the triangle each of
     `pixels` (N flat indices, top row first) shows, and their perspective-correct
@@ -189,11 +196,7 @@ def pixel_corners(scene: jp.Scene, pixels: np.ndarray) -> tuple[np.ndarray, np.n
     its surface is made with."""
     geometry, vis, _ = _visibility(scene, True)
     n = pixels.size
-    row, col = np.divmod(pixels, scene.width)
-    gl_pixels = ((scene.height - 1 - row) * scene.width + col).astype(np.int32)
-    pad_to = scene.width * scene.height
-    if pad_to > n:
-        gl_pixels = np.concatenate([gl_pixels, np.full(pad_to - n, gl_pixels[0], np.int32)])
+    gl_pixels = _gl_pixels(pixels, scene.width, scene.height, scene.width * scene.height)
     at = jp.surface_at(geometry.mesh, geometry.camera, vis, jax.device_put(gl_pixels), scene.width, scene.height,
                        "gouraud")
     index, weight = jax.device_get((at.pixel_vertices, at.pixel_weights))
