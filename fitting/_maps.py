@@ -406,7 +406,8 @@ class NormalCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         operator = state
         b = operator.T.mv(vector)
-        scale = jax.tree.map(lambda v: CG_ATOL + CG_RTOL * jnp.abs(v), b)
+        tolerance = lambda t: jax.tree.map(lambda v: CG_ATOL + CG_RTOL * jnp.abs(v), t)  # per component
+        scale = tolerance(b)
         bb = _dot(b, b)
         ff = _dot(vector, vector)  # twice the model's value at 0
 
@@ -415,7 +416,7 @@ class NormalCG(lx.AbstractLinearSolver):
                                                   zip(jax.tree.leaves(a), jax.tree.leaves(scale))]) > 1
 
         def unconverged(r, x, step):
-            moving = over(step, jax.tree.map(lambda v: CG_ATOL + CG_RTOL * jnp.abs(v), x))
+            moving = over(step, tolerance(x))
             return over(r, scale) | moving
 
         def cond(carry):
