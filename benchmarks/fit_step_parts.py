@@ -132,7 +132,8 @@ def main(argv=None) -> None:
     step = step_parts(truths, guesses, targets, 3 * args.repeats, buckets=not args.exact)
     fit = whole_fits(truths, guesses, targets, args.repeats, buckets=not args.exact)
     overhead = fit["per_step_ms"] - step["step_ms"] - step["sync_ms"]
-    print(f"spot {args.size}x{args.size} gouraud, {FREE_SPOT}, LM{' (exact sizes)' if args.exact else ''}: {step['residuals']} residuals, "
+    exact = " (exact sizes)" if args.exact else ""
+    print(f"spot {args.size}x{args.size} gouraud, {FREE_SPOT}, LM{exact}: {step['residuals']} residuals, "
           f"{step['free']} free scalars; {fit['status']} in {fit['steps']} steps")
     print(f"per step (ms): residual {step['residual_ms']:.2f}  jacobian {step['jacobian_ms']:.2f}  "
           f"solve {step['solve_ms']:.2f} (lineax.QR {step['solve_lineax_qr_ms']:.2f})  "

@@ -164,9 +164,8 @@ def _process(kind, size, map_side, shading, cache, out, timeout_s) -> dict:
 
 def _median_parts(runs: list[dict]) -> dict:
     """Per part of jaxphong's process (`_child`'s `parts`), the median over `runs`."""
-    med = lambda xs: statistics.median(xs)
-    out = {k: med([r["parts"][k] for r in runs]) for k in runs[0]["parts"] if k != "fit"}
-    out["fit"] = {k: med([r["parts"]["fit"][k] for r in runs]) for k in runs[0]["parts"]["fit"]}
+    out = {k: statistics.median(r["parts"][k] for r in runs) for k in runs[0]["parts"] if k != "fit"}
+    out["fit"] = {k: statistics.median(r["parts"]["fit"][k] for r in runs) for k in runs[0]["parts"]["fit"]}
     return out
 
 
