@@ -16,13 +16,17 @@ that at least three of jaxphong's pixels sample and that are lit there (`judged`
 threshold 1e-3.
 
 Timed for each system:
-  to 1e-3   the solve alone, warm: jaxphong's `FitResult.seconds` (its Gauss-Newton loop,
-            run to its own convergence, so an upper bound on its time to 1e-3), the peers'
-            Adam loops until the error first reaches 1e-3 (or --cap-s); median of --repeats
-            after a warm-up fit.
-  fit call  jaxphong only: the whole warm `fitting.fit` call (visibility, solve, report).
-  process   one fresh process, from its start to the fitted map saved: imports, the scene,
-            rendering the targets, compiling or loading compiled code (jaxphong from its
+  to 1e-3   the solve alone, warm, until the error first reaches 1e-3 (or --cap-s), the
+            error's own evaluation left out: the peers' Adam loops, and jaxphong's
+            Gauss-Newton loop stopped there by a `fitting.fit` callback (`StopAt`; its
+            `FitResult.seconds`); median of --repeats after a warm-up fit.
+  converged jaxphong only: the solve run to its own convergence (`FitResult.seconds`), as
+            a user's fit runs: it knows no truth to stop at.
+  fit call  jaxphong only: the whole warm `fitting.fit` call to convergence (visibility,
+            solve, report).
+  process   one fresh process, from its start to the fitted map saved, the fit stopped as
+            in "to 1e-3" (each system's process stops where its timed solve does):
+            imports, the scene, rendering the targets, compiling or loading compiled code (jaxphong from its
             persistent compilation cache and kept traces, warmed by this run; Mitsuba from
             Dr.Jit's kernel cache ~/.drjit, warmed by its timed fits; DEODR compiles
             nothing) and the fit; timed from outside, median of --process-repeats, the
@@ -81,28 +85,62 @@ def _judge(m: dict, truth, seen=None):
     return float(np.median(np.abs(values[seen] - truth[..., :3][seen]))), seen, values
 
 
+class StopAt:
+    """A `fitting.fit` callback that ends the fit (KeyboardInterrupt: status "interrupted")
+    at the first step whose error (`_judge`'s, over `seen`) is at most `threshold`, as the
+    peers' loops stop (`benchmarks/peers/timed_loop.py`). `reached`: that step, or None;
+    `spent`: the seconds the error's own evaluation took, which, as the peers' loops do,
+    the timing leaves out (the values it is given, jaxphong computes each step anyway for
+    a callback, and they stay counted)."""
+
+    def __init__(self, truth, seen, name: str, threshold: float):
+        import numpy as np
+
+        self.truth, self.seen, self.name, self.threshold = np.asarray(truth)[..., :3], seen, name, threshold
+        self.reached, self.spent, self.error = None, 0.0, None
+
+    def __call__(self, step, loss, size, values):
+        import numpy as np
+
+        t = time.perf_counter()
+        self.error = float(np.median(np.abs(values[self.name][..., :3][self.seen] - self.truth[self.seen])))
+        self.spent += time.perf_counter() - t
+        if self.error <= self.threshold:
+            self.reached = step
+            raise KeyboardInterrupt
+
+
 def _fit_stats(kind: str, size: int, map_side: int, repeats: int, shading: str = "phong",
                seen=None) -> tuple[dict, dict]:
-    """jaxphong in this process: the problem, one first fit, `repeats` warm fits; the
-    error over `seen` if given (else the fit's own judged entries)."""
+    """jaxphong in this process: the problem, one first fit, then `repeats` warm fits each
+    way: to its own convergence (the solve and the whole `fit` call) and stopped at the
+    threshold (`StopAt`: the time to 1e-3). The error is taken over `seen` if given (else
+    over the first fit's own judged entries)."""
     import fitting
 
     from . import peer_problems as P
 
     starts, targets, truth, name = _problem(kind, size, map_side, shading)
     t = time.perf_counter()
-    fitting.fit(starts, targets, name)  # compiles (or loads from the cache), fills the cache
+    r = fitting.fit(starts, targets, name)  # compiles (or loads from the cache), fills the cache
     first_s = time.perf_counter() - t
-    solves, calls = [], []
+    seen = judged(r.maps[name]) if seen is None else seen
+    solves, calls, to_threshold, steps_to = [], [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
         r = fitting.fit(starts, targets, name)
         calls.append(time.perf_counter() - t)
         solves.append(r.seconds)
+        stop = StopAt(truth, seen, name, P.THRESHOLD)
+        stopped = fitting.fit(starts, targets, name, callback=stop)
+        if stop.reached is not None:
+            to_threshold.append(stopped.seconds - stop.spent)
+            steps_to.append(stop.reached)
     error, seen, _ = _judge(r.maps[name], truth, seen)
     row = {"system": "jaxphong" if shading == "phong" else f"jaxphong {shading}", "shading": shading,
            "solver": "Gauss-Newton", "steps": r.steps, "error": error,
-           "to_threshold_s": statistics.median(solves) if error <= P.THRESHOLD else None,
+           "to_threshold_s": statistics.median(to_threshold) if len(to_threshold) == repeats else None,
+           "steps_to_threshold": statistics.median(steps_to) if steps_to else None,
            "solve_s": statistics.median(solves), "fit_call_s": statistics.median(calls),
            "first_call_s": first_s, "seen": int(seen.sum()), "of": int(seen.size), "status": r.status,
            "message": r.message.splitlines()[0] if r.message else ""}
@@ -110,10 +148,12 @@ def _fit_stats(kind: str, size: int, map_side: int, repeats: int, shading: str =
     return row, {"export": lambda path: export(path, starts, truth, seen), "seen": seen}
 
 
-def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: str, spawned: float) -> int:
-    """The whole-process run of jaxphong: problem, fit, fitted values saved; JSON to `out`
-    with `parts`, the seconds of each part of the process (`spawned`: the parent's
-    time.time() just before it started this process)."""
+def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: str, spawned: float,
+           seen_path: str) -> int:
+    """The whole-process run of jaxphong: problem, fit stopped at the threshold (as the
+    peers' processes stop; over the texels or vertices in `seen_path`, .npy), fitted
+    values saved; JSON to `out` with `parts`, the seconds of each part of the process
+    (`spawned`: the parent's time.time() just before it started this process)."""
     marks = {"imports": time.time()}
     import jaxphong as jp
 
@@ -122,16 +162,18 @@ def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: s
 
     import fitting
 
-    from . import peer_problems  # noqa: F401  (imported here: its import is the benchmark's, not the problem's)
+    from . import peer_problems as P  # (imported here: its import is the benchmark's, not the problem's)
 
     fit = fitting.fit  # (fitting imports its solver's modules when `fit` is first asked for)
 
     marks["imports"] = time.time()
     starts, targets, truth, name = _problem(kind, size, map_side, shading)
+    seen = np.load(seen_path)
     marks["problem"] = time.time()
-    r = fit(starts, targets, name)
+    stop = StopAt(truth, seen, name, P.THRESHOLD)
+    r = fit(starts, targets, name, callback=stop)
     marks["fit"] = time.time()
-    error, _, values = _judge(r.maps[name], truth)
+    error, _, values = _judge(r.maps[name], truth, seen)
     tmp = out + ".tmp.npy"
     np.save(tmp, values)
     os.replace(tmp, out + ".npy")
@@ -144,22 +186,25 @@ def _child(kind: str, size: int, map_side: int, shading: str, cache: str, out: s
                     "rest": parts["fit_s"] - r.trace_seconds - r.compile_seconds - r.seconds,
                     "setup": r.setup_seconds, "report": r.report_seconds}
     with open(out + ".tmp", "w") as fh:
-        json.dump({"error": error, "compile_seconds": r.compile_seconds, "trace_seconds": r.trace_seconds,
-                   "seconds": r.seconds, "parts": parts}, fh)
+        json.dump({"error": error, "reached": stop.reached, "compile_seconds": r.compile_seconds,
+                   "trace_seconds": r.trace_seconds, "seconds": r.seconds, "parts": parts}, fh)
     os.replace(out + ".tmp", out)
     return 0
 
 
-def _process(kind, size, map_side, shading, cache, out, timeout_s) -> dict:
+def _process(kind, size, map_side, shading, cache, out, timeout_s, seen_path) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.texture_peers", "--child", kind, str(size), str(map_side), shading,
-           cache, out, repr(time.time())]
+           cache, out, repr(time.time()), seen_path]
     t = time.perf_counter()
     done = run_command(cmd, timeout_s, cwd=REPO)
     wall = time.perf_counter() - t
     if done is None or done[0] != 0:
         return {"skipped": "timed out" if done is None else f"failed: {done[2].strip().splitlines()[-1:]}"}
     with open(out) as fh:
-        return dict(json.load(fh), wall_s=wall)
+        got = json.load(fh)
+    if got["reached"] is None:
+        return {"skipped": f"its fit did not reach 1e-3 (error {got['error']:.2g})"}
+    return dict(got, wall_s=wall)
 
 
 def _median_parts(runs: list[dict]) -> dict:
@@ -233,11 +278,12 @@ def _fmt(x, unit="s"):
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| problem | system | solver | steps | error | to 1e-3 (solve) | fit call | process | solve / jaxphong's |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| problem | system | solver | steps | error | to 1e-3 (solve) | converged (solve) | fit call | process "
+             "| to 1e-3 / jaxphong's |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("skipped"):
-            lines.append(f"| {r['problem']} | {r['system']} | {r['skipped']} |||||||")
+            lines.append(f"| {r['problem']} | {r['system']} | {r['skipped']} ||||||||")
             continue
         base = next(b for b in rows if b["problem"] == r["problem"] and b["system"] == "jaxphong")
         ratio = (f"{r['to_threshold_s'] / base['to_threshold_s']:.1f}x" if r["to_threshold_s"] and base["to_threshold_s"]
@@ -245,8 +291,11 @@ def table(rows: list[dict]) -> str:
         to = (_fmt(r["to_threshold_s"]) if r["to_threshold_s"] is not None else r.get("not_reached")
               or (f"{r['status']}: {r['message']}" if r.get("status") == "failed" else "not reached"))
         proc = _fmt(r.get("process_s")) if r.get("process_s") is not None else (r.get("process_note") or "")
+        if r.get("steps_to_threshold") is not None:
+            to += f" ({r['steps_to_threshold']:g} steps)"
+        own = _fmt(r["solve_s"]) if r["system"].startswith("jaxphong") else ""
         lines.append(f"| {r['problem']} | {r['system']} | {r['solver']} | {r['steps']} | {r['error']:.2g} | {to} | "
-                     f"{_fmt(r.get('fit_call_s'))} | {proc} | {ratio} |")
+                     f"{own} | {_fmt(r.get('fit_call_s'))} | {proc} | {ratio} |")
     return "\n".join(lines)
 
 
@@ -285,12 +334,12 @@ def main(argv=None) -> int:
     ap.add_argument("--mitsuba-lr", type=float, default=0.002)
     ap.add_argument("--deodr-lr", type=float, default=0.05)
     ap.add_argument("--out", default=os.path.join(REPO, "results", "texture_peers"))
-    ap.add_argument("--child", nargs=7, metavar=("KIND", "SIZE", "MAP", "SHADING", "CACHE", "OUT", "SPAWNED"),
+    ap.add_argument("--child", nargs=8, metavar=("KIND", "SIZE", "MAP", "SHADING", "CACHE", "OUT", "SPAWNED", "SEEN"),
                     help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        kind, size, map_side, shading, cache, out, spawned = a.child
-        _child(kind, int(size), int(map_side), shading, cache, out, float(spawned))
+        kind, size, map_side, shading, cache, out, spawned, seen_path = a.child
+        _child(kind, int(size), int(map_side), shading, cache, out, float(spawned), seen_path)
         # Ended as the `jaxphong` command ends a run that loaded JAX: its results are
         # written, and the interpreter's teardown of JAX (0.3 to 1 s of freeing compiled
         # programs and arrays) would keep the user waiting for nothing.
@@ -298,6 +347,7 @@ def main(argv=None) -> int:
         os._exit(0)
 
     import jax
+    import numpy as np
 
     import jaxphong as jp
 
@@ -316,6 +366,8 @@ def main(argv=None) -> int:
         row, extra = _fit_stats(kind, size, map_side, a.repeats)
         problem = os.path.join(a.out, f"{label}.npz")
         extra["export"](problem)
+        seen_path = os.path.join(a.out, f"{label}-seen.npy")
+        np.save(seen_path, extra["seen"])
         mine = [row]
         if kind == COLOURS:  # DEODR's model: lit per vertex; judged over the same vertices
             mine.append(_fit_stats(kind, size, map_side, a.repeats, "gouraud", extra["seen"])[0])
@@ -329,7 +381,7 @@ def main(argv=None) -> int:
         # The whole processes, alternated: jaxphong's (each shading), then the peer's, N times.
         runs = [lambda k, r=r: _process(kind, size, map_side, r["shading"], cache,
                                         os.path.join(a.out, f"{label}-{r['system'].replace(' ', '-')}-process{k}.json"),
-                                        1800) for r in mine]
+                                        1800, seen_path) for r in mine]
         if once is not None:
             runs.append(lambda k: _peer_process(peer["system"], "mitsuba_texture_peer" if kind == TEXTURE
                                                 else "deodr_colors_peer", once, a.out, f"{label}-{peer['system']}",

@@ -97,7 +97,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
             when width and height divide by the factor and the coarse image keeps at
             least COARSE_MIN_SIZE pixels a side; otherwise one full-resolution fit.
         callback: called after each step as callback(step, loss, step_size, values) where
-            values maps names to current values; may raise KeyboardInterrupt to stop.
+            loss is the sum of squared residuals, step_size the step's length in the
+            unconstrained values, and values maps names to current values (lists; maps
+            and vertex colours as arrays); may raise KeyboardInterrupt to stop.
         starts: how many starting points (>= 1). Above 1, the scenes' own guess and
             starts - 1 points spread over each free value's plausible range (a Latin
             hypercube seeded by `seed`) are each fitted, and the best is returned with
@@ -118,7 +120,9 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
     matrix-free (`fitting._maps`: Gauss-Newton with conjugate-gradient steps), by
     themselves or with scalar parameters; their per-value results are in
     `FitResult.maps`. Not with starts > 1 or coarse_to_fine; `solver` must be left at its
-    default "lm" (which then means that Gauss-Newton), and the callback is not called.
+    default "lm" (which then means that Gauss-Newton). The callback's values hold each
+    map or the vertex colours as a float64 array ((H, W, 4) or (V, 4)); where a map is
+    refined coarse to fine it is called at every level, its step count starting at 1 again.
 
     Returns:
         `FitResult`. A KeyboardInterrupt during the solve ends it early with status
@@ -174,7 +178,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
             raise FitError(f"{len(scenes)} scenes but {len(targets)} targets")
         return _mapfit.fit_arrays(scenes, targets, free, masks=masks, weights=weights, max_steps=max_steps,
                                   rtol=rtol, atol=atol, noise=noise, map_size=map_size, simplify=simplify,
-                                  map_smoothness=map_smoothness)
+                                  map_smoothness=map_smoothness, callback=callback)
     if coarse_to_fine:
         return _coarse_to_fine(scenes, targets, free, masks=masks, weights=weights, solver=solver,
                                max_steps=max_steps, rtol=rtol, atol=atol, learning_rate=learning_rate,

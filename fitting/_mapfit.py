@@ -37,13 +37,14 @@ def has_arrays(free, scene) -> bool:
 
 def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=None, rtol=1e-4, atol=1e-6,
                noise=None, map_size: int | None = None, simplify: bool = True,
-               map_smoothness: float = 0.0) -> FitResult:
+               map_smoothness: float = 0.0, callback=None) -> FitResult:
     """`fit` with texture maps or vertex colours free (see `fitting.fit`).
 
     A material that has a map is fitted at its map's resolution; one without is given a
     1x1 map of its diffuse colour and refined coarse to fine (`_coarse_to_fine`), doubling
     up to `map_size` (default DEFAULT_MAP_SIZE) while the images support it.
-    `map_smoothness` > 0 adds a smoothness prior on the maps (`fitting._maps.Arrays.smoothness`)."""
+    `map_smoothness` > 0 adds a smoothness prior on the maps (`fitting._maps.Arrays.smoothness`).
+    `callback` is called after each step as in `fitting.fit`; coarse to fine, at every level."""
     map_size = DEFAULT_MAP_SIZE if map_size is None else int(map_size)
     map_smoothness = float(map_smoothness)
     if not np.isfinite(map_smoothness) or map_smoothness < 0:
@@ -58,9 +59,9 @@ def fit_arrays(scenes, targets, free, *, masks=None, weights=None, max_steps=Non
     missing = [p for p in params if p.field == "diffuse_map" and get_map(scenes[0], p.row) is None]
     if missing:
         return _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps, rtol, atol, noise,
-                               map_size, simplify, (shared, map_smoothness))
+                               map_size, simplify, (shared, map_smoothness, callback))
     return _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify,
-                     (shared, map_smoothness))
+                     (shared, map_smoothness, callback))
 
 
 def _params(free, scenes) -> tuple:
@@ -96,16 +97,17 @@ def build(scenes, targets, params, masks=None, weights=None, simplify=True, shar
 
 
 def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, noise, simplify, setup) -> FitResult:
-    """One solve; `setup` is (the targets' shared setup, the smoothness prior's weight)."""
+    """One solve; `setup` is (the targets' shared setup, the smoothness prior's weight, the
+    callback or None)."""
     parts = _Parts()
-    shared, smoothness = setup
+    shared, smoothness, callback = setup
     problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
     opt = make_solver(rtol, atol)
     y0 = _initial(problem)
     n_free = sum(int(np.size(s)) for s, p in zip(problem.arrays.start, params) if not is_array(p))
     max_steps = step_limit(max_steps, n_free)
     setup_seconds = parts.lap()
-    run = _run(opt, problem, y0, max_steps, parts, None, noise)
+    run = _run(opt, problem, y0, max_steps, parts, callback, noise)
     return report(problem, scenes, run, parts, setup_seconds, noise=noise, max_steps=max_steps)
 
 
@@ -240,7 +242,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
     levels = [{"size": [1, 1], "rmse": result.rmse, "steps": result.steps, "kept": True}]
     size = 1
     sigma2 = noise_level(noise) ** 2
-    while size * 2 <= map_size:
+    while size * 2 <= map_size and result.status != "interrupted":
         size *= 2
         finer = []
         for s in result.scenes:
@@ -248,7 +250,7 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
                 texture = get_map(s, p.row)
                 s = add_map(s, p.row, upsample(np.asarray(texture.texels), texture.wrap, (size, size)), texture.wrap)
             finer.append(s)
-        problem, _ = build(finer, targets, params, masks, weights, simplify, *setup)
+        problem, _ = build(finer, targets, params, masks, weights, simplify, *setup[:2])
         _, counts = sensitivity(problem, _initial(problem))
         supported = True
         for p, c in zip(params, counts):
@@ -270,11 +272,11 @@ def _coarse_to_fine(scenes, targets, params, missing, masks, weights, max_steps,
         spent = ("steps", "seconds", "compile_seconds", "trace_seconds", "setup_seconds", "report_seconds")
         for k in spent:
             setattr(trial, k, getattr(trial, k) + getattr(result, k))
-        if not kept:
+        if not kept and trial.status != "interrupted":
             for k in spent:
                 setattr(result, k, getattr(trial, k))
             break
-        result = trial
+        result = trial  # (an interrupted level is the result: the loop ends with it)
     result.initial_rmse = initial_rmse
     for p in missing:
         result.maps[p.name]["levels"] = levels

@@ -20,7 +20,7 @@ import numpy as np
 import jaxphong as jp
 
 from ._kept import kept_call
-from ._maps import Arrays, get_map, set_map, shaded_vertex_colors
+from ._maps import Arrays, get_map, is_array, set_map, shaded_vertex_colors
 from ._params import from_unconstrained, to_unconstrained
 from ._target import _residual
 
@@ -159,4 +159,7 @@ def _natural(problem, u):
 
 
 def _named(problem, values) -> dict:
-    return {p.name: np.asarray(v, np.float64).tolist() for p, v in zip(problem.params, values)}
+    """Values by name: lists, but maps and vertex colours as float64 arrays (a list of a
+    512x512 map's texels would take longer to make than a step)."""
+    return {p.name: np.asarray(v, np.float64) if is_array(p) else np.asarray(v, np.float64).tolist()
+            for p, v in zip(problem.params, values)}

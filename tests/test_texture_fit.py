@@ -113,9 +113,9 @@ def test_writes_the_map(recovered, tmp_path):
         write_mtl(str(tmp_path / "fitted.mtl"), result.scenes[0], inputs=[str(tmp_path / "fitted-spot-diffuse-map.png")])
 
 
-def test_recovers_vertex_colours():
-    """Vertex colours (glColorMaterial: they replace ambient and diffuse) of spot, from two
-    phong views, fitted from grey; a vertex colour affects the pixels of its triangles."""
+@pytest.fixture(scope="module")
+def spot_colours():
+    """(grey starts, targets, truth (V, 4)) of spot's vertex colours seen in two phong views."""
     scenes = texture_fit.views(48, 2, "spot.json")
     vertices = np.asarray(scenes[0].mesh.vertices, np.float64)
     lo, hi = vertices.min(0), vertices.max(0)
@@ -126,7 +126,18 @@ def test_recovers_vertex_colours():
     targets = [np.asarray(jp.render(with_colours(s, truth)), np.float64) for s in scenes]
     grey = np.full_like(truth, 0.5)
     grey[:, 3] = 1.0
-    result = fitting.fit([with_colours(s, grey) for s in scenes], targets, "vertex_colors")
+    return [with_colours(s, grey) for s in scenes], targets, truth
+
+
+def test_recovers_vertex_colours(spot_colours):
+    """Vertex colours (glColorMaterial: they replace ambient and diffuse) of spot, from two
+    phong views, fitted from grey; a vertex colour affects the pixels of its triangles.
+    The callback sees every step: its loss and the colours as an array."""
+    starts, targets, truth = spot_colours
+    grey = np.asarray(starts[0].mesh.vertex_colors)
+    seen = []
+    result = fitting.fit(starts, targets, "vertex_colors",
+                         callback=lambda step, loss, size, values: seen.append((step, loss, size, values)))
     assert result.converged, result.message
     m = result.maps["vertex_colors"]
     count = np.asarray(m["coverage"])
@@ -135,6 +146,29 @@ def test_recovers_vertex_colours():
     assert m["undetermined"] == int(np.sum(count == 0)) > 0
     assert np.array_equal(np.asarray(m["values"])[count == 0], grey[count == 0])
     assert np.array_equal(np.asarray(result.scenes[0].mesh.vertex_colors), np.asarray(m["values"]))
+    assert [s[0] for s in seen] == list(range(1, result.steps + 1))
+    assert min(s[1] for s in seen) == pytest.approx(result.rmse ** 2 * result.n_residuals, rel=1e-6)
+    assert all(s[2] >= 0 for s in seen) and max(s[2] for s in seen) > 0
+    best = min(seen, key=lambda s: s[1])[3]["vertex_colors"]
+    assert isinstance(best, np.ndarray) and best.shape == truth.shape and best.dtype == np.float64
+    assert np.allclose(best[count > 0], np.asarray(m["values"])[count > 0], atol=1e-6)
+
+
+def test_callback_stops_a_vertex_colour_fit(spot_colours):
+    """A callback that raises KeyboardInterrupt ends the fit at that step, "interrupted",
+    with the best colours seen so far (what the benchmarks use to stop at an error)."""
+    starts, targets, truth = spot_colours
+
+    def stop_at_two(step, loss, size, values):
+        if step == 2:
+            raise KeyboardInterrupt
+
+    result = fitting.fit(starts, targets, "vertex_colors", callback=stop_at_two)
+    assert result.status == "interrupted" and result.steps == 2, (result.status, result.steps, result.message)
+    assert not result.converged and result.rmse < result.initial_rmse
+    count = np.asarray(result.maps["vertex_colors"]["coverage"])
+    assert np.all(np.isfinite(np.asarray(result.maps["vertex_colors"]["values"])))
+    assert count.sum() > 0
 
 
 def test_coarse_to_fine_from_a_material_without_a_map(views48):
@@ -148,7 +182,9 @@ def test_coarse_to_fine_from_a_material_without_a_map(views48):
         diffuse = np.array(s.material.diffuse)
         diffuse[0, :3] = 0.5
         plain.append(eqx.tree_at(lambda x: x.material.diffuse, s, jax.device_put(diffuse)))
-    result = fitting.fit(plain, targets, "kd_map", map_size=2)
+    shapes = []
+    result = fitting.fit(plain, targets, "kd_map", map_size=2,
+                         callback=lambda step, loss, size, values: shapes.append((step, values[MAP].shape)))
     m = result.maps[MAP]
     sizes = [level["size"] for level in m["levels"]]
     assert sizes[0] == [1, 1] and all(b[0] == 2 * a[0] for a, b in zip(sizes, sizes[1:]))
@@ -160,6 +196,9 @@ def test_coarse_to_fine_from_a_material_without_a_map(views48):
     one = fitting.fit(plain, targets, "kd_map", map_size=1)
     assert result.initial_rmse == one.initial_rmse > rmses[0], (result.initial_rmse, one.initial_rmse, rmses)
     assert result.steps == sum(level["steps"] for level in m["levels"]) and result.steps > one.steps
+    # The callback is called at every level, its steps counted from 1 at each.
+    assert shapes == [(k, (1, 1, 4)) for k in range(1, one.steps + 1)] + [
+        (k, (2, 2, 4)) for k in range(1, m["levels"][1]["steps"] + 1)], shapes
     assert "coarse to fine" in result.message
     assert np.asarray(result.scenes[0].material.diffuse)[0, :3].tolist() == [1.0, 1.0, 1.0]
 
