@@ -4,6 +4,7 @@ coverage, undetermined values, per-value standard errors."""
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,8 +14,8 @@ import jaxphong as jp
 from ._checks import FitError
 from ._kept import kept_call
 from ._loop import _Parts, _run, step_limit
-from ._maps import (Arrays, _scalar_jacobian, _sensitivity, add_map, get_map, is_array, make_solver, noise_level,
-                    start_values, vertex_taps, with_scale)
+from ._maps import (Arrays, _scalar_jacobian, _sensitivity, _slopes, add_map, get_map, is_array, make_solver,
+                    noise_level, start_values, vertex_taps)
 from ._params import exposures, resolve, terms_for
 from ._problem import Problem, _initial, _natural
 from ._report import FitResult
@@ -205,14 +206,32 @@ def _image_loss(problem: Problem, y):
     return kept_call("fit-image-loss", lambda q, y: (jnp.sum(q.residuals_natural(q.natural(y)) ** 2),), problem, y)[0]
 
 
-def sensitivity(problem: Problem, y) -> tuple[list, list]:
+def sensitivity(problem: Problem, y, slopes: bool = False) -> tuple:
     """`fitting._maps._sensitivity(problem, y)` as a program kept between processes
     (`fitting._kept`): (per parameter the diagonal of J^T J, per parameter the counts of
-    pixels reading each entry, None for a scalar parameter)."""
-    out = kept_call("fit-map-sensitivity", lambda q, y: tuple(jax.tree.leaves(_sensitivity(q, y))), problem, y)
+    pixels reading each entry, None for a scalar parameter), and with `slopes` the (n,)
+    slopes d value / d u of the unknowns there (`_slopes`; the same program computes them
+    for the report, which does not use them: one program, not two, for a process to load)."""
+    out = kept_call("fit-map-sensitivity", _sensitivity_parts, problem, y)
     n = len(problem.params)
-    counts = iter(out[n:])  # (the scalars' None counts have no leaves)
-    return list(out[:n]), [next(counts) if is_array(p) else None for p in problem.params]
+    counts = iter(out[n:-1])  # (the scalars' None counts have no leaves)
+    found = list(out[:n]), [next(counts) if is_array(p) else None for p in problem.params]
+    return (*found, out[-1]) if slopes else found
+
+
+def _sensitivity_parts(problem, y):
+    return (*jax.tree.leaves(_sensitivity(problem, y)), _slopes(problem, y))
+
+
+def with_scale(problem: Problem) -> Problem:
+    """`problem` with its `arrays.scale` set so that J^T J has a unit diagonal at the start
+    (1 where the images do not depend on an unknown): from the sensitivity program the
+    report runs too."""
+    y0 = _initial(problem)
+    diag, _, slopes = sensitivity(problem, y0, slopes=True)
+    d = np.concatenate([np.asarray(x).reshape(-1) for x in diag]) * np.asarray(slopes) ** 2
+    scale = np.where(d > 0, np.sqrt(np.where(d > 0, d, 1.0)), 1.0).astype(np.asarray(y0).dtype)
+    return eqx.tree_at(lambda q: q.arrays.scale, problem, jax.device_put(scale))
 
 
 def upsample(texels: np.ndarray, wrap: str, size: tuple) -> np.ndarray:

@@ -348,20 +348,6 @@ def _slopes(problem, y):
     return jnp.concatenate(out)
 
 
-def with_scale(problem):
-    """`problem` with its `arrays.scale` set from J^T J's diagonal at the start (one
-    program, kept between processes: `fitting._kept`)."""
-    scale, = kept_call("fit-map-scale", _scale, problem)
-    return eqx.tree_at(lambda q: q.arrays.scale, problem, scale)
-
-
-def _scale(problem):
-    y0 = problem.initial()
-    diag, _ = _sensitivity(problem, y0)
-    d = jnp.concatenate([x.reshape(-1) for x in diag]) * _slopes(problem, y0) ** 2
-    return (jnp.where(d > 0, jnp.sqrt(jnp.where(d > 0, d, 1.0)), 1.0).astype(y0.dtype),)
-
-
 def make_solver(rtol: float, atol: float):
     """Gauss-Newton with each step's least-squares problem solved by conjugate gradients
     on its normal equations, matrix-free (`NormalCG` on the residual's linearisation).
@@ -397,7 +383,7 @@ class NormalCG(lx.AbstractLinearSolver):
     - truncated at its step limit, the iterate is taken (a descent step) rather than
       failing the fit: the loop judges the point it reaches and keeps the best.
 
-    The unknowns come scaled to a unit diagonal of A^T A (`with_scale`), so no
+    The unknowns come scaled to a unit diagonal of A^T A (`fitting._mapfit.with_scale`), so no
     preconditioner is applied."""
 
     def init(self, operator, options):
