@@ -241,6 +241,9 @@ STALLED = (f"converged: the sum of squares fell by less than the noise variance 
            "steps (what further steps change, the images do not determine)")
 
 
+AT_FLOOR = "converged (to float rounding: the images are matched to it)"
+
+
 class Track:
     """One problem's run from one start, as the solver loop keeps it on the host: the
     lowest loss seen and where, and the loop's stopping rules, applied step by step.
@@ -263,10 +266,16 @@ class Track:
         noise: the images' stated level (linear units), for the stall rule.
         callback: called as callback(steps, loss, new_u) after each step's best point
             is kept (may raise KeyboardInterrupt to stop).
+        at_floor: stop as soon as the best loss is at the rounding floor (`floor`), for
+            Gauss-Newton on texture maps and vertex colours (matrix-free): there the
+            residual is float rounding, the images are matched to it, and the steps the
+            stall rule would wait out move texels by less than a 16-bit image's step
+            (a 64x64 map from four views: 14 steps to convergence, the 95th percentile
+            of its texels' error 6.0e-5 at the floor, step 5, and 5.2e-5 at step 14).
     """
 
     def __init__(self, loss0, u0, n_res: int, dtype, max_steps: int, *, stall: bool,
-                 noise: float | None = None, callback: Callable | None = None):
+                 noise: float | None = None, callback: Callable | None = None, at_floor: bool = False):
         self.loss0 = float(loss0)
         self.best_u, self.best_loss = u0, self.loss0
         self.steps, self.rejected = 0, 0
@@ -280,6 +289,7 @@ class Track:
         self.level = max(noise or 0.0, NOISE_FLOOR)
         self.losses = [self.loss0]
         self.callback = callback
+        self.at_floor = at_floor
 
     def advance(self, new_u, done, result, succeeded, loss, kept) -> bool:
         """Take one step's outcome (on the host: the new point, the solver's done flag and
@@ -297,6 +307,8 @@ class Track:
             self.callback(self.steps, loss, new_u)
         if not succeeded:
             return self._stop("diverged" if result in _DIVERGED else "failed", optx.RESULTS[result] or "solver error")
+        if self.at_floor and self.best_loss <= self.floor:
+            return self._stop("converged", AT_FLOOR)
         if bool(done):
             return self._stop("converged", "converged")
         if self.history is not None:
@@ -404,7 +416,8 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Cal
             callback(steps, loss, float(np.linalg.norm(np.asarray(new_u) - np.asarray(one.previous))),
                      _named(problem, _natural(problem, new_u)))
     track = Track(loss0, u0, problem.n_residuals, u0.dtype, max_steps,
-                  stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step)
+                  stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step,
+                  at_floor=problem.matrix_free)
     interrupted = solve_loop([track], one.step)
     seconds = parts.lap()
     return _Run(track.status, track.message, track.steps, track.loss0, track.best_u, track.best_loss, one.last_u,
