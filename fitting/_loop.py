@@ -266,16 +266,18 @@ class Track:
         noise: the images' stated level (linear units), for the stall rule.
         callback: called as callback(steps, loss, new_u) after each step's best point
             is kept (may raise KeyboardInterrupt to stop).
-        at_floor: stop as soon as the best loss is at the rounding floor (`floor`), for
-            Gauss-Newton on texture maps and vertex colours (matrix-free): there the
-            residual is float rounding, the images are matched to it, and the steps the
+        at_floor: None, or the weighted count of residuals (3 x the sum of the fitted
+            pixels' weights): stop as soon as the best loss is at the rounding floor of
+            residuals so weighted. For Gauss-Newton on texture maps and vertex colours
+            (matrix-free): there the residual is float rounding, the images are matched
+            to it, and the steps the
             stall rule would wait out move texels by less than a 16-bit image's step
             (a 64x64 map from four views: 14 steps to convergence, the 95th percentile
             of its texels' error 6.0e-5 at the floor, step 5, and 5.2e-5 at step 14).
     """
 
     def __init__(self, loss0, u0, n_res: int, dtype, max_steps: int, *, stall: bool,
-                 noise: float | None = None, callback: Callable | None = None, at_floor: bool = False):
+                 noise: float | None = None, callback: Callable | None = None, at_floor: float | None = None):
         self.loss0 = float(loss0)
         self.best_u, self.best_loss = u0, self.loss0
         self.steps, self.rejected = 0, 0
@@ -289,7 +291,9 @@ class Track:
         self.level = max(noise or 0.0, NOISE_FLOOR)
         self.losses = [self.loss0]
         self.callback = callback
-        self.at_floor = at_floor
+        # (Weighted: a residual is its pixel's difference times the square root of its
+        # weight, so small weights alone would otherwise bring the loss to the floor.)
+        self.at_floor = None if at_floor is None else at_floor * (16 * float(jnp.finfo(dtype).eps)) ** 2
 
     def advance(self, new_u, done, result, succeeded, loss, kept) -> bool:
         """Take one step's outcome (on the host: the new point, the solver's done flag and
@@ -307,7 +311,7 @@ class Track:
             self.callback(self.steps, loss, new_u)
         if not succeeded:
             return self._stop("diverged" if result in _DIVERGED else "failed", optx.RESULTS[result] or "solver error")
-        if self.at_floor and self.best_loss <= self.floor:
+        if self.at_floor is not None and self.best_loss <= self.at_floor:
             return self._stop("converged", AT_FLOOR)
         if bool(done):
             return self._stop("converged", "converged")
@@ -403,6 +407,11 @@ class _One:
         return [(0, (new_u, *jax.device_get((done, result, succeeded, loss, kept))))]
 
 
+def _weighted_residuals(problem: Problem) -> float:
+    """3 x the sum of the fitted pixels' weights over the targets (the padding's are 0)."""
+    return 3.0 * float(sum(np.sum(w, dtype=np.float64) for w in jax.device_get([t.weight for t in problem.targets])))
+
+
 def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Callable | None = None,
          noise: float | None = None) -> _Run:
     """`solve_loop` for one prepared problem from the unconstrained start `u0` (p,),
@@ -417,7 +426,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Cal
                      _named(problem, _natural(problem, new_u)))
     track = Track(loss0, u0, problem.n_residuals, u0.dtype, max_steps,
                   stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step,
-                  at_floor=problem.matrix_free)
+                  at_floor=_weighted_residuals(problem) if problem.matrix_free else None)
     interrupted = solve_loop([track], one.step)
     seconds = parts.lap()
     return _Run(track.status, track.message, track.steps, track.loss0, track.best_u, track.best_loss, one.last_u,

@@ -171,6 +171,23 @@ def test_callback_stops_a_vertex_colour_fit(spot_colours):
     assert count.sum() > 0
 
 
+def test_small_weights_do_not_stop_a_fit_at_the_rounding_floor(spot_colours):
+    """A map fit stops once its loss is at float rounding's floor, weighted as its
+    residuals are: weights of 1e-8 scale the loss by 1e-8, and the fit still runs on to
+    the solver's own convergence (an unweighted floor would stop it after its first
+    real step)."""
+    starts, targets, truth = spot_colours
+    tiny = [np.full(t.shape[:2], 1e-8) for t in targets]
+    result = fitting.fit(starts, targets, "vertex_colors", weights=tiny)
+    m = result.maps["vertex_colors"]
+    count = np.asarray(m["coverage"])
+    err = np.abs(np.asarray(m["values"])[:, :3] - truth[:, :3])
+    assert result.converged and result.steps > 3 and "rounding" not in result.message, (result.steps,
+                                                                                        result.message)
+    assert np.median(err[count >= 3]) <= 1e-2, np.median(err[count >= 3])  # (tiny weights: the solver's
+    # absolute tolerances end it sooner than unweighted, at 4.6e-3 here against 1.8e-3)
+
+
 def test_coarse_to_fine_from_a_material_without_a_map(views48):
     """A material without a map starts from 1x1 (its diffuse colour) and doubles while the
     images support it, up to map_size (2 here: one doubling; each level is a fit with
