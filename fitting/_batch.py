@@ -17,12 +17,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 import jaxphong as jp
 
 from ._kept import kept_call
-from ._loop import _RESULT_TREE, Track, _init_parts, _Parts, _step_parts, solve_loop
+from ._loop import Track, _init_parts, _Parts, _step_parts, solve_loop
 from ._problem import Problem
 
 # Compaction moves the running rows of a batch of at least this many into one of half
@@ -197,7 +196,7 @@ class _Batched:
                 for a, x, st, act in zip(self.arrays, self.u, self.state, stepping)]
         self.u, self.state = [o[0] for o in outs], [tuple(o[6:]) for o in outs]
         new_u, done, result, succeeded, loss, kept = _gather([o[:6] for o in outs])
-        return [(self.owner[r], (new_u[r], done[r], jax.tree.unflatten(_RESULT_TREE, [np.asarray(result[r])]),
+        return [(self.owner[r], (new_u[r], done[r], np.asarray(result[r]),
                                  succeeded[r], loss[r], kept[r]))
                 for r in np.flatnonzero(active)]
 
@@ -246,7 +245,7 @@ def _solve(opt, problems: list, u0: np.ndarray | None, *, shared: bool, max_step
     loss0 = _gather([o[0] for o in outs])
     state = [tuple(o[1:]) for o in outs]
     n_res = [p.n_residuals for p in problems] if not shared else [problems[0].n_residuals] * n
-    stall = isinstance(opt, optx.AbstractGaussNewton)
+    stall = opt.least_squares
     tracks = [Track(loss0[i], u0[i], n_res[i], u0.dtype, max_steps, stall=stall, noise=noise) for i in range(n)]
     batch = _Batched(opt, static, arrays, u, state, owner, n, shared=shared, devices=devices, compact=compact,
                      on_stop=on_stop)

@@ -10,18 +10,16 @@ import contextlib
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import optimistix as optx
 
 import jaxphong as jp
 
 from ._checks import FitError, check_max_steps, check_noise, check_starts
 from ._loop import _Parts, _run, step_limit
-from ._marquardt import ScaledLevenbergMarquardt, several_materials
 from ._names import SOLVERS as SOLVERS  # (the spelling, checked before JAX loads)
 from ._params import ARRAY_FIELDS, exposures, resolve, split_names, terms_for
 from ._problem import Problem, _initial, _loss
-from ._qr import TallQR
 from ._report import FitResult, _result
+from ._solvers import describe_solver
 from ._target import _make_target, _visibility
 
 
@@ -37,22 +35,11 @@ def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6, learning_rate
     alike crawls (the Cornell box with every material free: not converged in 100
     steps). Otherwise optimistix's own, which takes fewer steps on a few comparable
     unknowns (the stress cases of `benchmarks.suite`: 8 steps against 11 on the baseline).
-    """
-    if name == "lm":
-        if several_materials(params or ()):
-            return ScaledLevenbergMarquardt(rtol, atol, TallQR())
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=TallQR())
-    if name == "gauss-newton":
-        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=TallQR())
-    if name == "dogleg":
-        return optx.Dogleg(rtol=rtol, atol=atol, linear_solver=TallQR())
-    if name == "bfgs":
-        return optx.BFGS(rtol=rtol, atol=atol)
-    if name == "adam":
-        import optax  # (here: the other solvers need none of its ~0.1 s of imports)
 
-        return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
-    raise FitError(f"solver: expected one of {list(SOLVERS)}, got {name!r}")
+    (`fit` itself holds the solver's description, `fitting._solvers.Solver`, and builds
+    this only inside its compiled programs.)
+    """
+    return describe_solver(name, rtol, atol, learning_rate, params).build()
 
 
 def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = None, masks=None,
@@ -192,7 +179,7 @@ def fit(scenes, targets, free, *, solver: str = "lm", max_steps: int | None = No
                               learning_rate=learning_rate, noise=noise, simplify=simplify, buckets=buckets)
     parts = _Parts()
     problem, scenes = _problem(scenes, targets, free, masks, weights, simplify, buckets)
-    opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
+    opt = describe_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = _initial(problem)
     max_steps = step_limit(max_steps, np.size(u0))
     setup_seconds = parts.lap()

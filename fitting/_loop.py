@@ -16,13 +16,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
-
 
 from ._kept import kept_call
 from ._checks import NOISE_FLOOR
 from ._interrupts import keep, raise_if_lost
 from ._problem import Problem, _named, _natural
+from ._solvers import Solver
 
 # A least-squares fit whose sum of squares fell, over its last STALL_STEPS steps, by less
 # than the noise variance (chi^2 by less than 1) has stalled, and stops, converged on what
@@ -57,12 +56,12 @@ def _init_state(solver, problem, u):
     return state, (2 * value if value.ndim == 0 else jnp.sum(value * value))
 
 
-def _init_parts(solver, problem, u):
-    state, loss = _init_state(solver, problem, u)
+def _init_parts(solver: Solver, problem, u):
+    state, loss = _init_state(solver.build(), problem, u)
     return (loss, *jax.tree.leaves(eqx.filter(state, eqx.is_array)))
 
 
-def _init(solver, problem, u):
+def _init(solver: Solver, problem, u):
     """The solver's state at `u` (its arrays, a tuple) and the sum of squared residuals
     there, in one program (kept: see `jaxphong.kept_call`)."""
     loss, *state = kept_call("fit-init", _init_parts, solver, problem, u)
@@ -77,7 +76,10 @@ def _state(solver, problem, u, state_arrays):
     return eqx.combine(jax.tree.unflatten(jax.tree.structure(shapes), state_arrays), fixed)
 
 
-def _step_parts(solver, problem, u, state_arrays):
+def _step_parts(description: Solver, problem, u, state_arrays):
+    import optimistix as optx
+
+    solver = description.build()
     state = _state(solver, problem, u, state_arrays)
     fn = _solver_fn(solver, problem)
     new_u, new_state, _ = solver.step(fn, u, None, {}, state, frozenset())
@@ -93,23 +95,31 @@ def _step_parts(solver, problem, u, state_arrays):
             jnp.array_equal(new_u, u), *jax.tree.leaves(eqx.filter(new_state, eqx.is_array)))
 
 
-_RESULT_TREE = jax.tree.structure(optx.RESULTS.successful)
-_DIVERGED = (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence)
+def _failure(result) -> tuple[str, str]:
+    """(status, message) of a step whose solver result `result` (optimistix's RESULTS as
+    its integer) is not success: "diverged" for a non-finite point or a diverging solve,
+    else "failed". (optimistix is imported here, when a step fails, not for every fit.)"""
+    import optimistix as optx
+
+    code = jax.tree.unflatten(jax.tree.structure(optx.RESULTS.successful), [np.asarray(result)])
+    diverged = code in (optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence)
+    return ("diverged" if diverged else "failed"), (optx.RESULTS[code] or "solver error")
 
 
-def _step(solver, problem, u, state):
-    """One solver step: (new u, new state, done, result, succeeded, loss, kept u)."""
+def _step(solver: Solver, problem, u, state):
+    """One solver step: (new u, new state, done, result, succeeded, loss, kept u); result
+    is optimistix's RESULTS as its integer (`_failure` reads it)."""
     new_u, done, result, succeeded, loss, kept, *state = kept_call("fit-step", _step_parts, solver, problem,
                                                                    u, tuple(state))
-    return new_u, tuple(state), done, jax.tree.unflatten(_RESULT_TREE, [result]), succeeded, loss, kept
+    return new_u, tuple(state), done, result, succeeded, loss, kept
 
 
-def _state_jacobian_parts(solver, problem, u, state_arrays):
+def _state_jacobian_parts(description: Solver, problem, u, state_arrays):
     # A least-squares solver's state holds the Jacobian in the unconstrained u at the point
     # it returned; in scene units its columns are divided by d value / d u (elementwise
     # transforms: a diagonal). Where that derivative is tiny the quotient is not to be
     # trusted, and the caller computes the Jacobian afresh.
-    jac_u = _state(solver, problem, u, state_arrays).f_info.jac.as_matrix()
+    jac_u = _state(description.build(), problem, u, state_arrays).f_info.jac.as_matrix()
     flat = lambda v: jnp.concatenate([jnp.ravel(x) for x in problem.natural(v)])
     dvalue = jax.jacfwd(flat)(u)
     slope = jnp.diagonal(dvalue)
@@ -118,10 +128,10 @@ def _state_jacobian_parts(solver, problem, u, state_arrays):
     return jac_u / jnp.where(usable, slope, 1), usable
 
 
-def _state_jacobian(solver, problem, u, state):
+def _state_jacobian(solver: Solver, problem, u, state):
     """d residuals / d parameters in scene units at `u`, the point `state` was returned
     with, from the Jacobian in the state; None where it cannot be used."""
-    if not isinstance(solver, optx.AbstractGaussNewton):
+    if not solver.least_squares:
         return None
     jac, usable = jax.device_get(kept_call("fit-state-jacobian", _state_jacobian_parts, solver, problem, u,
                                            tuple(state)))
@@ -190,6 +200,10 @@ class _Parts:
 
 
 def _solver_fn(solver, problem):
+    """The function an optimistix `solver` (built, in a trace) solves for: the residual
+    vector, or half its sum of squares for a minimiser."""
+    import optimistix as optx
+
     if problem.matrix_free:
         # Texture maps and vertex colours (`fitting._maps`): the solver's linear solves use
         # the residual's linearisation as an operator; its Jacobian is never formed.
@@ -310,7 +324,7 @@ class Track:
         if self.callback is not None:
             self.callback(self.steps, loss, new_u)
         if not succeeded:
-            return self._stop("diverged" if result in _DIVERGED else "failed", optx.RESULTS[result] or "solver error")
+            return self._stop(*_failure(result))
         if self.at_floor is not None and self.best_loss <= self.at_floor:
             return self._stop("converged", AT_FLOOR)
         if bool(done):
@@ -425,7 +439,7 @@ def _run(opt, problem: Problem, u0, max_steps: int, parts: _Parts, callback: Cal
             callback(steps, loss, float(np.linalg.norm(np.asarray(new_u) - np.asarray(one.previous))),
                      _named(problem, _natural(problem, new_u)))
     track = Track(loss0, u0, problem.n_residuals, u0.dtype, max_steps,
-                  stall=isinstance(opt, optx.AbstractGaussNewton), noise=noise, callback=on_step,
+                  stall=opt.least_squares, noise=noise, callback=on_step,
                   at_floor=_weighted_residuals(problem) if problem.matrix_free else None)
     interrupted = solve_loop([track], one.step)
     seconds = parts.lap()

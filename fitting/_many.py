@@ -22,7 +22,8 @@ import jaxphong as jp
 
 from ._batch import _bucket_key, _Outcome, _solve
 from ._checks import FitError, check_max_steps, check_noise
-from ._fit import _problem, make_solver
+from ._fit import _problem
+from ._solvers import describe_solver
 from ._interrupts import keep
 from ._loop import DEFAULT_MAX_STEPS, _Parts, _run, step_limit
 from ._params import ParameterError, resolve, split_names
@@ -229,7 +230,7 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
     if isinstance(free, str) and free.strip() == "auto":
         raise FitError("free='auto' selects a model per problem; fit_many fits one model: name the free "
                        "parameters, or call fit(..., free='auto') per problem")
-    make_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
+    describe_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
     max_steps = check_max_steps(max_steps)
     split_names(free)  # the names' spelling is shared: a stray comma fails every problem
     cases = _cases(list(scenes), list(targets), masks, weights)
@@ -257,7 +258,7 @@ def fit_many(scenes, targets, free, *, masks=None, weights=None, solver: str = "
             solve = _solve_cases if batch == "vmap" else _loop_cases
             # The group's problems share their parameters' structure, so their solver
             # and step limit.
-            opt = make_solver(solver, rtol, atol, learning_rate, group[0].problem.params)
+            opt = describe_solver(solver, rtol, atol, learning_rate, group[0].problem.params)
             limit = step_limit(max_steps, np.size(_initial(group[0].problem)))
             solve(opt, group, noise, limit, {**options, "max_steps": limit}, devices, compact,
                   lambda n, before=done: bar.update(before + n))

@@ -14,11 +14,12 @@ import jaxphong as jp
 from ._checks import FitError
 from ._kept import kept_call
 from ._loop import _Parts, _run, step_limit
-from ._maps import (Arrays, _scalar_jacobian, _sensitivity, _slopes, add_map, get_map, is_array, make_solver,
-                    noise_level, start_values, vertex_taps)
+from ._maps import (Arrays, _scalar_jacobian, _sensitivity, _slopes, add_map, get_map, is_array, noise_level,
+                    start_values, vertex_taps)
 from ._params import exposures, resolve, terms_for
 from ._problem import Problem, _initial, _natural
 from ._report import FitResult
+from ._solvers import map_solver
 from ._target import _make_target
 
 DEFAULT_MAP_SIZE = 128
@@ -103,7 +104,7 @@ def _fit_once(scenes, targets, params, masks, weights, max_steps, rtol, atol, no
     parts = _Parts()
     shared, smoothness, callback = setup
     problem, scenes = build(scenes, targets, params, masks, weights, simplify, shared, smoothness)
-    opt = make_solver(rtol, atol)
+    opt = map_solver(rtol, atol)
     y0 = _initial(problem)
     n_free = sum(int(np.size(s)) for s, p in zip(problem.arrays.start, params) if not is_array(p))
     max_steps = step_limit(max_steps, n_free)

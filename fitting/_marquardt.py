@@ -86,9 +86,3 @@ class ScaledLevenbergMarquardt(optx.AbstractGaussNewton):
         self.descent = MarquardtDescent(linear_solver)
         self.search = optx.ClassicalTrustRegion()
         self.verbose = lambda **kwargs: None  # as optimistix's verbose=False
-
-
-def several_materials(params) -> bool:
-    """Whether free `params` (`fitting.Param`s) hold values of more than one material of
-    a scene of several (`Scene.material_names`)."""
-    return len({p.row for p in params if p.owner in ("material", "back_material") and p.row is not None}) > 1

@@ -13,7 +13,8 @@ import numpy as np
 
 from ._batch import _solve
 from ._checks import check_max_steps, check_noise, check_starts
-from ._fit import _problem, make_solver
+from ._fit import _problem
+from ._solvers import describe_solver
 from ._loop import _Parts, _run, step_limit
 from ._many import _batch_mode, _cases, _report
 from ._params import MAX_SHININESS, split_names, to_unconstrained
@@ -117,14 +118,14 @@ def fit_multistart(scenes, targets, free, starts: int = 8, seed: int = 0, *, mas
     starts = check_starts(starts)
     max_steps = check_max_steps(max_steps)
     split_names(free)
-    make_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
+    describe_solver(solver, rtol, atol, learning_rate)  # a wrong name fails before any setup
     (case,) = _cases([scenes], [targets], None if masks is None else [masks],
                      None if weights is None else [weights])
     devices = list(jax.local_devices() if devices is None else devices)
     batch = _batch_mode(batch, devices)
     parts = _Parts()
     problem, fitted_scenes = _problem(case.scenes, case.targets, free, case.masks, case.weights, simplify, buckets)
-    opt = make_solver(solver, rtol, atol, learning_rate, problem.params)
+    opt = describe_solver(solver, rtol, atol, learning_rate, problem.params)
     u0 = spread_starts(problem, starts, seed)
     max_steps = step_limit(max_steps, np.shape(u0)[1])
     setup_seconds = parts.lap()

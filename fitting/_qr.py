@@ -1,6 +1,6 @@
 """Blocked (TSQR) QR of a tall matrix, one implementation (`tsqr`) for the least-squares
-solvers' linear solves (`TallQR`, a lineax solver, traced) and the identifiability
-report's R factor (`_r_factor`, float64 on the host)."""
+solvers' linear solves (`fitting._tall_qr.TallQR`, a lineax solver, traced) and the
+identifiability report's R factor (`_r_factor`, float64 on the host)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,6 @@ import math
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 
 
@@ -62,53 +60,6 @@ def tsqr(xp, matrix):
     a = xp.swapaxes(h, -1, -2)  # ("raw" is the transpose of LAPACK's column-major result)
     top, top_taus = xp.linalg.qr(xp.triu(a[:, :n]).reshape(blocks * n, n), mode="raw")
     return a, taus, xp.swapaxes(top, -1, -2), top_taus
-
-
-class TallQR(lx.AbstractLinearSolver):
-    """Least squares for a tall operator by QR, as `lineax.QR`, in blocks of rows (TSQR).
-
-    The least-squares solvers' linear systems are N x p with N residuals (~50k) and p free
-    scalars (a few): one Householder QR of the whole matrix is a sequence of
-    matrix-vector products over all N rows, which LAPACK's BLAS splits over threads,
-    and on a machine whose cores are busy (its own XLA threads, other processes) those
-    threads wait for each other: 30-60 ms a solve where one thread takes 1 ms. QR of
-    blocks of `BLOCK_ROWS` rows (each small enough for BLAS to run on one thread), then QR
-    of their stacked R factors, is the same factorisation (backward stable like one QR;
-    the solution equal up to rounding) at 1-2 ms on any load. Operators with fewer than
-    two blocks of rows go to `lineax.QR`.
-    """
-
-    def init(self, operator, options):
-        matrix = operator.as_matrix()
-        m, n = matrix.shape
-        if not blocked(m, n):
-            return None, lx.QR().init(operator, options)
-        structure = jax.tree.leaves(operator.in_structure())
-        layout = _Layout(jax.tree.structure(operator.in_structure()), tuple(x.shape for x in structure), m)
-        return (*tsqr(jnp, matrix), layout), None
-
-    def compute(self, state, vector, options):
-        factors, fallback = state
-        if factors is None:
-            return lx.QR().compute(fallback, vector, options)
-        a, taus, top, top_taus, layout = factors
-        blocks, rows, n = a.shape
-        # The operator's rows are its output leaves raveled in order (`as_matrix`).
-        b = jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(vector)])
-        b = jnp.pad(b, (0, blocks * rows - layout.rows)).reshape(blocks, rows, 1)
-        c = jax.lax.linalg.ormqr(a, taus, b, transpose=True)[:, :n, 0].reshape(blocks * n, 1)
-        c = jax.lax.linalg.ormqr(top, top_taus, c, transpose=True)[:n, 0]
-        x = jax.scipy.linalg.solve_triangular(top[:n], c, trans="N", unit_diagonal=False)
-        return layout.unravel(x), lx.RESULTS.successful, {}
-
-    def transpose(self, state, options):
-        raise NotImplementedError("TallQR solves least-squares problems; it has no transpose")
-
-    def conj(self, state, options):
-        raise NotImplementedError("TallQR solves real least-squares problems")
-
-    def assume_full_rank(self):
-        return True
 
 
 def _r_factor(a: np.ndarray) -> np.ndarray:
