@@ -8,6 +8,7 @@ fills first. Each figure is the median over --repeats fresh processes:
 
   imports     `python -c "import jax, equinox; jnp.zeros(1)"` (JAX's CPU backend started),
               and the same with lineax and optimistix, whole processes timed from outside
+              (a warm fit imports neither: the floor counts them only where the child did)
   programs    per kept program the process runs (`jaxphong._compile.kept`, patched in the
               child to time each first call's parts):
                 read    the kept trace read and deserialised (`jax.export`)
@@ -97,6 +98,7 @@ def _child(cache: str, out: str, mode: str, spawned: float) -> None:
     # (The programs' own calls reuse the lowering and the executable timed above: counted once.)
     with open(out + ".tmp", "w") as fh:
         json.dump({"programs": rows, "process_s": done - spawned, "reached": stop.reached,
+                   "solver_libraries": "optimistix" in sys.modules or "lineax" in sys.modules,
                    "steps": r.steps, "solve_s": r.seconds}, fh)
     os.replace(out + ".tmp", out)
 
@@ -179,9 +181,12 @@ def main(argv=None) -> int:
     solve = statistics.median(r["solve_s"] for r in runs)
     print(f"the process (vertex colours, fit stopped at 1e-3 in {runs[0]['reached']} steps, solve {solve:.2f} s), "
           f"from its start: {process:.2f} s")
-    floor_s = solvers + totals["read"] + totals["lower"] + totals["load"]
+    loaded = any(r["solver_libraries"] for r in runs)
+    imports = solvers if loaded else floor
+    print(f"the process imported optimistix or lineax: {loaded}")
+    floor_s = imports + totals["read"] + totals["lower"] + totals["load"]
     print(f"imports, programs and solve alone: {floor_s + solve:.2f} s; with ready executables (no trace read, "
-          f"no lowering): {solvers + totals['ready'] + solve:.2f} s; the rest of the process (jaxphong's Python, "
+          f"no lowering): {imports + totals['ready'] + solve:.2f} s; the rest of the process (jaxphong's Python, "
           f"the programs' runs): {process - floor_s - solve:.2f} s")
     return 0
 

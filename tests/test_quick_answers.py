@@ -466,3 +466,32 @@ def test_the_notice_comes_once_and_only_for_a_slow_new_program(monkeypatch):
         start()
         time.sleep(0.3)
     assert stream.getvalue().count("\n") == 1 and "jaxphong: compiling something slow (" in stream.getvalue()
+
+
+_WARM_FIT = """
+import sys
+import numpy as np
+import equinox as eqx
+import jaxphong as jp
+jp.enable_cache()
+import fitting
+scene = jp.load_scene(jp.example_path("spot.json")).replace(width=32, height=32)
+target = np.asarray(jp.render(scene), np.float64)
+guess = scene.replace(material=eqx.tree_at(lambda m: m.diffuse, scene.material, np.array([0.3, 0.6, 0.5, 1.0],
+                                                                                         np.float32)))
+kd = fitting.fit(guess, target, "kd")
+grey = np.full((scene.mesh.vertices.shape[0], 4), 0.5, np.float32)
+colours = fitting.fit(eqx.tree_at(lambda s: s.mesh.vertex_colors, scene, grey, is_leaf=lambda x: x is None),
+                      target, "vertex_colors")
+print(kd.status, colours.status, "optimistix" in sys.modules, "lineax" in sys.modules)
+"""
+
+
+def test_a_warm_fit_imports_neither_optimistix_nor_lineax(tmp_path):
+    """A fit whose programs are all kept never builds its solver on the host: a warm
+    process skips optimistix's and lineax's imports (0.2 s), a first one traces with them."""
+    env = {**os.environ, "JAXPHONG_CACHE_DIR": str(tmp_path / "cache")}
+    run = lambda: subprocess.run([sys.executable, "-c", _WARM_FIT], check=True, capture_output=True, text=True,
+                                 timeout=300, cwd=tmp_path, env=env).stdout.split()
+    assert run() == ["converged", "converged", "True", "True"]
+    assert run() == ["converged", "converged", "False", "False"]
