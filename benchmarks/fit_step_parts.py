@@ -15,7 +15,7 @@ Per step (each part a compiled program run on its own, at the fit's second point
   residual   the residual vector (`Problem.residuals`)
   jacobian   the residual and its p columns together (forward mode), as a step forms them
   solve      the damped least-squares solve on the N x p Jacobian with the solver's
-             linear solver (`fitting._qr.TallQR`), and with `lineax.QR` beside it
+             linear solver (`fitting._tall_qr.TallQR`), and with `lineax.QR` beside it
   step       the whole solver step program, called as `fit` calls it (dispatch included),
              per step over the fit's first 8 steps (median of repeats)
   sync       fetching the step's scalars to the host (one `jax.device_get`)
@@ -39,7 +39,7 @@ import numpy as np
 
 import fitting
 import jaxphong as jp
-from fitting import _fit, _loop, _problem, _qr
+from fitting import _fit, _loop, _problem, _solvers, _tall_qr
 
 from .fits import FREE_SPOT, spot_problem
 
@@ -58,7 +58,7 @@ def _median_ms(f, repeats: int) -> float:
 def step_parts(truths, guesses, targets, repeats: int, buckets: bool = True) -> dict:
     """Milliseconds of each part of one LM step (module docstring)."""
     problem, _ = _fit._problem(guesses, targets, FREE_SPOT, buckets=buckets)
-    solver = _fit.make_solver("lm")
+    solver = _solvers.describe_solver("lm")
     u0 = _problem._initial(problem)
     state, _ = _loop._init(solver, problem, u0)
     u, state, *_ = _loop._step(solver, problem, u0, state)  # the first step only accepts u0
@@ -72,7 +72,7 @@ def step_parts(truths, guesses, targets, repeats: int, buckets: bool = True) -> 
     def solve_with(linear_solver):
         return jp.jit(lambda a, b: lx.linear_solve(lx.MatrixLinearOperator(a), b, linear_solver).value)
 
-    tall_qr, qr = solve_with(_qr.TallQR()), solve_with(lx.QR())
+    tall_qr, qr = solve_with(_tall_qr.TallQR()), solve_with(lx.QR())
     out = _loop._step(solver, problem, u, state)
     scalars = out[2:]
     jax.block_until_ready(out)
