@@ -284,10 +284,10 @@ class Track:
             pixels' weights): stop as soon as the best loss is at the rounding floor of
             residuals so weighted. For Gauss-Newton on texture maps and vertex colours
             (matrix-free): there the residual is float rounding, the images are matched
-            to it, and the steps the
-            stall rule would wait out move texels by less than a 16-bit image's step
-            (a 64x64 map from four views: 14 steps to convergence, the 95th percentile
-            of its texels' error 6.0e-5 at the floor, step 5, and 5.2e-5 at step 14).
+            to it, and the steps the stall rule would wait out move texels by less than
+            a 16-bit image's step (a 64x64 map from four views: 14 steps to
+            convergence, the 95th percentile of its texels' error 6.0e-5 at the floor,
+            step 5, and 5.2e-5 at step 14).
     """
 
     def __init__(self, loss0, u0, n_res: int, dtype, max_steps: int, *, stall: bool,
@@ -297,17 +297,19 @@ class Track:
         self.steps, self.rejected = 0, 0
         self.max_steps = max_steps
         self.status, self.message = "max_steps", f"stopped after {max_steps} steps without converging"
-        # The sum of squares that float rounding of the colours alone leaves (colours <= 1):
-        # below it, a trust-region solver's rejected steps cannot lower the loss, and waiting
-        # for its shrinking radius to meet rtol/atol only costs steps (spot, LM: 11 of 19).
-        self.floor = n_res * (16 * float(jnp.finfo(dtype).eps)) ** 2
+        # The sum of squares that float rounding of the colours alone leaves (colours <= 1),
+        # per residual: below n_res of them, a trust-region solver's rejected steps cannot
+        # lower the loss, and waiting for its shrinking radius to meet rtol/atol only costs
+        # steps (spot, LM: 11 of 19).
+        rounding = (16 * float(jnp.finfo(dtype).eps)) ** 2
+        self.floor = n_res * rounding
         self.history = [self.loss0] if stall else None
         self.level = max(noise or 0.0, NOISE_FLOOR)
         self.losses = [self.loss0]
         self.callback = callback
         # (Weighted: a residual is its pixel's difference times the square root of its
         # weight, so small weights alone would otherwise bring the loss to the floor.)
-        self.at_floor = None if at_floor is None else at_floor * (16 * float(jnp.finfo(dtype).eps)) ** 2
+        self.at_floor = None if at_floor is None else at_floor * rounding
 
     def advance(self, new_u, done, result, succeeded, loss, kept) -> bool:
         """Take one step's outcome (on the host: the new point, the solver's done flag and
