@@ -26,8 +26,8 @@ Timed for each system:
             solve, report).
   process   one fresh process, from its start to the fitted map saved, the fit stopped as
             in "to 1e-3" (each system's process stops where its timed solve does):
-            imports, the scene, rendering the targets, compiling or loading compiled code (jaxphong from its
-            persistent compilation cache and kept traces, warmed by this run; Mitsuba from
+            imports, the scene, rendering the targets, compiling or loading compiled
+            code (jaxphong from its persistent compilation cache and kept traces, warmed by this run; Mitsuba from
             Dr.Jit's kernel cache ~/.drjit, warmed by its timed fits; DEODR compiles
             nothing) and the fit; timed from outside, median of --process-repeats, the
             systems' processes alternated (jaxphong, the peer, jaxphong, ...) so that both
@@ -94,16 +94,12 @@ class StopAt:
     a callback, and they stay counted)."""
 
     def __init__(self, truth, seen, name: str, threshold: float):
-        import numpy as np
-
-        self.truth, self.seen, self.name, self.threshold = np.asarray(truth)[..., :3], seen, name, threshold
+        self.truth, self.seen, self.name, self.threshold = truth, seen, name, threshold
         self.reached, self.spent, self.error = None, 0.0, None
 
     def __call__(self, step, loss, size, values):
-        import numpy as np
-
         t = time.perf_counter()
-        self.error = float(np.median(np.abs(values[self.name][..., :3][self.seen] - self.truth[self.seen])))
+        self.error = _judge({"values": values[self.name]}, self.truth, self.seen)[0]
         self.spent += time.perf_counter() - t
         if self.error <= self.threshold:
             self.reached = step
